@@ -1,0 +1,37 @@
+"""pidjax: fast, batched PID tuning and evaluation for plants with dead time."""
+
+from . import paper, rules
+from ._api import Trajectory, evaluate, is_stable, margins, simulate, step_metrics, ultimate
+from ._controller import PIDOptions
+from ._delay import DELAY_MODELS
+from ._frequency import Margins
+from ._loop import DIVERGENCE_BOUND
+from ._measures import CONVENTIONS, INDEX_NAMES, UNSTABLE_PENALTY, Indices, StepMetrics, step_metrics_from_response
+from ._plants import FOPDT, IPDT, SOPDT
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CONVENTIONS",
+    "DELAY_MODELS",
+    "DIVERGENCE_BOUND",
+    "FOPDT",
+    "INDEX_NAMES",
+    "IPDT",
+    "Indices",
+    "Margins",
+    "PIDOptions",
+    "SOPDT",
+    "StepMetrics",
+    "Trajectory",
+    "UNSTABLE_PENALTY",
+    "evaluate",
+    "is_stable",
+    "margins",
+    "paper",
+    "rules",
+    "simulate",
+    "step_metrics",
+    "step_metrics_from_response",
+    "ultimate",
+]

@@ -1,0 +1,596 @@
+"""Public entry points: argument checks, batching, and the jitted cores."""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._controller import ANTIWINDUP_MODES, PIDOptions
+from ._delay import DELAY_MODELS, PADE_ORDERS
+from ._frequency import Margins, nyquist_stable
+from ._frequency import margins as _margins_one
+from ._frequency import ultimate as _ultimate_one
+from ._linalg import hurwitz_stable
+from ._loop import SIMULATORS, LoopConfig, closed_loop, delayed_plant
+from ._measures import CONVENTIONS, Indices, StepMetrics, indices_from_sums, step_metrics_from_response
+from ._plants import PLANT_TYPES
+
+# Internal nodes per dead time for the exact model: the default accuracy.
+POINTS_PER_DELAY = 10
+# Internal steps per fastest time scale for the sampled-data (limited) PID.
+DIGITAL_POINTS = 20
+MAX_SUBSTEPS = 2000
+VERDICT_POINTS = 128
+# Members simulated together, by path; see _chunked.
+CHUNK = {"rational": 512, "dead_time": 1024, "digital": 1024}
+MARGIN_POINTS = 4096
+
+
+class Trajectory(NamedTuple):
+    """Sampled closed-loop step response.
+
+    ``output``, ``control`` and ``error`` are ``(..., n_samples)``; the
+    control signal omits the impulses of an ideal derivative.
+    """
+
+    time: jnp.ndarray
+    output: jnp.ndarray
+    control: jnp.ndarray
+    error: jnp.ndarray
+    stable: jnp.ndarray
+
+
+# ---------------------------------------------------------------- validation
+
+
+def _concrete(x):
+    """A numpy copy of ``x``, or None when it is traced."""
+    if isinstance(x, jax.core.Tracer):
+        return None
+    try:
+        return np.asarray(x)
+    except (TypeError, jax.errors.ConcretizationTypeError):
+        return None
+
+
+def _check_choice(name, value, allowed):
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {', '.join(map(repr, allowed))}; got {value!r}")
+
+
+def _check_positive_float(name, value):
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a positive finite number (a Python float); got {value!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a positive finite number; got {value!r}")
+    return value
+
+
+def _check_plant(plant):
+    if not isinstance(plant, PLANT_TYPES):
+        names = ", ".join(t.__name__ for t in PLANT_TYPES)
+        raise ValueError(f"plant must be one of {names}; got {type(plant).__name__}")
+    for field in plant._fields:
+        value = _concrete(getattr(plant, field))
+        if value is None:
+            continue
+        if not np.issubdtype(value.dtype, np.number) or np.iscomplexobj(value):
+            raise ValueError(f"plant.{field} must be real numbers; got dtype {value.dtype}")
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"plant.{field} must be finite; got {value}")
+        if field == "delay" and np.any(value < 0):
+            raise ValueError(f"plant.delay must be >= 0 (a dead time); got {value}")
+        if field in plant.time_constant_fields and np.any(value <= 0):
+            raise ValueError(f"plant.{field} must be > 0; got {value}")
+        if field == "gain" and np.any(value == 0):
+            raise ValueError(f"plant.gain must be non-zero; got {value}")
+
+
+def _check_options(options):
+    if options is None:
+        return PIDOptions()
+    if not isinstance(options, PIDOptions):
+        raise ValueError(f"options must be a pidjax.PIDOptions; got {type(options).__name__}")
+    _check_choice("options.antiwindup", options.antiwindup, ANTIWINDUP_MODES)
+    checks = {"filter_time": options.filter_time, "tracking_time": options.tracking_time}
+    for name, value in checks.items():
+        concrete = None if value is None else _concrete(value)
+        if concrete is not None and not (np.all(np.isfinite(concrete)) and np.all(concrete > 0)):
+            raise ValueError(f"options.{name} must be > 0 and finite (or None); got {value}")
+    for name in ("setpoint_weight", "derivative_setpoint_weight"):
+        concrete = _concrete(getattr(options, name))
+        if concrete is not None and not np.all(np.isfinite(concrete)):
+            raise ValueError(f"options.{name} must be finite; got {concrete}")
+    if options.output_limits is not None:
+        try:
+            low, high = options.output_limits
+        except (TypeError, ValueError):
+            raise ValueError("options.output_limits must be None or a pair (u_min, u_max)") from None
+        low_c, high_c = _concrete(low), _concrete(high)
+        if low_c is not None and high_c is not None:
+            if np.any(np.isnan(low_c)) or np.any(np.isnan(high_c)) or np.any(low_c >= high_c):
+                raise ValueError(f"options.output_limits must have u_min < u_max; got ({low}, {high})")
+    return options
+
+
+def _check_gains(gains):
+    concrete = _concrete(gains)
+    if concrete is not None:
+        if not np.issubdtype(concrete.dtype, np.number) or np.iscomplexobj(concrete):
+            raise ValueError(f"gains must be real numbers; got dtype {concrete.dtype}")
+        if concrete.ndim == 0 or concrete.shape[-1] != 3:
+            raise ValueError(f"gains must have shape (..., 3) in the order (Kp, Ki, Kd); got shape {concrete.shape}")
+        if not np.all(np.isfinite(concrete)):
+            raise ValueError("gains must be finite")
+    else:
+        if jnp.ndim(gains) == 0 or jnp.shape(gains)[-1] != 3:
+            raise ValueError(f"gains must have shape (..., 3); got shape {jnp.shape(gains)}")
+    gains = jnp.asarray(gains)
+    if not jnp.issubdtype(gains.dtype, jnp.floating):
+        gains = gains.astype(jnp.result_type(float))
+    return gains
+
+
+def _check_sampling(dt, horizon):
+    dt = _check_positive_float("dt", dt)
+    horizon = _check_positive_float("horizon", horizon)
+    if horizon < dt:
+        raise ValueError(f"horizon must be at least dt ({dt}); got {horizon}")
+    # Samples at k dt for k = 0 ... floor(horizon / dt), tolerant of rounding.
+    n_samples = int(math.floor(horizon / dt + 1e-9)) + 1
+    return dt, horizon, n_samples
+
+
+def _check_pade_order(pade_order):
+    if isinstance(pade_order, bool) or pade_order not in PADE_ORDERS:
+        raise ValueError(f"pade_order must be an integer from 1 to 6; got {pade_order!r}")
+    return int(pade_order)
+
+
+# ------------------------------------------------------------------ batching
+
+
+def _option_leaves(options: PIDOptions, dtype):
+    leaves = {
+        "setpoint_weight": options.setpoint_weight,
+        "derivative_setpoint_weight": options.derivative_setpoint_weight,
+    }
+    if options.filter_time is not None:
+        leaves["filter_time"] = options.filter_time
+    if options.output_limits is not None:
+        leaves["u_min"], leaves["u_max"] = options.output_limits
+    if options.tracking_time is not None:
+        leaves["tracking_time"] = options.tracking_time
+    return {k: jnp.asarray(v, dtype) for k, v in leaves.items()}
+
+
+def _prepare(gains, plant, options):
+    """Broadcast everything to one flat batch; returns the pieces and the shape."""
+    gains = _check_gains(gains)
+    dtype = gains.dtype
+    plant = type(plant)(*(jnp.asarray(v, dtype) for v in plant))
+    opts = _option_leaves(options, dtype)
+    shapes = [gains.shape[:-1], *(jnp.shape(v) for v in plant), *(jnp.shape(v) for v in opts.values())]
+    try:
+        batch_shape = np.broadcast_shapes(*shapes)
+    except ValueError:
+        raise ValueError(
+            f"gains of shape {gains.shape} do not broadcast with the plant and options batch shapes {shapes[1:]}"
+        ) from None
+    size = int(np.prod(batch_shape, dtype=int))
+    flat_gains = jnp.broadcast_to(gains, (*batch_shape, 3)).reshape(size, 3)
+
+    def flatten(v):
+        return v if v.ndim == 0 else jnp.broadcast_to(v, batch_shape).reshape(size)
+
+    plant = type(plant)(*(flatten(v) for v in plant))
+    opts = {k: flatten(v) for k, v in opts.items()}
+    return flat_gains, plant, opts, batch_shape
+
+
+def _axes(tree):
+    return jax.tree_util.tree_map(lambda v: None if jnp.ndim(v) == 0 else 0, tree)
+
+
+def _batched(fn, gains, plant, opts):
+    return jax.vmap(fn, in_axes=(0, _axes(plant), _axes(opts)))(gains, plant, opts)
+
+
+# ------------------------------------------------------------- configuration
+
+
+def _delay_values(plant):
+    return _concrete(plant.delay)
+
+
+def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, with_trajectory):
+    """Static configuration; the paths needed for this batch of delays."""
+    delays = _delay_values(plant)
+    if delays is None and max_delay is None and (delay_model == "exact" or options.has_limits):
+        raise ValueError("max_delay must be given when plant.delay is traced (it sizes the delay buffer)")
+    if max_delay is not None:
+        max_delay = float(max_delay)
+        if not (math.isfinite(max_delay) and max_delay >= 0):
+            raise ValueError(f"max_delay must be >= 0 and finite; got {max_delay}")
+    if delays is not None:
+        largest = float(np.max(delays))
+        positive = delays[delays > 0]
+        smallest = float(np.min(positive)) if positive.size else 0.0
+        any_zero = bool(np.any(delays == 0))
+        all_zero = not positive.size
+    else:
+        largest, smallest, any_zero, all_zero = max_delay, None, False, False
+    if max_delay is not None:
+        largest = max(largest, max_delay)
+
+    if options.has_limits:
+        path = "digital"
+    elif delay_model == "exact" and not all_zero:
+        path = "dead_time"
+    else:
+        path = "rational"
+
+    if path == "rational":
+        n_sub = 1
+    elif substeps is not None:
+        if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
+            raise ValueError(f"substeps must be a positive integer; got {substeps!r}")
+        n_sub = int(substeps)
+    elif smallest is None:
+        raise ValueError("substeps must be given when plant.delay is traced")
+    else:
+        scales = [smallest] if smallest > 0 else []
+        for name in plant.time_constant_fields:
+            scales.append(float(np.min(_concrete(getattr(plant, name)))))
+        if path == "digital":
+            if options.filter_time is not None and _concrete(options.filter_time) is not None:
+                scales.append(float(np.min(_concrete(options.filter_time))))
+            n_sub = math.ceil(DIGITAL_POINTS * dt / min(scales)) if scales else 1
+        else:
+            n_sub = math.ceil(POINTS_PER_DELAY * dt / smallest)
+        n_sub = max(1, n_sub)
+        if n_sub > MAX_SUBSTEPS:
+            raise ValueError(
+                f"dt = {dt} is too coarse for the smallest time scale {min(scales or [smallest])} s: it would need "
+                f"{n_sub} internal steps per sample (at most {MAX_SUBSTEPS}); pass a smaller dt or substeps"
+            )
+    h = dt / n_sub
+    if path == "dead_time" and smallest is not None and smallest > 0 and smallest < h * (1 - 1e-9):
+        raise ValueError(
+            f"substeps = {n_sub} gives an internal step {h} longer than the smallest delay {smallest}; "
+            "the exact model needs at least one internal step per delay"
+        )
+    buffer_length = int(math.ceil(largest / h + 1e-9)) + 2 if path != "rational" else 1
+    config = LoopConfig(
+        path=path,
+        delay_model=delay_model,
+        pade_order=pade_order,
+        dt=dt,
+        n_samples=n_samples,
+        substeps=n_sub,
+        buffer_length=buffer_length,
+        has_filter=options.has_filter,
+        antiwindup=options.antiwindup,
+        with_trajectory=with_trajectory,
+    )
+    # A zero delay among positive ones in the exact model takes the rational
+    # (delay-free) path for those entries.
+    mixed = path == "dead_time" and any_zero
+    return config, mixed
+
+
+# --------------------------------------------------------------- the kernels
+
+
+def _rational_stable(gains, plant, opts, cfg):
+    a_p, b_p, c_p = delayed_plant(plant, cfg.delay_model, cfg.pade_order)
+    loop = closed_loop(gains, a_p, b_p, c_p, opts, cfg.has_filter)
+    finite = jnp.all(jnp.isfinite(loop.f_matrix))
+    matrix = jnp.where(finite, loop.f_matrix, 0.0)
+    return hurwitz_stable(matrix) & loop.well_posed & finite
+
+
+def _stable(gains, plant, opts, cfg, n_points=VERDICT_POINTS):
+    if cfg.delay_model == "exact":
+        return nyquist_stable(gains, plant, opts, has_filter=cfg.has_filter, n_points=n_points)
+    return _rational_stable(gains, plant, opts, cfg)
+
+
+def _select(mask, when_true, when_false):
+    """Per-member choice between two batch-first results."""
+
+    def pick(x, y):
+        return jnp.where(jnp.reshape(mask, mask.shape + (1,) * (jnp.ndim(x) - 1)), x, y)
+
+    return jax.tree_util.tree_map(pick, when_true, when_false)
+
+
+def _chunked(fn, gains, plant, opts, chunk):
+    """``fn`` over the flat batch in sequential chunks of ``chunk`` members.
+
+    A time step touches a few dozen numbers per member; in chunks of about a
+    thousand members that working set stays in the CPU cache for the whole
+    scan instead of streaming through memory at every step.
+    """
+    size = gains.shape[0]
+    if chunk is None or size <= chunk:
+        return fn(gains, plant, opts)
+    n_chunks = -(-size // chunk)
+    padded = n_chunks * chunk
+
+    def split(v):
+        if jnp.ndim(v) == 0:
+            return v
+        # Padding repeats the last member, so it is as well-behaved as the batch.
+        v = jnp.concatenate([v, jnp.repeat(v[-1:], padded - size, axis=0)])
+        return jnp.reshape(v, (n_chunks, chunk, *v.shape[1:]))
+
+    batched = jax.tree_util.tree_map(split, (gains, plant, opts))
+    is_batched = jax.tree_util.tree_map(lambda v: jnp.ndim(v) > 0, (gains, plant, opts))
+    flat_is_batched = jax.tree_util.tree_leaves(is_batched)
+    leaves, treedef = jax.tree_util.tree_flatten(batched)
+    xs = [leaf for leaf, b in zip(leaves, flat_is_batched, strict=False) if b]
+
+    def one_chunk(chunk_leaves):
+        it = iter(chunk_leaves)
+        merged = [next(it) if b else leaf for leaf, b in zip(leaves, flat_is_batched, strict=False)]
+        return fn(*jax.tree_util.tree_unflatten(treedef, merged))
+
+    out = jax.lax.map(one_chunk, xs)
+    return jax.tree_util.tree_map(lambda v: jnp.reshape(v, (padded, *v.shape[2:]))[:size], out)
+
+
+def _run(gains, plant, opts, cfg, mixed):
+    """The simulation of the flat batch and its stability verdict."""
+
+    def simulate_and_judge(g, p, o):
+        return SIMULATORS[cfg.path](g, p, o, cfg), _batched(lambda *args: _stable(*args, cfg), g, p, o)
+
+    result, stable = _chunked(simulate_and_judge, gains, plant, opts, CHUNK[cfg.path])
+    if mixed:
+        # Members without delay take the exact, delay-free rational path.
+        zero_delay = jnp.broadcast_to(plant.delay == 0, stable.shape)
+        no_delay_cfg = cfg._replace(path="rational", substeps=1)
+        direct = SIMULATORS["rational"](gains, plant, opts, no_delay_cfg)
+        direct_stable = _batched(lambda g, p, o: _rational_stable(g, p, o, no_delay_cfg), gains, plant, opts)
+        result = _select(zero_delay, direct, result)
+        stable = jnp.where(zero_delay, direct_stable, stable)
+    return result, stable
+
+
+def _safe_delay_for_dead_time(plant, cfg, mixed):
+    """Zero delays in a mixed batch still pass through the dead-time kernel."""
+    if not mixed:
+        return plant
+    h = cfg.dt / cfg.substeps
+    return plant._replace(delay=jnp.where(plant.delay == 0, h, plant.delay))
+
+
+@partial(jax.jit, static_argnames=("cfg", "mixed", "convention"))
+def _evaluate_flat(gains, plant, opts, cfg, mixed, convention):
+    result, stable = _run(gains, plant, opts, cfg, mixed)
+    ok = stable & ~result.diverged
+    return indices_from_sums(result.sums, result.first_error, result.last_error, cfg.n_samples, cfg.dt, convention, ok)
+
+
+@partial(jax.jit, static_argnames=("cfg", "mixed"))
+def _simulate_flat(gains, plant, opts, cfg, mixed):
+    result, stable = _run(gains, plant, opts, cfg, mixed)
+    return result.output, result.control, stable & ~result.diverged
+
+
+def _final_value(gains, plant, opts):
+    """DC gain of the closed loop from setpoint to output."""
+    kp, ki = gains[..., 0], gains[..., 1]
+    b = opts["setpoint_weight"]
+    if plant.integrating:
+        without_integral = b + 0.0 * kp
+    else:
+        loop_gain = plant.gain * kp
+        without_integral = loop_gain * b / jnp.where(1.0 + loop_gain == 0, 1.0, 1.0 + loop_gain)
+    return jnp.where(ki != 0, 1.0, without_integral)
+
+
+@partial(jax.jit, static_argnames=("cfg", "mixed", "rise_limits", "settling_band"))
+def _step_metrics_flat(gains, plant, opts, cfg, mixed, rise_limits, settling_band):
+    output, _, stable = _simulate_flat(gains, plant, opts, cfg, mixed)
+    time = jnp.arange(cfg.n_samples, dtype=output.dtype) * cfg.dt
+    final = _final_value(gains, plant, opts)
+    return step_metrics_from_response(
+        time, output, final, settling_band=settling_band, rise_limits=rise_limits, stable=stable
+    )
+
+
+@partial(jax.jit, static_argnames=("cfg",))
+def _margins_flat(gains, plant, opts, cfg):
+    def one(g, p, o):
+        stable = _stable(g, p, o, cfg, n_points=MARGIN_POINTS)
+        return _margins_one(
+            g,
+            p,
+            o,
+            delay_model=cfg.delay_model,
+            pade_order=cfg.pade_order,
+            has_filter=cfg.has_filter,
+            n_points=MARGIN_POINTS,
+            stable=stable,
+        )
+
+    return _batched(one, gains, plant, opts)
+
+
+# ------------------------------------------------------------------- public
+
+
+def _reshape(tree, batch_shape):
+    return jax.tree_util.tree_map(lambda v: jnp.reshape(v, (*batch_shape, *jnp.shape(v)[1:])), tree)
+
+
+def _common(gains, plant, delay_model, pade_order, options):
+    _check_choice("delay_model", delay_model, DELAY_MODELS)
+    pade_order = _check_pade_order(pade_order)
+    _check_plant(plant)
+    options = _check_options(options)
+    flat_gains, flat_plant, opts, batch_shape = _prepare(gains, plant, options)
+    return pade_order, options, flat_gains, flat_plant, opts, batch_shape
+
+
+def evaluate(
+    gains,
+    plant,
+    *,
+    delay_model: str = "exact",
+    pade_order: int = 4,
+    convention: str = "integral",
+    dt: float = 0.01,
+    horizon: float = 15.0,
+    options: PIDOptions | None = None,
+    substeps: int | None = None,
+    max_delay: float | None = None,
+) -> Indices:
+    """The five performance indices of the unit setpoint step response.
+
+    Args:
+        gains: ``(..., 3)`` array of (Kp, Ki, Kd) of the ideal parallel PID.
+        plant: ``FOPDT``, ``SOPDT`` or ``IPDT``; its fields broadcast with the
+            gains' batch shape.
+        delay_model: ``"exact"`` (a true dead time), ``"dfr2"`` (the paper's
+            eq. 7) or ``"pade"`` (order ``pade_order``, 1 to 6).
+        convention: ``"integral"`` (textbook integrals) or ``"paper"`` (the plain
+            sums of the paper's Table 2), see :class:`Indices`.
+        dt: sample time of the error signal (s). horizon: last sample time (s).
+        options: derivative filter, setpoint weights, actuator limits.
+        substeps: internal steps per sample for the exact model and for limited
+            actuators; by default chosen from the smallest delay (10 internal
+            steps per dead time) and, with limits, the fastest time constant.
+        max_delay: upper bound on the delay, needed only when the delay is traced.
+
+    Returns:
+        :class:`Indices`, each field of the broadcast batch shape.
+    """
+    _check_choice("convention", convention, CONVENTIONS)
+    dt, horizon, n_samples = _check_sampling(dt, horizon)
+    pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
+    cfg, mixed = _loop_config(p, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, False)
+    if cfg.path == "dead_time":
+        p = _safe_delay_for_dead_time(p, cfg, mixed)
+    return _reshape(_evaluate_flat(g, p, o, cfg, mixed, convention), batch_shape)
+
+
+def simulate(
+    gains,
+    plant,
+    *,
+    delay_model: str = "exact",
+    pade_order: int = 4,
+    dt: float = 0.01,
+    horizon: float = 15.0,
+    options: PIDOptions | None = None,
+    substeps: int | None = None,
+    max_delay: float | None = None,
+) -> Trajectory:
+    """Sampled step response (time, output, control, error); see :func:`evaluate`."""
+    dt, horizon, n_samples = _check_sampling(dt, horizon)
+    pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
+    cfg, mixed = _loop_config(p, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True)
+    if cfg.path == "dead_time":
+        p = _safe_delay_for_dead_time(p, cfg, mixed)
+    output, control, stable = _reshape(_simulate_flat(g, p, o, cfg, mixed), batch_shape)
+    time = jnp.arange(n_samples, dtype=output.dtype) * dt
+    return Trajectory(time, output, control, 1.0 - output, stable)
+
+
+def step_metrics(
+    gains,
+    plant,
+    *,
+    delay_model: str = "exact",
+    pade_order: int = 4,
+    dt: float = 0.01,
+    horizon: float = 15.0,
+    options: PIDOptions | None = None,
+    substeps: int | None = None,
+    max_delay: float | None = None,
+    settling_band: float = 0.05,
+    rise_limits: tuple[float, float] = (0.0, 0.95),
+) -> StepMetrics:
+    """Overshoot, settling, rise and peak time of the step response, see :class:`StepMetrics`."""
+    dt, horizon, n_samples = _check_sampling(dt, horizon)
+    settling_band = _check_positive_float("settling_band", settling_band)
+    try:
+        rise_limits = (float(rise_limits[0]), float(rise_limits[1]))
+    except (TypeError, ValueError, IndexError):
+        raise ValueError(f"rise_limits must be a pair (low, high); got {rise_limits!r}") from None
+    if not 0 <= rise_limits[0] < rise_limits[1] <= 1:
+        raise ValueError(f"rise_limits must satisfy 0 <= low < high <= 1; got {rise_limits}")
+    pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
+    cfg, mixed = _loop_config(p, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True)
+    if cfg.path == "dead_time":
+        p = _safe_delay_for_dead_time(p, cfg, mixed)
+    result = _step_metrics_flat(g, p, o, cfg, mixed, rise_limits, settling_band)
+    return _reshape(result, batch_shape)
+
+
+def margins(
+    gains,
+    plant,
+    *,
+    delay_model: str = "exact",
+    pade_order: int = 4,
+    options: PIDOptions | None = None,
+) -> Margins:
+    """Gain, phase and delay margins, Ms and the paper's SM; see :class:`Margins`."""
+    pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
+    cfg = LoopConfig("rational", delay_model, pade_order, 0.01, 1, 1, 1, options.has_filter, options.antiwindup, False)
+    return _reshape(_margins_flat(g, p, o, cfg), batch_shape)
+
+
+def is_stable(
+    gains,
+    plant,
+    *,
+    delay_model: str = "exact",
+    pade_order: int = 4,
+    options: PIDOptions | None = None,
+):
+    """Closed-loop stability of the linear loop (actuator limits ignored)."""
+    return margins(gains, plant, delay_model=delay_model, pade_order=pade_order, options=options).stable
+
+
+@partial(jax.jit, static_argnames=("delay_model", "pade_order"))
+def _ultimate_flat(plant, delay_model, pade_order):
+    fn = partial(_ultimate_one, delay_model=delay_model, pade_order=pade_order)
+    return jax.vmap(fn, in_axes=(_axes(plant),))(plant)
+
+
+def ultimate(plant, *, delay_model: str = "exact", pade_order: int = 4):
+    """Ultimate gain Ku and period Tu of the plant with the chosen delay model.
+
+    Ku is the proportional gain that puts the loop on the edge of stability,
+    ``1 / |G(j w_u)|`` at the phase crossover ``arg G(j w_u) = -180 deg``, and
+    ``Tu = 2 pi / w_u``. Requires a positive delay (and gain) so the crossover exists.
+    """
+    _check_choice("delay_model", delay_model, DELAY_MODELS)
+    pade_order = _check_pade_order(pade_order)
+    _check_plant(plant)
+    for field in ("delay", "gain"):
+        value = _concrete(getattr(plant, field))
+        if value is not None and np.any(value <= 0):
+            raise ValueError(f"plant.{field} must be > 0 for the ultimate gain to exist; got {value}")
+    dtype = jnp.result_type(float)
+    fields = [jnp.asarray(v, dtype) for v in plant]
+    batch_shape = np.broadcast_shapes(*(f.shape for f in fields))
+    size = int(np.prod(batch_shape, dtype=int))
+    flat = type(plant)(*(f if f.ndim == 0 else jnp.broadcast_to(f, batch_shape).reshape(size) for f in fields))
+    if all(f.ndim == 0 for f in flat):
+        flat = type(plant)(*(jnp.reshape(f, (1,)) for f in flat))
+        size = 1
+    ku, tu = _ultimate_flat(flat, delay_model, pade_order)
+    return jnp.reshape(ku, batch_shape), jnp.reshape(tu, batch_shape)

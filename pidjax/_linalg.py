@@ -1,0 +1,117 @@
+"""Small dense linear algebra on batches laid out batch-last.
+
+The time loops run over whole populations at once. Measured on a 2-core CPU
+(``experiments/bench_layout.py``), a step written with the batch as the last,
+contiguous axis and the tiny matrix products unrolled into elementwise
+operations is about three times faster than ``vmap`` over a one-controller
+step, whose ``dot_general`` on 4 x 4 matrices XLA does not fuse. So matrices
+here are ``(n, m, *batch)`` and vectors ``(n, *batch)``; a matrix shared by the
+whole batch is simply ``(n, m)`` and broadcasts.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jax import lax
+
+# Squarings cover scaled norms up to 2**_MAX_SQUARINGS * _TARGET_NORM: with
+# dt = 0.01 a closed-loop matrix norm of 4e7. Larger ones only come from absurd
+# gains, whose loops the stability verdict rejects anyway.
+_MAX_SQUARINGS = 22
+_TARGET_NORM = 0.5
+# With the scaled norm at most 0.5 the truncation error is below 0.5**11 / 11!.
+_TAYLOR_ORDER = 10
+
+
+# Products with more scalar multiplications than this are left to einsum:
+# unrolling them would make compilation, not execution, the bottleneck.
+_UNROLL_LIMIT = 128
+
+
+def matvec(m, x):
+    """``m @ x`` for ``m`` of shape (n, k, ...) and ``x`` of shape (k, ...)."""
+    n, k = m.shape[0], m.shape[1]
+    if n * k > _UNROLL_LIMIT:
+        return jnp.einsum("ij...,j...->i...", m, x)
+    return jnp.stack([sum(m[i, j] * x[j] for j in range(k)) for i in range(n)])
+
+
+def matmul(a, b):
+    """``a @ b`` for ``a`` (n, k, ...) and ``b`` (k, p, ...)."""
+    n, k, p = a.shape[0], a.shape[1], b.shape[1]
+    if n * k * p > _UNROLL_LIMIT:
+        return jnp.einsum("ij...,jk...->ik...", a, b)
+    return jnp.stack([jnp.stack([sum(a[i, j] * b[j, q] for j in range(k)) for q in range(p)]) for i in range(n)])
+
+
+def dot(v, x):
+    """``sum_j v[j] x[j]`` for vectors (k, ...)."""
+    return sum(v[j] * x[j] for j in range(v.shape[0]))
+
+
+def expm(a):
+    """Matrix exponential of a batch ``(n, n, ...)`` by scaling, Taylor and squaring.
+
+    A fixed Taylor order and a fixed, masked number of squarings keep the
+    function free of data-dependent loops, so it stays reverse-mode
+    differentiable and treats every batch member alike.
+    """
+    n = a.shape[0]
+    norm = jnp.max(jnp.sum(jnp.abs(a), axis=1), axis=0)
+    squarings = jnp.clip(jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-300) / _TARGET_NORM)), 0, _MAX_SQUARINGS)
+    scaled = a / (2.0**squarings)
+    eye = jnp.eye(n, dtype=a.dtype).reshape((n, n) + (1,) * (a.ndim - 2))
+    eye = jnp.broadcast_to(eye, a.shape)
+    result = eye
+    for k in range(_TAYLOR_ORDER, 0, -1):
+        result = eye + matmul(scaled, result) / k
+
+    def square(i, x):
+        return jnp.where(i < squarings, matmul(x, x), x)
+
+    return lax.fori_loop(0, _MAX_SQUARINGS, square, result)
+
+
+def block(rows):
+    """Assemble one matrix from a nested list of 2-D blocks."""
+    return jnp.concatenate([jnp.concatenate(row, axis=-1) for row in rows], axis=-2)
+
+
+def batch_last(x):
+    """Move the leading batch axis of ``x`` to the end."""
+    return jnp.moveaxis(x, 0, -1)
+
+
+def characteristic_polynomial(a):
+    """Coefficients ``[1, c1, ..., cn]`` of ``det(s I - a)`` (Faddeev-LeVerrier)."""
+    n = a.shape[0]
+    eye = jnp.broadcast_to(jnp.eye(n, dtype=a.dtype).reshape((n, n) + (1,) * (a.ndim - 2)), a.shape)
+    coefficients = [jnp.ones(a.shape[2:], a.dtype)]
+    m = jnp.zeros_like(a)
+    for k in range(1, n + 1):
+        m = matmul(a, m) + coefficients[-1] * eye
+        am = matmul(a, m)
+        coefficients.append(-sum(am[i, i] for i in range(n)) / k)
+    return coefficients
+
+
+def hurwitz_stable(a):
+    """Whether every eigenvalue of ``a`` (n, n, ...) has a negative real part.
+
+    The Routh table of the characteristic polynomial, after scaling ``a`` to
+    unit norm so that the coefficients stay of order one: stable exactly when
+    the first column is positive. A zero pivot (a root on the imaginary axis or
+    a degenerate table) counts as not stable.
+    """
+    norm = jnp.max(jnp.sum(jnp.abs(a), axis=1), axis=0)
+    coefficients = characteristic_polynomial(a / jnp.where(norm > 0, norm, 1.0))
+    upper = coefficients[0::2]
+    lower = coefficients[1::2]
+    stable = jnp.ones(a.shape[2:], bool)
+    while lower:
+        pivot = lower[0]
+        stable = stable & (pivot > 0)
+        safe = jnp.where(pivot > 0, pivot, 1.0)
+        padded = lower + [jnp.zeros_like(pivot)] * (len(upper) - len(lower))
+        upper, lower = lower, [upper[i + 1] - upper[0] * padded[i + 1] / safe for i in range(len(upper) - 1)]
+    return stable

@@ -1,0 +1,589 @@
+"""Closed-loop step responses of one controller on one plant.
+
+Three discretisations. The per-controller set-up (closed-loop matrices) is
+written for one controller and vmapped; the time loops run batch-last over the
+whole flat batch (see ``_linalg`` for why):
+
+* ``rational``: no actuator limits and a rational delay model (or no delay).
+  The closed loop is a linear system driven by a constant setpoint, so its
+  exact discretisation ``xi[k+1] = E xi[k] + g`` at the sample time reproduces
+  the continuous response at every sample.
+* ``dead_time``: no actuator limits and a true dead time. The plant and the
+  controller's integrator (and derivative filter) are integrated exactly over
+  an internal step ``h = dt / substeps``; only the delayed controller signal is
+  interpolated, linearly, from a ring buffer of its past values. An ideal
+  derivative is moved through the plant, so its impulses at the setpoint step
+  and at every multiple of the delay are represented exactly as jumps of the
+  output; the buffer keeps both one-sided limits at every internal node so that
+  those jumps are not smeared when the delay is a whole number of steps.
+* ``digital``: actuator limits. The PID runs as a sampled-data controller at
+  the internal step with zero-order hold (backward-difference derivative,
+  forward-Euler integral with anti-windup); the plant and the delay, exact or
+  rational, are integrated exactly between steps.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+from jax.scipy.linalg import expm as dense_expm
+
+from ._delay import approximant
+from ._linalg import batch_last, block, dot, expm, matvec
+
+# |y| beyond this (the setpoint is 1) counts as divergence; the state freezes
+# there so that nothing overflows, and the indices take the penalty.
+DIVERGENCE_BOUND = 1e6
+
+
+class LoopConfig(NamedTuple):
+    """Static configuration of one simulation: everything that fixes a shape."""
+
+    path: str  # "rational", "dead_time" or "digital"
+    delay_model: str
+    pade_order: int
+    dt: float
+    n_samples: int
+    substeps: int
+    buffer_length: int
+    has_filter: bool
+    antiwindup: str
+    with_trajectory: bool
+
+
+class Sums(NamedTuple):
+    """Running sums over the samples, from which both conventions follow."""
+
+    ise: jnp.ndarray
+    iae: jnp.ndarray
+    itae: jnp.ndarray
+    itse: jnp.ndarray
+
+
+class LoopResult(NamedTuple):
+    sums: Sums
+    first_error: jnp.ndarray
+    last_error: jnp.ndarray
+    diverged: jnp.ndarray
+    output: jnp.ndarray | None  # (n_samples,) when with_trajectory
+    control: jnp.ndarray | None
+
+
+def _options(opts, dtype):
+    b = jnp.asarray(opts["setpoint_weight"], dtype)
+    c = jnp.asarray(opts["derivative_setpoint_weight"], dtype)
+    return b, c
+
+
+def delayed_plant(plant, delay_model: str, pade_order: int):
+    """(A, B, C) of plant times delay approximant, input at the approximant.
+
+    A zero delay replaces the approximant by an unexcited dummy state and a
+    unit feedthrough, so ``delay = 0`` is exact in every model.
+    """
+    a_g, b_g, c_g = plant.state_space()
+    dtype = a_g.dtype
+    if delay_model == "exact":
+        apx_a, apx_b, apx_c, apx_d = -jnp.ones((1, 1)), jnp.zeros(1), jnp.zeros(1), 1.0
+        zero_delay = jnp.asarray(True)
+        delay = jnp.ones((), dtype)
+    else:
+        apx = approximant(delay_model, pade_order)
+        apx_a, apx_b, apx_c, apx_d = apx.a, apx.b, apx.c, apx.d
+        zero_delay = jnp.asarray(plant.delay) == 0
+        delay = jnp.where(zero_delay, 1.0, jnp.asarray(plant.delay, dtype))
+    n_d = jnp.shape(apx_a)[0]
+    a_d = jnp.where(zero_delay, -jnp.eye(n_d), jnp.asarray(apx_a) / delay).astype(dtype)
+    b_d = jnp.where(zero_delay, 0.0, jnp.asarray(apx_b) / delay).astype(dtype)
+    c_d = jnp.where(zero_delay, 0.0, jnp.asarray(apx_c)).astype(dtype)
+    d_d = jnp.where(zero_delay, 1.0, apx_d).astype(dtype)
+    n_g = a_g.shape[0]
+    a_p = block([[a_g, jnp.outer(b_g, c_d)], [jnp.zeros((n_d, n_g), dtype), a_d]])
+    b_p = jnp.concatenate([b_g * d_d, b_d])
+    c_p = jnp.concatenate([c_g, jnp.zeros(n_d, dtype)])
+    return a_p, b_p, c_p
+
+
+class ClosedLoop(NamedTuple):
+    """Continuous closed loop ``xi' = F xi + f r``, ``y = cy xi``, ``u = ku xi + kr r``."""
+
+    f_matrix: jnp.ndarray
+    f_vector: jnp.ndarray
+    cy: jnp.ndarray
+    ku: jnp.ndarray
+    kr: jnp.ndarray
+    initial: jnp.ndarray  # xi(0+), after the derivative impulse of the step
+    well_posed: jnp.ndarray  # 1 + Kd C B > 0 for an ideal derivative
+
+
+def closed_loop(gains, a_p, b_p, c_p, opts, has_filter: bool) -> ClosedLoop:
+    """Closed loop of a PID and a strictly proper plant (A, B, C), for t > 0.
+
+    With an ideal derivative the control law ``u = ... + Kd (c r' - C x')``
+    contains ``C B u`` itself; solving for ``u`` divides by ``1 + Kd C B``, and
+    the setpoint impulse ``Kd c delta(t)`` moves the state to
+    ``B Kd c / (1 + Kd C B)`` at ``t = 0+``.
+    """
+    dtype = a_p.dtype
+    kp, ki, kd = gains[0], gains[1], gains[2]
+    b, c = _options(opts, dtype)
+    n = a_p.shape[0]
+    zero = jnp.zeros((), dtype)
+    if has_filter:
+        tf = jnp.asarray(opts["filter_time"], dtype)
+        ku_x = -(kp + kd / tf) * c_p
+        ku = jnp.concatenate([ku_x, jnp.stack([ki, -kd / tf])])
+        kr = kp * b + kd * c / tf
+        f_matrix = block(
+            [
+                [a_p + jnp.outer(b_p, ku_x), (b_p * ki)[:, None], (-b_p * kd / tf)[:, None]],
+                [-c_p[None, :], jnp.zeros((1, 2), dtype)],
+                [-c_p[None, :] / tf, jnp.zeros((1, 1), dtype), -jnp.ones((1, 1), dtype) / tf],
+            ]
+        )
+        f_vector = jnp.concatenate([b_p * kr, jnp.stack([1.0 + zero, c / tf])])
+        cy = jnp.concatenate([c_p, jnp.zeros(2, dtype)])
+        initial = jnp.zeros(n + 2, dtype)
+        well_posed = jnp.asarray(True)
+    else:
+        cb = c_p @ b_p
+        den = 1.0 + kd * cb
+        well_posed = den > 0
+        den = jnp.where(jnp.abs(den) > 1e-12, den, 1e-12)
+        ku_x = -(kp * c_p + kd * (c_p @ a_p)) / den
+        ku = jnp.concatenate([ku_x, jnp.stack([ki / den])])
+        kr = kp * b / den
+        f_matrix = block(
+            [
+                [a_p + jnp.outer(b_p, ku_x), (b_p * ki / den)[:, None]],
+                [-c_p[None, :], jnp.zeros((1, 1), dtype)],
+            ]
+        )
+        f_vector = jnp.concatenate([b_p * kr, jnp.ones(1, dtype)])
+        cy = jnp.concatenate([c_p, jnp.zeros(1, dtype)])
+        initial = jnp.concatenate([b_p * kd * c / den, jnp.zeros(1, dtype)])
+    return ClosedLoop(f_matrix, f_vector, cy, ku, kr, initial, well_posed)
+
+
+def _map(fn, *args):
+    """``fn`` over the batch of ``args`` (vmapped where a leaf is batched).
+
+    Returns leaves batch-last, or unbatched when no argument is batched, so a
+    plant shared by the whole batch is set up once.
+    """
+    axes = jax.tree_util.tree_map(lambda v: None if jnp.ndim(v) == 0 else 0, args)
+    if all(a is None for a in jax.tree_util.tree_leaves(axes, is_leaf=lambda a: a is None)):
+        return fn(*args)
+    out = jax.vmap(fn, in_axes=axes)(*args)
+    return jax.tree_util.tree_map(batch_last, out)
+
+
+def _accumulate(sums: Sums, error, time):
+    abs_error = jnp.abs(error)
+    square = error * error
+    return Sums(
+        sums.ise + square,
+        sums.iae + abs_error,
+        sums.itae + time * abs_error,
+        sums.itse + time * square,
+    )
+
+
+def _zero_sums(batch, dtype):
+    z = jnp.zeros((batch,), dtype)
+    return Sums(z, z, z, z)
+
+
+def _bounded(y):
+    """Output clipped to the divergence bound, and whether it had to be.
+
+    A NaN (only from absurd gains, whose loops are unstable) stays NaN in the
+    running sums, which the penalty then replaces, and is zeroed where a
+    trajectory is returned.
+    """
+    out_of_bounds = ~(jnp.abs(y) <= DIVERGENCE_BOUND)
+    return jnp.clip(y, -DIVERGENCE_BOUND, DIVERGENCE_BOUND), out_of_bounds
+
+
+def _result(sums, errors, diverged, output, control, cfg):
+    """Assemble the result, batch first."""
+    if cfg.with_trajectory:
+        bound = DIVERGENCE_BOUND
+        output = jnp.clip(jnp.nan_to_num(output.T), -bound, bound)
+        control = jnp.nan_to_num(control.T, posinf=1e12, neginf=-1e12)
+    else:
+        output = control = None
+    return LoopResult(sums, errors[0], errors[-1], diverged, output, control)
+
+
+def _sample_loop(fine_step, init, batch, dtype, cfg):
+    """Run ``cfg.substeps`` fine steps per sample and accumulate the indices.
+
+    ``fine_step(carry) -> (carry, (y, u))``; the sample is the output at the
+    start of each sample interval.
+    """
+
+    def sample_step(carry, time):
+        fine, sums = carry
+        fine, (y, u) = fine_step(fine)
+        if cfg.substeps > 1:
+            fine = lax.fori_loop(0, cfg.substeps - 1, lambda _, c: fine_step(c)[0], fine)
+        error = 1.0 - y
+        outputs = (y, u, error) if cfg.with_trajectory else (None, None, error)
+        return (fine, _accumulate(sums, error, time)), outputs
+
+    times = jnp.arange(cfg.n_samples, dtype=dtype) * cfg.dt
+    (final, sums), (output, control, errors) = lax.scan(sample_step, (init, _zero_sums(batch, dtype)), times)
+    return final, sums, output, control, errors
+
+
+class _RationalCarry(NamedTuple):
+    state: jnp.ndarray  # (n, batch)
+    diverged: jnp.ndarray  # (batch,)
+
+
+def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
+    """Exact sampled step response of the linear loop with a rational delay."""
+    batch = gains.shape[0]
+
+    def setup(g, p, o):
+        a_p, b_p, c_p = delayed_plant(p, cfg.delay_model, cfg.pade_order)
+        loop = closed_loop(g, a_p, b_p, c_p, o, cfg.has_filter)
+        n = loop.f_matrix.shape[0]
+        augmented = jnp.zeros((n + 1, n + 1), a_p.dtype)
+        augmented = augmented.at[:n, :n].set(loop.f_matrix * cfg.dt)
+        return loop, augmented.at[:n, n].set(loop.f_vector * cfg.dt)
+
+    loop, augmented = jax.tree_util.tree_map(
+        batch_last, jax.vmap(setup, in_axes=_in_axes(plant, opts))(gains, plant, opts)
+    )
+    dtype = augmented.dtype
+    n = loop.f_matrix.shape[0]
+    discrete = expm(augmented)
+    transition, forcing = discrete[:n, :n], discrete[:n, n]
+
+    def fine_step(carry: _RationalCarry):
+        y, out_of_bounds = _bounded(dot(loop.cy, carry.state))
+        diverged = carry.diverged | out_of_bounds
+        u = dot(loop.ku, carry.state) + loop.kr if cfg.with_trajectory else y
+        state = jnp.where(diverged, carry.state, matvec(transition, carry.state) + forcing)
+        return _RationalCarry(state, diverged), (y, u)
+
+    init = _RationalCarry(loop.initial, jnp.zeros(batch, bool))
+    final, sums, output, control, errors = _sample_loop(fine_step, init, batch, dtype, cfg)
+    return _result(sums, errors, final.diverged, output, control, cfg)
+
+
+def _in_axes(plant, opts):
+    return (0, *jax.tree_util.tree_map(lambda v: None if jnp.ndim(v) == 0 else 0, (plant, opts)))
+
+
+def _fractional_delay(delay, h, dtype):
+    """``delay / h``, snapped to a whole number of steps when within rounding."""
+    ratio = jnp.asarray(delay, dtype) / h
+    nearest = jnp.round(ratio)
+    return jnp.where(jnp.abs(ratio - nearest) <= 1e-9 * jnp.maximum(1.0, ratio), nearest, ratio)
+
+
+def _foh_discretisation(f_matrix, g_matrix, g_setpoint, h):
+    """Exact step for ``xi' = F xi + G w(t) + g r`` with ``w`` linear in the step.
+
+    Returns ``(Phi, Gamma1, Gamma2, gamma_r)`` with
+    ``xi1 = Phi xi0 + Gamma1 w0 + Gamma2 (w1 - w0) + gamma_r r``.
+    """
+    n, m = g_matrix.shape
+    dtype = f_matrix.dtype
+    size = n + 1 + 2 * m
+    z = jnp.zeros((size, size), dtype)
+    z = z.at[:n, :n].set(f_matrix * h)
+    z = z.at[:n, n : n + m].set(g_matrix * h)
+    z = z.at[:n, n + m].set(g_setpoint * h)
+    z = z.at[n : n + m, n + m + 1 :].set(jnp.eye(m, dtype=dtype))
+    e = dense_expm(z)
+    return e[:n, :n], e[:n, n : n + m], e[:n, n + m + 1 :], e[:n, n + m]
+
+
+class DeadTimeLoop(NamedTuple):
+    """``xi' = F xi + G w(t-L) + g r``, ``y = cy xi + dy w(t-L)``,
+    ``w = H xi + J w(t-L) + jr r``; ``w[0]`` drives the plant input and, for an
+    ideal derivative, ``w[1] = Kd (c r - y)`` enters through ``A B`` and ``C B``.
+    """
+
+    f_matrix: jnp.ndarray
+    g_matrix: jnp.ndarray
+    g_setpoint: jnp.ndarray
+    cy: jnp.ndarray
+    dy: jnp.ndarray
+
+
+class DeadTimeController(NamedTuple):
+    h_matrix: jnp.ndarray
+    j_matrix: jnp.ndarray
+    jr: jnp.ndarray
+
+
+def dead_time_plant(plant, opts, has_filter: bool) -> DeadTimeLoop:
+    """The gain-free part of the dead-time loop: plant, integrator, filter."""
+    a, b_in, c_out = plant.state_space()
+    dtype = a.dtype
+    n = a.shape[0]
+    if has_filter:
+        tf = jnp.asarray(opts["filter_time"], dtype)
+        c = jnp.asarray(opts["derivative_setpoint_weight"], dtype)
+        f_matrix = block(
+            [
+                [a, jnp.zeros((n, 2), dtype)],
+                [-c_out[None, :], jnp.zeros((1, 2), dtype)],
+                [-c_out[None, :] / tf, jnp.zeros((1, 1), dtype), -jnp.ones((1, 1), dtype) / tf],
+            ]
+        )
+        g_matrix = jnp.concatenate([jnp.stack([b_in, jnp.zeros(n, dtype)], axis=1), jnp.zeros((2, 2), dtype)])
+        g_setpoint = jnp.concatenate([jnp.zeros(n, dtype), jnp.stack([jnp.ones((), dtype), c / tf])])
+        cy = jnp.concatenate([c_out, jnp.zeros(2, dtype)])
+        dy = jnp.zeros(2, dtype)
+    else:
+        cb = c_out @ b_in
+        f_matrix = block([[a, jnp.zeros((n, 1), dtype)], [-c_out[None, :], jnp.zeros((1, 1), dtype)]])
+        g_matrix = block(
+            [
+                [b_in[:, None], (a @ b_in)[:, None]],
+                [jnp.zeros((1, 1), dtype), -jnp.reshape(cb, (1, 1))],
+            ]
+        )
+        g_setpoint = jnp.concatenate([jnp.zeros(n, dtype), jnp.ones(1, dtype)])
+        cy = jnp.concatenate([c_out, jnp.zeros(1, dtype)])
+        dy = jnp.stack([jnp.zeros((), dtype), cb])
+    return DeadTimeLoop(f_matrix, g_matrix, g_setpoint, cy, dy)
+
+
+def dead_time_controller(gains, plant, opts, has_filter: bool) -> DeadTimeController:
+    """The gain-dependent output map ``w = H xi + J w(t-L) + jr r``."""
+    _, b_in, c_out = plant.state_space()
+    dtype = c_out.dtype
+    kp, ki, kd = gains[0], gains[1], gains[2]
+    b, c = _options(opts, dtype)
+    if has_filter:
+        tf = jnp.asarray(opts["filter_time"], dtype)
+        h_row = jnp.concatenate([-(kp + kd / tf) * c_out, jnp.stack([ki, -kd / tf])])
+        h_matrix = jnp.stack([h_row, jnp.zeros_like(h_row)])
+        j_matrix = jnp.zeros((2, 2), dtype)
+        jr = jnp.stack([kp * b + kd * c / tf, jnp.zeros((), dtype)])
+    else:
+        cb = c_out @ b_in
+        dy = jnp.stack([jnp.zeros((), dtype), cb])
+        h_matrix = block(
+            [
+                [-kp * c_out[None, :], jnp.reshape(ki, (1, 1))],
+                [-kd * c_out[None, :], jnp.zeros((1, 1), dtype)],
+            ]
+        )
+        j_matrix = jnp.stack([-kp * dy, -kd * dy])
+        jr = jnp.stack([kp * b, kd * c])
+    return DeadTimeController(h_matrix, j_matrix, jr)
+
+
+def _column(v):
+    """A vector shared by the batch, ``(n,)``, as ``(n, 1)``; a batched one as is."""
+    return jnp.reshape(v, (v.shape[0], -1))
+
+
+def _read(buffer, node):
+    """``buffer[node]`` along the first axis; ``node`` shared or per member."""
+    if jnp.ndim(node) == 0:
+        return lax.dynamic_index_in_dim(buffer, node, 0, keepdims=False)
+    index = jnp.reshape(node, (1,) * (buffer.ndim - 1) + node.shape)
+    return jnp.take_along_axis(buffer, index, axis=0)[0]
+
+
+class _FineCarry(NamedTuple):
+    state: jnp.ndarray  # (n, batch)
+    # The controller signal w on the last buffer_length internal steps, as a
+    # ring of segments: segment j holds (w(t_j+), w(t_{j+1}-)), the one-sided
+    # limits at both ends of the step, shape (buffer_length, 2, 2, batch).
+    # One slot written per step keeps the update in place.
+    segments: jnp.ndarray
+    # The two segments this step reads, fetched by the previous step after its
+    # write: reading only the updated ring lets XLA update it in place instead
+    # of copying it every step.
+    fetched_start: jnp.ndarray  # (2, 2, batch)
+    fetched_end: jnp.ndarray
+    step: jnp.ndarray  # index of the internal node the state belongs to
+    diverged: jnp.ndarray
+
+
+def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
+    """Sampled step response of the linear loop with a true dead time."""
+    batch = gains.shape[0]
+    h = cfg.dt / cfg.substeps
+
+    def plant_setup(p, o):
+        loop = dead_time_plant(p, o, cfg.has_filter)
+        steps = _foh_discretisation(loop.f_matrix, loop.g_matrix, loop.g_setpoint, h)
+        ratio = _fractional_delay(p.delay, h, loop.f_matrix.dtype)
+        return loop, steps, ratio
+
+    loop, (phi, gamma1, gamma2, gamma_r), ratio = _map(plant_setup, plant, opts)
+    ctrl = jax.tree_util.tree_map(
+        batch_last,
+        jax.vmap(partial_controller(cfg.has_filter), in_axes=_in_axes(plant, opts))(gains, plant, opts),
+    )
+    dtype = ctrl.jr.dtype
+    whole_up = jnp.ceil(ratio).astype(jnp.int32)
+    whole_down = jnp.floor(ratio).astype(jnp.int32)
+    theta_start = whole_up - ratio
+    theta_end = 1.0 + whole_down - ratio
+    nb = cfg.buffer_length
+    derivative_gain = gains[:, 2]
+
+    def interpolate(segment, theta):
+        return (1.0 - theta) * segment[0] + theta * segment[1]
+
+    def output_map(state, w_delayed):
+        return jnp.clip(matvec(ctrl.h_matrix, state) + matvec(ctrl.j_matrix, w_delayed) + ctrl.jr, -1e12, 1e12)
+
+    def fine_step(carry: _FineCarry):
+        k = carry.step
+        w_start = interpolate(carry.fetched_start, theta_start)
+        w_end = interpolate(carry.fetched_end, theta_end)
+        y, out_of_bounds = _bounded(dot(loop.cy, carry.state) + dot(loop.dy, w_start))
+        diverged = carry.diverged | out_of_bounds
+        w_right = output_map(carry.state, w_start)
+        advanced = matvec(phi, carry.state) + matvec(gamma1, w_start) + matvec(gamma2, w_end - w_start)
+        advanced = advanced + _column(gamma_r)
+        state = jnp.where(diverged, carry.state, advanced)
+        segment = jnp.stack([w_right, output_map(state, w_end)])
+        segments = lax.dynamic_update_index_in_dim(carry.segments, segment, k % nb, 0)
+        fetched_start = _read(segments, (k + 1 - whole_up) % nb)
+        fetched_end = _read(segments, (k + 1 - whole_down) % nb)
+        if cfg.with_trajectory and cfg.has_filter:
+            u = w_right[0]
+        elif cfg.with_trajectory:
+            # The regular part of the control signal: the impulses of an ideal
+            # derivative at the jumps of the error are not representable.
+            rate = matvec(loop.f_matrix, carry.state) + matvec(loop.g_matrix, w_start)
+            rate = rate + _column(loop.g_setpoint)
+            slope = dot(loop.cy, rate) + dot(loop.dy, w_end - w_start) / h
+            u = w_right[0] - derivative_gain * slope
+        else:
+            u = y
+        return _FineCarry(state, segments, fetched_start, fetched_end, k + 1, diverged), (y, u)
+
+    n = loop.f_matrix.shape[0]
+    init = _FineCarry(
+        jnp.zeros((n, batch), dtype),
+        jnp.zeros((nb, 2, 2, batch), dtype),
+        jnp.zeros((2, 2, batch), dtype),
+        jnp.zeros((2, 2, batch), dtype),
+        jnp.zeros((), jnp.int32),
+        jnp.zeros(batch, bool),
+    )
+    final, sums, output, control, errors = _sample_loop(fine_step, init, batch, dtype, cfg)
+    return _result(sums, errors, final.diverged, output, control, cfg)
+
+
+def partial_controller(has_filter):
+    def fn(g, p, o):
+        return dead_time_controller(g, p, o, has_filter)
+
+    return fn
+
+
+class _DigitalCarry(NamedTuple):
+    state: jnp.ndarray
+    buffer: jnp.ndarray  # (buffer_length, batch) past control values
+    step: jnp.ndarray
+    integral: jnp.ndarray
+    derivative: jnp.ndarray
+    previous_error_c: jnp.ndarray
+    diverged: jnp.ndarray
+
+
+def _zoh(a, b, tau):
+    """``(exp(A tau), integral_0^tau exp(A s) ds B)`` for a single input."""
+    n = a.shape[0]
+    z = jnp.zeros((n + 1, n + 1), a.dtype)
+    z = z.at[:n, :n].set(a * tau).at[:n, n].set(b * tau)
+    e = dense_expm(z)
+    return e[:n, :n], e[:n, n]
+
+
+def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
+    """Sampled-data PID with actuator limits, plant and delay exact between steps."""
+    batch = gains.shape[0]
+    h = cfg.dt / cfg.substeps
+
+    def plant_setup(p):
+        a_p, b_p, c_p = delayed_plant(p, cfg.delay_model, cfg.pade_order)
+        if cfg.delay_model == "exact":
+            ratio = _fractional_delay(p.delay, h, a_p.dtype)
+        else:
+            ratio = jnp.zeros((), a_p.dtype)
+        whole = jnp.floor(ratio)
+        fraction = ratio - whole
+        phi, _ = _zoh(a_p, b_p, h)
+        _, gamma_first = _zoh(a_p, b_p, fraction * h)
+        phi_second, gamma_second = _zoh(a_p, b_p, (1.0 - fraction) * h)
+        return phi, phi_second @ gamma_first, gamma_second, c_p, whole.astype(jnp.int32)
+
+    phi, gamma_old, gamma_new, c_p, whole = _map(plant_setup, plant)
+    dtype = gains.dtype
+    kp, ki, kd = gains[:, 0], gains[:, 1], gains[:, 2]
+    b, c = _options(opts, dtype)
+    tf = jnp.asarray(opts["filter_time"], dtype) if cfg.has_filter else jnp.zeros((), dtype)
+    decay = tf / (tf + h)
+    slope_gain = kd / (tf + h)
+    u_min = jnp.asarray(opts["u_min"], dtype)
+    u_max = jnp.asarray(opts["u_max"], dtype)
+    if "tracking_time" in opts:
+        tracking = jnp.asarray(opts["tracking_time"], dtype)
+    else:
+        safe_ki = jnp.where(ki > 0, ki, 1.0)
+        tracking = jnp.where(
+            (kd > 0) & (ki > 0), jnp.sqrt(jnp.abs(kd) / safe_ki), jnp.where(ki > 0, jnp.abs(kp) / safe_ki, 1.0)
+        )
+        tracking = jnp.maximum(tracking, h)
+    nb = cfg.buffer_length
+
+    def fine_step(carry: _DigitalCarry):
+        k = carry.step
+        y, out_of_bounds = _bounded(dot(c_p, carry.state))
+        diverged = carry.diverged | out_of_bounds
+        error = 1.0 - y
+        error_c = c - y
+        derivative = decay * carry.derivative + slope_gain * (error_c - carry.previous_error_c)
+        unsaturated = kp * (b - y) + carry.integral + derivative
+        u = jnp.clip(unsaturated, u_min, u_max)
+        buffer = lax.dynamic_update_index_in_dim(carry.buffer, u, k % nb, 0)
+        v_old = _read(buffer, (k - whole - 1) % nb)
+        v_new = _read(buffer, (k - whole) % nb)
+        advanced = matvec(phi, carry.state) + _column(gamma_old) * v_old + _column(gamma_new) * v_new
+        state = jnp.where(diverged, carry.state, advanced)
+        if cfg.antiwindup == "clamping":
+            pushing = (u != unsaturated) & (jnp.sign(ki * error) == jnp.sign(unsaturated - u))
+            integral = carry.integral + jnp.where(pushing, 0.0, h * ki * error)
+        else:
+            integral = carry.integral + h * (ki * error + (u - unsaturated) / tracking)
+        return _DigitalCarry(state, buffer, k + 1, integral, derivative, error_c, diverged), (y, u)
+
+    zero = jnp.zeros(batch, dtype)
+    init = _DigitalCarry(
+        jnp.zeros((phi.shape[0], batch), dtype),
+        jnp.zeros((nb, batch), dtype),
+        jnp.zeros((), jnp.int32),
+        zero,
+        zero,
+        zero,
+        jnp.zeros(batch, bool),
+    )
+    final, sums, output, control, errors = _sample_loop(fine_step, init, batch, dtype, cfg)
+    return _result(sums, errors, final.diverged, output, control, cfg)
+
+
+SIMULATORS = {
+    "rational": simulate_rational,
+    "dead_time": simulate_dead_time,
+    "digital": simulate_digital,
+}
