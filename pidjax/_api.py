@@ -15,13 +15,14 @@ from ._delay import DELAY_MODELS, PADE_ORDERS
 from ._frequency import Margins, nyquist_stable
 from ._frequency import margins as _margins_one
 from ._frequency import ultimate as _ultimate_one
-from ._linalg import hurwitz_stable
 from ._loop import SIMULATORS, LoopConfig, closed_loop, delayed_plant
 from ._measures import CONVENTIONS, Indices, StepMetrics, indices_from_sums, step_metrics_from_response
 from ._plants import PLANT_TYPES
 
 # Internal nodes per dead time for the exact model: the default accuracy.
 POINTS_PER_DELAY = 10
+ALIGNMENT_SEARCH = 4
+UNALIGNED_REFINEMENT = 4
 # Internal steps per fastest time scale for the sampled-data (limited) PID.
 DIGITAL_POINTS = 20
 MAX_SUBSTEPS = 2000
@@ -210,6 +211,23 @@ def _delay_values(plant):
     return _concrete(plant.delay)
 
 
+def _aligned_substeps(delays, dt, minimum):
+    """Substeps for the exact model: at least ``minimum``, and if possible such
+    that every delay is a whole number of internal steps.
+
+    Then the jumps of an ideal derivative's echoes fall on internal nodes and
+    the scheme is second order; inside a step they are smeared over it (first
+    order), so without such a choice within ``ALIGNMENT_SEARCH`` times the
+    minimum the step is made ``UNALIGNED_REFINEMENT`` times finer instead.
+    """
+    ratios = np.unique(np.asarray(delays, float)) / dt
+    for n in range(minimum, ALIGNMENT_SEARCH * minimum + 1):
+        scaled = ratios * n
+        if np.all(np.abs(scaled - np.round(scaled)) <= 1e-9 * np.maximum(1.0, scaled)):
+            return n
+    return UNALIGNED_REFINEMENT * minimum
+
+
 def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, with_trajectory):
     """Static configuration; the paths needed for this batch of delays."""
     delays = _delay_values(plant)
@@ -254,7 +272,7 @@ def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substep
                 scales.append(float(np.min(_concrete(options.filter_time))))
             n_sub = math.ceil(DIGITAL_POINTS * dt / min(scales)) if scales else 1
         else:
-            n_sub = math.ceil(POINTS_PER_DELAY * dt / smallest)
+            n_sub = _aligned_substeps(positive, dt, max(1, math.ceil(POINTS_PER_DELAY * dt / smallest)))
         n_sub = max(1, n_sub)
         if n_sub > MAX_SUBSTEPS:
             raise ValueError(
@@ -293,8 +311,11 @@ def _rational_stable(gains, plant, opts, cfg):
     a_p, b_p, c_p = delayed_plant(plant, cfg.delay_model, cfg.pade_order)
     loop = closed_loop(gains, a_p, b_p, c_p, opts, cfg.has_filter)
     finite = jnp.all(jnp.isfinite(loop.f_matrix))
-    matrix = jnp.where(finite, loop.f_matrix, 0.0)
-    return hurwitz_stable(matrix) & loop.well_posed & finite
+    # Eigenvalues rather than a Routh table: a nearly improper derivative
+    # (1 + Kd C B small) puts one pole orders of magnitude faster than the
+    # rest, and the Routh table of so stiff a polynomial loses the slow ones.
+    poles = jnp.linalg.eigvals(jnp.where(finite, loop.f_matrix, 0.0))
+    return jnp.all(jnp.real(poles) < 0) & loop.well_posed & finite
 
 
 def _stable(gains, plant, opts, cfg, n_points=VERDICT_POINTS):
@@ -351,26 +372,27 @@ def _run(gains, plant, opts, cfg, mixed):
     """The simulation of the flat batch and its stability verdict."""
 
     def simulate_and_judge(g, p, o):
-        return SIMULATORS[cfg.path](g, p, o, cfg), _batched(lambda *args: _stable(*args, cfg), g, p, o)
+        # The verdict is a boolean: no gradient flows through it, so none is traced.
+        frozen = jax.lax.stop_gradient((g, p, o))
+        return SIMULATORS[cfg.path](g, p, o, cfg), _batched(lambda *args: _stable(*args, cfg), *frozen)
 
-    result, stable = _chunked(simulate_and_judge, gains, plant, opts, CHUNK[cfg.path])
+    zero_delay = plant.delay == 0
+    if mixed:
+        # Zero delays still pass through the dead-time kernel, harmlessly at one
+        # internal step, and their results are then replaced.
+        plant_for_kernel = plant._replace(delay=jnp.where(zero_delay, cfg.dt / cfg.substeps, plant.delay))
+    else:
+        plant_for_kernel = plant
+    result, stable = _chunked(simulate_and_judge, gains, plant_for_kernel, opts, CHUNK[cfg.path])
     if mixed:
         # Members without delay take the exact, delay-free rational path.
-        zero_delay = jnp.broadcast_to(plant.delay == 0, stable.shape)
+        zero_delay = jnp.broadcast_to(zero_delay, stable.shape)
         no_delay_cfg = cfg._replace(path="rational", substeps=1)
         direct = SIMULATORS["rational"](gains, plant, opts, no_delay_cfg)
         direct_stable = _batched(lambda g, p, o: _rational_stable(g, p, o, no_delay_cfg), gains, plant, opts)
         result = _select(zero_delay, direct, result)
         stable = jnp.where(zero_delay, direct_stable, stable)
     return result, stable
-
-
-def _safe_delay_for_dead_time(plant, cfg, mixed):
-    """Zero delays in a mixed batch still pass through the dead-time kernel."""
-    if not mixed:
-        return plant
-    h = cfg.dt / cfg.substeps
-    return plant._replace(delay=jnp.where(plant.delay == 0, h, plant.delay))
 
 
 @partial(jax.jit, static_argnames=("cfg", "mixed", "convention"))
@@ -479,8 +501,6 @@ def evaluate(
     dt, horizon, n_samples = _check_sampling(dt, horizon)
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
     cfg, mixed = _loop_config(p, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, False)
-    if cfg.path == "dead_time":
-        p = _safe_delay_for_dead_time(p, cfg, mixed)
     return _reshape(_evaluate_flat(g, p, o, cfg, mixed, convention), batch_shape)
 
 
@@ -500,8 +520,6 @@ def simulate(
     dt, horizon, n_samples = _check_sampling(dt, horizon)
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
     cfg, mixed = _loop_config(p, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True)
-    if cfg.path == "dead_time":
-        p = _safe_delay_for_dead_time(p, cfg, mixed)
     output, control, stable = _reshape(_simulate_flat(g, p, o, cfg, mixed), batch_shape)
     time = jnp.arange(n_samples, dtype=output.dtype) * dt
     return Trajectory(time, output, control, 1.0 - output, stable)
@@ -532,8 +550,6 @@ def step_metrics(
         raise ValueError(f"rise_limits must satisfy 0 <= low < high <= 1; got {rise_limits}")
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
     cfg, mixed = _loop_config(p, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True)
-    if cfg.path == "dead_time":
-        p = _safe_delay_for_dead_time(p, cfg, mixed)
     result = _step_metrics_flat(g, p, o, cfg, mixed, rise_limits, settling_band)
     return _reshape(result, batch_shape)
 

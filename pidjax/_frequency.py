@@ -13,7 +13,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import lax
 
-from ._delay import delay_phase, delay_response
+from ._delay import approximant, delay_phase, delay_response
 
 # Above the top of the grid the loop gain must be below one; the delay's phase
 # then no longer matters to the Nyquist count.
@@ -76,6 +76,15 @@ def frequency_grid(gains, plant, opts, n_points: int, delay_model: str, has_filt
     if has_filter:
         high = jnp.maximum(high, 100.0 / jnp.maximum(jnp.asarray(opts["filter_time"]), tiny))
     return jnp.exp(jnp.linspace(jnp.log(low), jnp.log(high), n_points))
+
+
+def high_frequency_loop_gain(gains, plant, delay_model, pade_order, has_filter):
+    """lim L(j omega) for a rational delay model (0 for the true dead time, whose
+    oscillating limit is bounded by :func:`neutral_gain` instead)."""
+    if has_filter or delay_model == "exact":
+        return jnp.zeros((), jnp.result_type(gains))
+    _, b, c = plant.state_space()
+    return gains[2] * (c @ b) * approximant(delay_model, pade_order).d
 
 
 def neutral_gain(gains, plant, has_filter: bool):
@@ -152,7 +161,8 @@ class Margins(NamedTuple):
             ``min(phase margin / crossover frequency)``; ``inf`` without crossover.
         ms: maximum sensitivity ``max |1 / (1 + L)|``.
         stability_margin: the paper's SM, ``Kp * gain_margin``: the proportional
-            gain at which the loop oscillates when the whole controller is scaled.
+            gain at which the loop oscillates when the whole controller is scaled
+            (0 without proportional action).
         gain_crossover_frequency: rad/s, 0 when there is none.
         phase_crossover_frequency: rad/s, 0 when there is none.
         stable: closed-loop stability verdict.
@@ -255,6 +265,10 @@ def margins(gains, plant, opts, *, delay_model, pade_order, has_filter, n_points
     hi = omega[jnp.minimum(top + 1, n_points - 1)]
     ms = jnp.maximum(sensitivity[top], _golden_max(lambda w: 1.0 / jnp.abs(1.0 + response(w)), lo, hi))
     ms = jnp.maximum(ms, jnp.where(echo < 1, 1.0 / (1.0 - jnp.minimum(echo, 1.0 - 1e-12)), inf))
+    # The supremum may lie at infinite frequency, where an ideal derivative
+    # leaves L -> Kd lim s P(s), a real number.
+    at_infinity = jnp.abs(1.0 + high_frequency_loop_gain(gains, plant, delay_model, pade_order, has_filter))
+    ms = jnp.maximum(ms, 1.0 / jnp.maximum(at_infinity, 1e-300))
     ms = jnp.where(jnp.isfinite(ms), ms, MS_CAP)
 
     return Margins(
@@ -262,7 +276,7 @@ def margins(gains, plant, opts, *, delay_model, pade_order, has_filter, n_points
         phase_margin=phase_margin,
         delay_margin=delay_margin,
         ms=ms,
-        stability_margin=gains[0] * gain_margin,
+        stability_margin=jnp.where(gains[0] == 0, 0.0, gains[0] * gain_margin),
         gain_crossover_frequency=gain_crossover,
         phase_crossover_frequency=phase_crossover,
         stable=stable,

@@ -80,38 +80,3 @@ def block(rows):
 def batch_last(x):
     """Move the leading batch axis of ``x`` to the end."""
     return jnp.moveaxis(x, 0, -1)
-
-
-def characteristic_polynomial(a):
-    """Coefficients ``[1, c1, ..., cn]`` of ``det(s I - a)`` (Faddeev-LeVerrier)."""
-    n = a.shape[0]
-    eye = jnp.broadcast_to(jnp.eye(n, dtype=a.dtype).reshape((n, n) + (1,) * (a.ndim - 2)), a.shape)
-    coefficients = [jnp.ones(a.shape[2:], a.dtype)]
-    m = jnp.zeros_like(a)
-    for k in range(1, n + 1):
-        m = matmul(a, m) + coefficients[-1] * eye
-        am = matmul(a, m)
-        coefficients.append(-sum(am[i, i] for i in range(n)) / k)
-    return coefficients
-
-
-def hurwitz_stable(a):
-    """Whether every eigenvalue of ``a`` (n, n, ...) has a negative real part.
-
-    The Routh table of the characteristic polynomial, after scaling ``a`` to
-    unit norm so that the coefficients stay of order one: stable exactly when
-    the first column is positive. A zero pivot (a root on the imaginary axis or
-    a degenerate table) counts as not stable.
-    """
-    norm = jnp.max(jnp.sum(jnp.abs(a), axis=1), axis=0)
-    coefficients = characteristic_polynomial(a / jnp.where(norm > 0, norm, 1.0))
-    upper = coefficients[0::2]
-    lower = coefficients[1::2]
-    stable = jnp.ones(a.shape[2:], bool)
-    while lower:
-        pivot = lower[0]
-        stable = stable & (pivot > 0)
-        safe = jnp.where(pivot > 0, pivot, 1.0)
-        padded = lower + [jnp.zeros_like(pivot)] * (len(upper) - len(lower))
-        upper, lower = lower, [upper[i + 1] - upper[0] * padded[i + 1] / safe for i in range(len(upper) - 1)]
-    return stable

@@ -1,0 +1,585 @@
+"""Throughput of ``pidjax.evaluate`` against python-control and population-vectorised numpy.
+
+Controllers are the Ziegler-Nichols gains of ``exp(-L s) / (s + 1)`` (from the
+dfr2 approximant, as in the paper), each gain scaled by its own factor drawn
+uniformly from [0.5, 1.2]; 1501 samples (dt = 0.01 s, horizon 15 s), default
+("integral") convention. Throughput counts every (controller, delay) pair.
+
+    python experiments/bench_evaluator.py [--quick] [--float32]
+"""
+
+from __future__ import annotations
+
+import pathlib
+import sys
+from functools import partial
+
+import control
+import jax
+import numpy as np
+import scipy.linalg
+from _bench import check_repeats, environment, fmt, load_average, parser, table, timed, write_json
+
+import pidjax
+
+NAME = "bench_evaluator"
+SEED = 0
+FACTORS = (0.5, 1.2)
+DT = pidjax.paper.DT
+HORIZON = pidjax.paper.HORIZON
+N_SAMPLES = int(round(HORIZON / DT)) + 1
+# The paper's eq. 7: exp(-L s) ~ M(-L s) / M(L s), M(x) = 1 + 0.49 x + 0.0954 x^2.
+DFR2 = (0.0954, 0.49)
+PADE_ORDER = 10
+# Trapezoidal nodes per sample of the numpy exact-delay reference: the issue
+# prescribes 10, but at L = 0.1 one node already has about the error of pidjax's
+# default (one internal step per sample), so both are timed; the accuracy
+# section of the output measures the errors against FINE_NODES.
+REFERENCE_NODES = 10
+MATCHED_NODES = 1
+FINE_NODES = 100
+SETTINGS = {"L=0.1": 0.1, "9 delays": np.array(pidjax.paper.DELAYS), "L=0.01": 0.01}
+CASES = (("dfr2", "L=0.1"), ("dfr2", "9 delays"), ("exact", "L=0.1"), ("exact", "9 delays"), ("exact", "L=0.01"))
+TARGETS = {"dfr2": 100_000, "exact": 20_000}
+RATIO_TARGETS = {"python-control": 1000, "numpy": 10}
+
+
+def plant(setting):
+    return pidjax.FOPDT(1.0, 1.0, SETTINGS[setting])
+
+
+_ZN = {}
+
+
+def gains(setting, n):
+    """``(n, 3)`` or ``(n, 9, 3)`` gains; the first rows do not depend on ``n``."""
+    if setting not in _ZN:
+        _ZN[setting] = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant(setting), delay_model="dfr2"), float)
+    zn = _ZN[setting]
+    return zn * np.random.default_rng(SEED).uniform(*FACTORS, size=(n, *zn.shape))
+
+
+def pairs(setting, n):
+    """Flat (controller, delay) pairs of ``gains(setting, n)``: gains (P, 3), delays (P,)."""
+    g = gains(setting, n)
+    delays = np.broadcast_to(SETTINGS[setting], g.shape[:-1]).reshape(-1)
+    return g.reshape(-1, 3), delays
+
+
+def integral_indices(error, dt):
+    """The five indices in the "integral" convention from sampled errors ``(..., n)``."""
+    t = np.arange(error.shape[-1]) * dt
+    ise = np.trapezoid(error**2, dx=dt, axis=-1)
+    return {
+        "mse": ise / t[-1],
+        "iae": np.trapezoid(np.abs(error), dx=dt, axis=-1),
+        "ise": ise,
+        "itae": np.trapezoid(t * np.abs(error), dx=dt, axis=-1),
+        "itse": np.trapezoid(t * error**2, dx=dt, axis=-1),
+    }
+
+
+def agreement(baseline, reference):
+    """Relative differences from pidjax's indices, over the members pidjax judges stable."""
+    stable = reference["stable"]
+    rel = {
+        k: float(np.max(np.abs(baseline[k][stable] - reference[k][stable]) / np.abs(reference[k][stable])))
+        for k in pidjax.INDEX_NAMES
+    }
+    return {"max_rel_diff": rel, "worst_index": max(rel, key=rel.get), "excluded_unstable": int(np.sum(~stable))}
+
+
+# ------------------------------------------------------------------ baselines
+
+
+def control_loop(kp, ki, kd, delay, model):
+    c = control.tf([kd, kp, ki], [1, 0])
+    g = control.tf([1], [1, 1])
+    if model == "dfr2":
+        a2, a1 = DFR2
+        d = control.tf([a2 * delay**2, -a1 * delay, 1], [a2 * delay**2, a1 * delay, 1])
+    else:
+        d = control.tf(*control.pade(delay, PADE_ORDER))
+    return control.feedback(c * g * d, 1)
+
+
+def python_control_indices(g, delays, model):
+    """One controller at a time, as a python-control user would."""
+    time = np.arange(N_SAMPLES) * DT
+    errors = [
+        1.0 - control.step_response(control_loop(kp, ki, kd, delay, model), T=time).outputs
+        for (kp, ki, kd), delay in zip(g, delays, strict=True)
+    ]
+    return integral_indices(np.stack(errors), DT)
+
+
+def polymul(a, b):
+    """Row-wise products of polynomials with descending coefficients, ``(P, na) x (P, nb)``."""
+    out = np.zeros((a.shape[0], a.shape[1] + b.shape[1] - 1))
+    for i in range(a.shape[1]):
+        out[:, i : i + b.shape[1]] += a[:, i : i + 1] * b
+    return out
+
+
+def dfr2_discretised(g, delays):
+    """``x[k+1] = E x[k] + g``, ``y[k] = c x[k] + d`` of every member's dfr2 loop, exact at DT."""
+    a2, a1 = DFR2
+    ones = np.ones_like(delays)
+    numerator_d = np.stack([a2 * delays**2, -a1 * delays, ones], axis=1)
+    denominator_d = np.stack([a2 * delays**2, a1 * delays, ones], axis=1)
+    # T = C G D / (1 + C G D) with C = (Kd s^2 + Kp s + Ki) / s and G = 1 / (s + 1).
+    numerator = polymul(g[:, [2, 0, 1]], numerator_d)
+    denominator = polymul(np.broadcast_to([1.0, 1.0, 0.0], (len(g), 3)), denominator_d) + numerator
+    a = denominator[:, 1:] / denominator[:, :1]
+    b = numerator / denominator[:, :1]
+    feedthrough = b[:, 0]
+    c = b[:, 1:] - feedthrough[:, None] * a
+    # Controllable canonical form, step input on the first state.
+    n = a.shape[1]
+    augmented = np.zeros((len(g), n + 1, n + 1))
+    augmented[:, 0, :n] = -a * DT
+    augmented[:, np.arange(1, n), np.arange(n - 1)] = DT
+    augmented[:, 0, n] = DT
+    discrete = scipy.linalg.expm(augmented)
+    return discrete[:, :n, :n], discrete[:, :n, n], c, feedthrough
+
+
+def numpy_dfr2_indices(g, delays):
+    """The dfr2 loop for the whole population, one Python loop over the samples."""
+    e_matrix, g_vector, c, feedthrough = dfr2_discretised(g, delays)
+    x = np.zeros_like(g_vector)
+    sums = {k: np.zeros(len(g)) for k in ("ise", "iae", "itae", "itse")}
+    for k in range(N_SAMPLES):
+        error = 1.0 - (np.einsum("bi,bi->b", c, x) + feedthrough)
+        if k == 0:
+            first = error
+        t = k * DT
+        sums["ise"] += error**2
+        sums["iae"] += np.abs(error)
+        sums["itae"] += t * np.abs(error)
+        sums["itse"] += t * error**2
+        x = np.einsum("bij,bj->bi", e_matrix, x) + g_vector
+    t_last = (N_SAMPLES - 1) * DT
+    ise = DT * (sums["ise"] - 0.5 * (first**2 + error**2))
+    return {
+        "mse": ise / t_last,
+        "iae": DT * (sums["iae"] - 0.5 * (np.abs(first) + np.abs(error))),
+        "ise": ise,
+        "itae": DT * (sums["itae"] - 0.5 * t_last * np.abs(error)),
+        "itse": DT * (sums["itse"] - 0.5 * t_last * error**2),
+    }
+
+
+def numpy_exact_indices(g, delay, nodes):
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
+    from reference import dead_time_reference
+
+    output = dead_time_reference(g, 1.0, 1.0, delay, DT, N_SAMPLES, nodes)
+    return integral_indices(1.0 - output, DT)
+
+
+# ------------------------------------------------------------------ pidjax
+
+
+def evaluator(g, p, model):
+    def run():
+        result = pidjax.evaluate(g, p, delay_model=model)
+        result.ise.block_until_ready()
+        return result
+
+    return run
+
+
+def as_flat(result):
+    flat = {k: np.asarray(getattr(result, k), float).reshape(-1) for k in pidjax.INDEX_NAMES}
+    return flat | {"stable": np.asarray(result.stable).reshape(-1)}
+
+
+def bench_pidjax(sizes, repeats, budget):
+    """Every case at every size, but a size whose estimated cost exceeds ``budget`` s is skipped.
+
+    With the defaults only the nine delays in the exact model reach it: their smallest delay sets
+    the internal step of the whole batch, and their largest the delay buffer.
+    """
+    rows, results = [], {}
+    for model, setting in CASES:
+        per_evaluation = None
+        for n in sizes:
+            g = gains(setting, n)
+            evaluations = g[..., 0].size
+            row = {"model": model, "setting": setting, "n": n, "evaluations": evaluations}
+            estimate = None if per_evaluation is None else (1 + repeats) * per_evaluation * evaluations
+            if estimate is not None and estimate > budget:
+                row.update(skipped=True, estimated_s=estimate)
+                print(f"  pidjax {model:5} {setting:8} N={n}: skipped (estimated {estimate:.0f} s > {budget:.0f} s)")
+                rows.append(row)
+                continue
+            timing = timed(evaluator(g, plant(setting), model), repeats)
+            result = timing.pop("value")
+            results[model, setting, n] = as_flat(result)
+            # The fastest call, which other load on the machine inflates least.
+            per_evaluation = timing["min_s"] / evaluations
+            row.update(timing, ctrl_per_s=evaluations / timing["median_s"], stable_fraction=float(result.stable.mean()))
+            rate, compile_s = row["ctrl_per_s"], row["compile_s"]
+            print(f"  pidjax {model:5} {setting:8} N={n}: {rate:,.0f} ctrl/s, compile {compile_s:.1f} s")
+            rows.append(row)
+    return rows, results
+
+
+def bench_python_control(sizes, n_controllers, repeats, results):
+    rows = []
+    for model, setting in CASES:
+        g, delays = pairs(setting, sizes[0])
+        g, delays = g[:n_controllers], delays[:n_controllers]
+        timing = timed(partial(python_control_indices, g, delays, model), repeats)
+        reference = {k: v[:n_controllers] for k, v in results[model, setting, sizes[0]].items()}
+        row = {
+            "model": model,
+            "setting": setting,
+            "controllers": n_controllers,
+            "delay_model": "dfr2" if model == "dfr2" else f"pade({PADE_ORDER})",
+            "agreement_with_pidjax": agreement(timing.pop("value"), reference),
+        }
+        row.update(timing, ctrl_per_s=n_controllers / timing["median_s"])
+        print(f"  python-control {model:5} {setting:8}: {row['ctrl_per_s']:.1f} ctrl/s ({row['delay_model']})")
+        rows.append(row)
+    return rows
+
+
+def numpy_label(row):
+    nodes = f", {row['nodes_per_sample']} node(s)/sample" if "nodes_per_sample" in row else ""
+    return f"numpy {row['model']:5} {row['setting']:8} N={row['n']}{nodes}"
+
+
+def bench_numpy(dfr2_sizes, exact_size, n_reference, repeats, results):
+    """dfr2 on L = 0.1 at every size and on the nine delays at the smallest; the exact reference at one size."""
+    jobs = [("dfr2", "L=0.1", n, None) for n in dfr2_sizes] + [("dfr2", "9 delays", dfr2_sizes[0], None)]
+    jobs += [("exact", "L=0.1", exact_size, nodes) for nodes in (REFERENCE_NODES, MATCHED_NODES)]
+    rows = []
+    for model, setting, n, nodes in jobs:
+        g, delays = pairs(setting, n)
+        row = {"model": model, "setting": setting, "n": n}
+        if model == "exact":
+            g = g[:n_reference]
+            run = partial(numpy_exact_indices, g, SETTINGS["L=0.1"], nodes)
+            row.update(method="tests/reference.py dead_time_reference", nodes_per_sample=nodes)
+        else:
+            run = partial(numpy_dfr2_indices, g, delays)
+            row.update(method="expm of the augmented matrix, einsum loop over samples")
+        row["evaluations"] = len(g)
+        timing = timed(run, repeats)
+        value = timing.pop("value")
+        if model == "dfr2":
+            row["discretise_median_s"] = timed(partial(dfr2_discretised, g, delays), repeats)["median_s"]
+        if (model, setting, n) in results:
+            reference = {k: v[: len(g)] for k, v in results[model, setting, n].items()}
+            row["agreement_with_pidjax"] = agreement(value, reference)
+        row.update(timing, ctrl_per_s=len(g) / timing["median_s"])
+        print(f"  {numpy_label(row)}: {row['ctrl_per_s']:,.0f} ctrl/s")
+        rows.append(row)
+    return rows
+
+
+def exact_accuracy(results, n_pidjax, n_controllers, fine_nodes):
+    """Errors of pidjax's default exact model and of the numpy reference against a much finer reference."""
+    g = gains("L=0.1", n_pidjax)[:n_controllers]
+    ours = {k: v[:n_controllers] for k, v in results["exact", "L=0.1", n_pidjax].items()}
+    fine = numpy_exact_indices(g, SETTINGS["L=0.1"], fine_nodes) | {"stable": ours["stable"]}
+    errors = {"pidjax default": agreement(ours, fine)}
+    for nodes in (MATCHED_NODES, REFERENCE_NODES):
+        errors[f"reference, {nodes} node(s)/sample"] = agreement(numpy_exact_indices(g, SETTINGS["L=0.1"], nodes), fine)
+    return {"controllers": n_controllers, "fine_nodes_per_sample": fine_nodes, "errors": errors}
+
+
+# ------------------------------------------------------------------ float32
+
+
+def bench_float32(n_error, n_time, repeats):
+    """Float32 against float64 on L = 0.1; x64 is switched on here whatever the flag."""
+    out = {}
+    with jax.enable_x64(True):
+        p64 = plant("L=0.1")
+        p32 = pidjax.FOPDT(*(np.float32(v) for v in p64))
+        for model in ("dfr2", "exact"):
+            g64 = gains("L=0.1", n_error)
+            r64 = evaluator(g64, p64, model)()
+            r32 = evaluator(g64.astype(np.float32), p32, model)()
+            assert r32.ise.dtype == np.float32 and r64.ise.dtype == np.float64
+            both = np.asarray(r64.stable) & np.asarray(r32.stable)
+            errors = {}
+            for k in pidjax.INDEX_NAMES:
+                exact, single = np.asarray(getattr(r64, k))[both], np.asarray(getattr(r32, k), float)[both]
+                rel = np.abs(single - exact) / np.abs(exact)
+                errors[k] = {"max": float(rel.max()), "median": float(np.median(rel))}
+            big = gains("L=0.1", n_time)
+            t64 = timed(evaluator(big, p64, model), repeats)
+            t32 = timed(evaluator(big.astype(np.float32), p32, model), repeats)
+            for t in (t64, t32):
+                t.pop("value")
+            out[model] = {
+                "n_error": n_error,
+                "stable_mismatches": int(np.sum(np.asarray(r64.stable) != np.asarray(r32.stable))),
+                "relative_error": errors,
+                "n_time": n_time,
+                "float64": t64 | {"ctrl_per_s": n_time / t64["median_s"]},
+                "float32": t32 | {"ctrl_per_s": n_time / t32["median_s"]},
+                "speedup_float32": t64["median_s"] / t32["median_s"],
+            }
+    return out
+
+
+# ------------------------------------------------------------------ report
+
+
+def find(rows, **keys):
+    for row in rows:
+        if all(row.get(k) == v for k, v in keys.items()) and not row.get("skipped"):
+            return row
+    return None
+
+
+def summary_rows(pj_rows, pc_rows, np_rows):
+    rows = []
+    for row in pj_rows:
+        model, setting, n = row["model"], row["setting"], row["n"]
+        pc = find(pc_rows, model=model, setting=setting)
+        nodes = {"nodes_per_sample": REFERENCE_NODES} if model == "exact" else {}
+        nu = find(np_rows, model=model, setting=setting, n=n, **nodes)
+        rate = row.get("ctrl_per_s")
+        pc_rate = pc and pc["ctrl_per_s"]
+        np_rate = nu and nu["ctrl_per_s"]
+        rows.append(
+            {
+                "model": model,
+                "setting": setting,
+                "n": n,
+                "evaluations": row["evaluations"],
+                "pidjax_ctrl_per_s": rate,
+                "compile_s": row.get("compile_s"),
+                "python_control_ctrl_per_s": pc_rate,
+                "numpy_ctrl_per_s": np_rate,
+                "ratio_python_control": rate / pc_rate if rate and pc_rate else None,
+                "ratio_numpy": rate / np_rate if rate and np_rate else None,
+            }
+        )
+    return rows
+
+
+def targets(summary, np_rows, quick):
+    """The issue's targets on L = 0.1, each ratio to numpy at the largest size numpy ran at.
+
+    A quick run measures nothing at scale, so it meets nothing.
+    """
+    checks = []
+
+    def check(name, value, goal, unit):
+        value = None if quick else value
+        status = "NOT MEASURED" if value is None else ("MET" if value >= goal else "NOT MET")
+        checks.append({"target": name, "goal": goal, "measured": value, "unit": unit, "status": status})
+
+    def against_numpy(model, label="", **keys):
+        measured = [
+            r
+            for r in np_rows
+            if r["model"] == model and r["setting"] == "L=0.1" and "ctrl_per_s" in r
+            if all(r.get(k) == v for k, v in keys.items())
+        ]
+        numpy = max(measured, key=lambda r: r["n"], default=None)
+        if numpy is None:
+            return check(f"{model} / numpy{label}", None, RATIO_TARGETS["numpy"], "x")
+        rate = (find(summary, model=model, setting="L=0.1", n=numpy["n"]) or {}).get("pidjax_ctrl_per_s")
+        ratio = rate / numpy["ctrl_per_s"] if rate else None
+        return check(f"{model} / numpy at N={numpy['n']}{label}", ratio, RATIO_TARGETS["numpy"], "x")
+
+    for model in ("dfr2", "exact"):
+        row = find(summary, model=model, setting="L=0.1", n=10_000) or {}
+        check(f"{model} ctrl/s at N=10000", row.get("pidjax_ctrl_per_s"), TARGETS[model], "ctrl/s")
+        goal = RATIO_TARGETS["python-control"]
+        check(f"{model} / python-control at N=10000", row.get("ratio_python_control"), goal, "x")
+        if model == "dfr2":
+            against_numpy(model)
+        else:
+            against_numpy(model, nodes_per_sample=REFERENCE_NODES)
+            label = f" (extra: accuracy-matched, {MATCHED_NODES} node/sample)"
+            against_numpy(model, label, nodes_per_sample=MATCHED_NODES)
+    return checks
+
+
+def print_report(summary, pc_rows, np_rows, accuracy, checks, float32, counts):
+    print()
+    print(
+        table(
+            [
+                "model",
+                "setting",
+                "N",
+                "evals",
+                "pidjax ctrl/s",
+                "compile s",
+                "python-control ctrl/s",
+                "numpy ctrl/s",
+                "pidjax/python-control",
+                "pidjax/numpy",
+            ],
+            [
+                [
+                    r["model"],
+                    r["setting"],
+                    r["n"],
+                    r["evaluations"],
+                    fmt(r["pidjax_ctrl_per_s"], ",.0f") if r["pidjax_ctrl_per_s"] else "skipped",
+                    fmt(r["compile_s"], ".1f"),
+                    fmt(r["python_control_ctrl_per_s"], ".1f"),
+                    fmt(r["numpy_ctrl_per_s"], ",.0f"),
+                    fmt(r["ratio_python_control"], ",.0f"),
+                    fmt(r["ratio_numpy"], ".1f"),
+                ]
+                for r in summary
+            ],
+        )
+    )
+    print(
+        f"python-control: {counts['n_control']} controllers one at a time; the exact model uses pade(L, {PADE_ORDER}) "
+        "as its delay. numpy: dfr2 by expm + einsum loop; exact by tests/reference.py on "
+        f"{counts['n_reference']} controllers, {REFERENCE_NODES} trapezoidal nodes per sample in the table "
+        f"(also timed at {MATCHED_NODES}, see the targets)."
+    )
+    print("Agreement of the baselines' indices with pidjax's on the same controllers (pidjax-stable ones):")
+    labelled = [(f"python-control {r['model']:5} {r['setting']:8} ({r['delay_model']})", r) for r in pc_rows]
+    labelled += [(numpy_label(r), r) for r in np_rows]
+    for label, r in labelled:
+        if "agreement_with_pidjax" in r:
+            a = r["agreement_with_pidjax"]
+            worst = a["worst_index"]
+            print(
+                f"  {label}: ISE rel. diff {a['max_rel_diff']['ise']:.1e}, worst {worst} {a['max_rel_diff'][worst]:.1e}"
+                f", {a['excluded_unstable']} unstable excluded"
+            )
+    for r in np_rows:
+        if "discretise_median_s" in r:
+            alone, whole = r["discretise_median_s"], r["median_s"]
+            print(f"  {numpy_label(r)}: expm discretisation alone {alone:.3f} s, whole baseline {whole:.3f} s")
+
+    print(
+        f"\nexact-model accuracy, L=0.1, {counts['n_accuracy']} controllers, "
+        f"against the reference at {counts['fine_nodes']} nodes/sample"
+    )
+    for label, a in accuracy["errors"].items():
+        worst = a["worst_index"]
+        print(
+            f"  {label:28}: ISE rel. error {a['max_rel_diff']['ise']:.1e}, worst {worst} {a['max_rel_diff'][worst]:.1e}"
+        )
+
+    print("\nTargets (L=0.1)")
+    print(
+        table(
+            ["target", "goal", "measured", "status"],
+            [
+                [c["target"], f"{c['goal']:,} {c['unit']}", fmt(c["measured"], ",.0f") + " " + c["unit"], c["status"]]
+                for c in checks
+            ],
+        )
+    )
+
+    print(f"\nfloat32 against float64, L=0.1, relative error over {counts['n_error']} controllers (both stable)")
+    print(
+        table(
+            ["model", *(f"{k} max" for k in pidjax.INDEX_NAMES), *(f"{k} median" for k in pidjax.INDEX_NAMES)],
+            [
+                [
+                    model,
+                    *(f"{v['relative_error'][k]['max']:.1e}" for k in pidjax.INDEX_NAMES),
+                    *(f"{v['relative_error'][k]['median']:.1e}" for k in pidjax.INDEX_NAMES),
+                ]
+                for model, v in float32.items()
+            ],
+        )
+    )
+    print(f"float32 timing at N={counts['n_time']}")
+    print(
+        table(
+            ["model", "float64 ctrl/s", "float32 ctrl/s", "float32 speed-up", "stable mismatches"],
+            [
+                [
+                    model,
+                    f"{v['float64']['ctrl_per_s']:,.0f}",
+                    f"{v['float32']['ctrl_per_s']:,.0f}",
+                    f"{v['speedup_float32']:.2f}",
+                    v["stable_mismatches"],
+                ]
+                for model, v in float32.items()
+            ],
+        )
+    )
+
+
+def main():
+    p = parser(__doc__.split("\n\n")[0], NAME)
+    p.add_argument("--case-budget", type=float, default=60.0, help="skip a size whose estimated cost exceeds this (s)")
+    args = p.parse_args()
+    check_repeats(p, args)
+    if not args.float32:
+        jax.config.update("jax_enable_x64", True)
+    if args.quick:
+        sizes, dfr2_numpy, exact_numpy, n_reference, n_control = (20,), (20,), 20, 20, 2
+        n_error, n_time, n_accuracy, fine_nodes = 20, 20, 5, 20
+    else:
+        sizes, dfr2_numpy, exact_numpy, n_reference, n_control = (100, 1000, 10_000), (1000, 10_000), 1000, 1000, 20
+        n_error, n_time, n_accuracy, fine_nodes = 1000, 10_000, 20, FINE_NODES
+    dtype = "float32" if args.float32 else "float64"
+    load = load_average()
+    print(f"pidjax.evaluate, {N_SAMPLES} samples, {dtype}, median of {args.repeats} calls after a warm-up")
+    print(f"load average at start (1, 5, 15 min): {load}")
+
+    pj_rows, results = bench_pidjax(sizes, args.repeats, args.case_budget)
+    pc_rows = bench_python_control(sizes, n_control, args.repeats, results)
+    np_rows = bench_numpy(dfr2_numpy, exact_numpy, n_reference, args.repeats, results)
+    float32 = bench_float32(n_error, n_time, args.repeats)
+    summary = summary_rows(pj_rows, pc_rows, np_rows)
+    accuracy = exact_accuracy(results, sizes[0], n_accuracy, fine_nodes)
+    checks = targets(summary, np_rows, args.quick)
+    counts = {
+        "n_control": n_control,
+        "n_reference": n_reference,
+        "n_accuracy": n_accuracy,
+        "fine_nodes": fine_nodes,
+        "n_error": n_error,
+        "n_time": n_time,
+    }
+
+    print_report(summary, pc_rows, np_rows, accuracy, checks, float32, counts)
+
+    write_json(
+        args.output,
+        {
+            "benchmark": NAME,
+            "environment": environment(load),
+            "config": {
+                "quick": args.quick,
+                "dtype": dtype,
+                "repeats": args.repeats,
+                "case_budget_s": args.case_budget,
+                "dt": DT,
+                "horizon": HORIZON,
+                "n_samples": N_SAMPLES,
+                "seed": SEED,
+                "factors": FACTORS,
+                "delays": {k: np.asarray(v).tolist() for k, v in SETTINGS.items()},
+                "pade_order": PADE_ORDER,
+                "reference_nodes_per_sample": [REFERENCE_NODES, MATCHED_NODES],
+                "fine_nodes_per_sample": fine_nodes,
+            },
+            "summary": summary,
+            "pidjax": pj_rows,
+            "python_control": pc_rows,
+            "numpy": np_rows,
+            "exact_accuracy": accuracy,
+            "targets": checks,
+            "float32": float32,
+        },
+    )
+    print(f"\nload average at end (1, 5, 15 min): {load_average()}; wrote {args.output.name}")
+
+
+if __name__ == "__main__":
+    main()

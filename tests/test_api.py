@@ -1,0 +1,83 @@
+"""Shapes, transformations, caching, dtypes and reproducibility of the public API."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pidjax
+from pidjax import _api
+
+PLANT = pidjax.FOPDT(1.0, 1.0, 0.1)
+GAINS = np.array([[9.0, 40.0, 0.4], [5.0, 10.0, 0.2], [2.0, 3.0, 0.1], [7.0, 20.0, 0.3]])
+
+
+def test_broadcasting_gains_against_plants():
+    delays = np.array([0.05, 0.1, 0.5])
+    plant = pidjax.FOPDT(1.0, 1.0, delays)
+    result = pidjax.evaluate(GAINS[:, None, :], plant, delay_model="dfr2")
+    assert result.ise.shape == (4, 3)
+    for i in range(4):
+        for j, delay in enumerate(delays):
+            single = pidjax.evaluate(GAINS[i], pidjax.FOPDT(1.0, 1.0, delay), delay_model="dfr2")
+            np.testing.assert_allclose(float(result.ise[i, j]), float(single.ise), rtol=1e-12)
+
+
+@pytest.mark.parametrize("model", ["exact", "dfr2"])
+def test_vmap_equals_loop(model):
+    batched = jax.vmap(lambda g: pidjax.evaluate(g, PLANT, delay_model=model).itae)(jnp.asarray(GAINS))
+    looped = [float(pidjax.evaluate(g, PLANT, delay_model=model).itae) for g in GAINS]
+    np.testing.assert_allclose(np.asarray(batched), looped, rtol=1e-12)
+
+
+def test_jit_with_traced_gains_and_delay():
+    @jax.jit
+    def itae(gains, delay):
+        plant = pidjax.FOPDT(1.0, 1.0, delay)
+        return pidjax.evaluate(gains, plant, substeps=1, max_delay=0.2).itae
+
+    np.testing.assert_allclose(
+        np.asarray(itae(GAINS, 0.1)), np.asarray(pidjax.evaluate(GAINS, PLANT, substeps=1).itae), rtol=1e-12
+    )
+
+
+def test_second_call_does_not_recompile():
+    pidjax.evaluate(GAINS, PLANT, delay_model="dfr2")
+    before = _api._evaluate_flat._cache_size()
+    pidjax.evaluate(GAINS * 1.01, PLANT, delay_model="dfr2")
+    pidjax.evaluate(GAINS * 0.9, pidjax.FOPDT(1.0, 2.0, 0.3), delay_model="dfr2")
+    assert _api._evaluate_flat._cache_size() == before
+
+
+def test_bitwise_reproducible():
+    a = pidjax.evaluate(GAINS, PLANT)
+    b = pidjax.evaluate(GAINS, PLANT)
+    for name in pidjax.INDEX_NAMES:
+        assert np.array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)))
+
+
+# float32 leaves a steady-state bias of a few 1e-6 in y, which the time-weighted
+# indices integrate to up to about 1 %.
+@pytest.mark.parametrize("model,rtol", [("dfr2", 2e-2), ("exact", 2e-2)])
+def test_float32_against_float64(model, rtol):
+    """float32 follows float32 gains; its indices agree with float64 to ``rtol``."""
+    rng = np.random.default_rng(0)
+    zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(PLANT))
+    gains = zn * rng.uniform(0.4, 1.0, size=(50, 3))
+    plant32 = pidjax.FOPDT(np.float32(1), np.float32(1), np.float32(0.1))
+    f32 = pidjax.evaluate(gains.astype(np.float32), plant32, delay_model=model)
+    f64 = pidjax.evaluate(gains, PLANT, delay_model=model)
+    assert f32.ise.dtype == jnp.float32
+    for name in pidjax.INDEX_NAMES:
+        np.testing.assert_allclose(np.asarray(getattr(f32, name)), np.asarray(getattr(f64, name)), rtol=rtol)
+
+
+def test_ultimate_against_closed_form():
+    """Exact delay: atan(w T) + w L = pi, Ku = sqrt(1 + (w T)^2) / K."""
+    import scipy.optimize
+
+    for delay in (0.01, 0.1, 1.0):
+        w = scipy.optimize.brentq(lambda x, d=delay: np.arctan(x) + x * d - np.pi, 1e-6, np.pi / delay)
+        ku, tu = pidjax.ultimate(pidjax.FOPDT(2.0, 1.0, delay))
+        assert float(ku) == pytest.approx(np.sqrt(1 + w**2) / 2.0, rel=1e-10)
+        assert float(tu) == pytest.approx(2 * np.pi / w, rel=1e-10)

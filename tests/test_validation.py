@@ -1,0 +1,70 @@
+"""Misuse raises ValueError naming the argument, before anything is compiled."""
+
+import numpy as np
+import pytest
+
+import pidjax
+from pidjax import _api
+
+PLANT = pidjax.FOPDT(1.0, 1.0, 0.1)
+GAINS = np.array([1.0, 1.0, 0.1])
+
+
+@pytest.fixture(autouse=True)
+def no_compilation(monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError("compiled before the arguments were checked")
+
+    for name in ("_evaluate_flat", "_simulate_flat", "_step_metrics_flat", "_margins_flat"):
+        monkeypatch.setattr(_api, name, refuse)
+
+
+@pytest.mark.parametrize(
+    "kwargs,argument",
+    [
+        ({"plant": pidjax.FOPDT(1.0, 1.0, -0.1)}, "plant.delay"),
+        ({"plant": pidjax.FOPDT(1.0, 1.0, np.nan)}, "plant.delay"),
+        ({"plant": pidjax.FOPDT(1.0, 1.0, np.inf)}, "plant.delay"),
+        ({"plant": pidjax.FOPDT(1.0, 0.0, 0.1)}, "plant.time_constant"),
+        ({"plant": pidjax.SOPDT(1.0, 1.0, -2.0, 0.1)}, "plant.time_constant_2"),
+        ({"plant": pidjax.FOPDT(0.0, 1.0, 0.1)}, "plant.gain"),
+        ({"plant": "not a plant"}, "plant"),
+        ({"dt": 0.0}, "dt"),
+        ({"dt": -0.01}, "dt"),
+        ({"horizon": 0.001}, "horizon"),
+        ({"gains": np.ones(2)}, "gains"),
+        ({"gains": np.ones((4, 2))}, "gains"),
+        ({"gains": np.array([1.0, np.nan, 0.0])}, "gains"),
+        ({"convention": "textbook"}, "convention"),
+        ({"delay_model": "pade7"}, "delay_model"),
+        ({"pade_order": 7}, "pade_order"),
+        ({"pade_order": 0}, "pade_order"),
+        ({"options": pidjax.PIDOptions(filter_time=0.0)}, "options.filter_time"),
+        ({"options": pidjax.PIDOptions(output_limits=(1.0, -1.0))}, "options.output_limits"),
+        ({"options": pidjax.PIDOptions(output_limits=(-1.0, 1.0), antiwindup="none")}, "options.antiwindup"),
+        ({"substeps": 0}, "substeps"),
+        ({"plant": pidjax.FOPDT(1.0, 1.0, 1e-7)}, "dt"),
+    ],
+)
+def test_evaluate_rejects(kwargs, argument):
+    call = {"gains": GAINS, "plant": PLANT, **kwargs}
+    with pytest.raises(ValueError, match=argument.replace(".", r"\.")):
+        pidjax.evaluate(call.pop("gains"), call.pop("plant"), **call)
+
+
+def test_other_entry_points_check_too():
+    bad = pidjax.FOPDT(1.0, -1.0, 0.1)
+    for fn in (pidjax.simulate, pidjax.step_metrics, pidjax.margins):
+        with pytest.raises(ValueError, match="plant.time_constant"):
+            fn(GAINS, bad)
+    with pytest.raises(ValueError, match="rise_limits"):
+        pidjax.step_metrics(GAINS, PLANT, rise_limits=(0.9, 0.1))
+    with pytest.raises(ValueError, match="settling_band"):
+        pidjax.step_metrics(GAINS, PLANT, settling_band=-0.05)
+    with pytest.raises(ValueError, match="plant.delay"):
+        pidjax.ultimate(pidjax.FOPDT(1.0, 1.0, 0.0))
+
+
+def test_unbroadcastable_shapes():
+    with pytest.raises(ValueError, match="broadcast"):
+        pidjax.evaluate(np.ones((4, 3)), pidjax.FOPDT(1.0, 1.0, np.array([0.1, 0.2, 0.3])))
