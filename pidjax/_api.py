@@ -207,10 +207,6 @@ def _batched(fn, gains, plant, opts):
 # ------------------------------------------------------------- configuration
 
 
-def _delay_values(plant):
-    return _concrete(plant.delay)
-
-
 def _aligned_substeps(delays, dt, minimum):
     """Substeps for the exact model: at least ``minimum``, and if possible such
     that every delay is a whole number of internal steps.
@@ -230,7 +226,7 @@ def _aligned_substeps(delays, dt, minimum):
 
 def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, with_trajectory):
     """Static configuration; the paths needed for this batch of delays."""
-    delays = _delay_values(plant)
+    delays = _concrete(plant.delay)
     if delays is None and max_delay is None and (delay_model == "exact" or options.has_limits):
         raise ValueError("max_delay must be given when plant.delay is traced (it sizes the delay buffer)")
     if max_delay is not None:

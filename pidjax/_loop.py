@@ -24,6 +24,7 @@ whole flat batch (see ``_linalg`` for why):
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -426,10 +427,8 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         return loop, steps, ratio
 
     loop, (phi, gamma1, gamma2, gamma_r), ratio = _map(plant_setup, plant, opts)
-    ctrl = jax.tree_util.tree_map(
-        batch_last,
-        jax.vmap(partial_controller(cfg.has_filter), in_axes=_in_axes(plant, opts))(gains, plant, opts),
-    )
+    controller = partial(dead_time_controller, has_filter=cfg.has_filter)
+    ctrl = jax.tree_util.tree_map(batch_last, jax.vmap(controller, in_axes=_in_axes(plant, opts))(gains, plant, opts))
     dtype = ctrl.jr.dtype
     whole_up = jnp.ceil(ratio).astype(jnp.int32)
     whole_down = jnp.floor(ratio).astype(jnp.int32)
@@ -482,13 +481,6 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     )
     final, sums, output, control, errors = _sample_loop(fine_step, init, batch, dtype, cfg)
     return _result(sums, errors, final.diverged, output, control, cfg)
-
-
-def partial_controller(has_filter):
-    def fn(g, p, o):
-        return dead_time_controller(g, p, o, has_filter)
-
-    return fn
 
 
 class _DigitalCarry(NamedTuple):
