@@ -195,55 +195,37 @@ def as_flat(result):
     return flat | {"stable": np.asarray(result.stable).reshape(-1)}
 
 
-def bench_pidjax(sizes, repeats, budget):
-    """Every case at every size, but a size whose estimated cost exceeds ``budget`` s is skipped.
-
-    With the defaults only the nine delays in the exact model reach it: their smallest delay sets
-    the internal step of the whole batch, and their largest the delay buffer.
-    """
-    rows, results = [], {}
-    for model, setting in CASES:
-        per_evaluation = None
-        for n in sizes:
-            g = gains(setting, n)
-            evaluations = g[..., 0].size
-            row = {"model": model, "setting": setting, "n": n, "evaluations": evaluations}
-            estimate = None if per_evaluation is None else (1 + repeats) * per_evaluation * evaluations
-            if estimate is not None and estimate > budget:
-                row.update(skipped=True, estimated_s=estimate)
-                print(f"  pidjax {model:5} {setting:8} N={n}: skipped (estimated {estimate:.0f} s > {budget:.0f} s)")
-                rows.append(row)
-                continue
-            timing = timed(evaluator(g, plant(setting), model), repeats)
-            result = timing.pop("value")
-            results[model, setting, n] = as_flat(result)
-            # The fastest call, which other load on the machine inflates least.
-            per_evaluation = timing["min_s"] / evaluations
-            row.update(timing, ctrl_per_s=evaluations / timing["median_s"], stable_fraction=float(result.stable.mean()))
-            rate, compile_s = row["ctrl_per_s"], row["compile_s"]
-            print(f"  pidjax {model:5} {setting:8} N={n}: {rate:,.0f} ctrl/s, compile {compile_s:.1f} s")
-            rows.append(row)
-    return rows, results
+def pidjax_row(model, setting, n, repeats, per_evaluation, budget, results):
+    g = gains(setting, n)
+    row = {"model": model, "setting": setting, "n": n, "evaluations": g[..., 0].size}
+    estimate = None if per_evaluation is None else (1 + repeats) * per_evaluation * row["evaluations"]
+    if estimate is not None and estimate > budget:
+        row.update(skipped=True, estimated_s=estimate)
+        print(f"  pidjax {model:5} {setting:8} N={n}: skipped (estimated {estimate:.0f} s > {budget:.0f} s)")
+        return row
+    timing = timed(evaluator(g, plant(setting), model), repeats)
+    result = timing.pop("value")
+    results[model, setting, n] = as_flat(result)
+    row.update(timing, ctrl_per_s=row["evaluations"] / timing["median_s"], stable_fraction=float(result.stable.mean()))
+    print(f"  pidjax {model:5} {setting:8} N={n}: {row['ctrl_per_s']:,.0f} ctrl/s, compile {row['compile_s']:.1f} s")
+    return row
 
 
-def bench_python_control(sizes, n_controllers, repeats, results):
-    rows = []
-    for model, setting in CASES:
-        g, delays = pairs(setting, sizes[0])
-        g, delays = g[:n_controllers], delays[:n_controllers]
-        timing = timed(partial(python_control_indices, g, delays, model), repeats)
-        reference = {k: v[:n_controllers] for k, v in results[model, setting, sizes[0]].items()}
-        row = {
-            "model": model,
-            "setting": setting,
-            "controllers": n_controllers,
-            "delay_model": "dfr2" if model == "dfr2" else f"pade({PADE_ORDER})",
-            "agreement_with_pidjax": agreement(timing.pop("value"), reference),
-        }
-        row.update(timing, ctrl_per_s=n_controllers / timing["median_s"])
-        print(f"  python-control {model:5} {setting:8}: {row['ctrl_per_s']:.1f} ctrl/s ({row['delay_model']})")
-        rows.append(row)
-    return rows
+def python_control_row(model, setting, n_pidjax, n_controllers, repeats, results):
+    g, delays = pairs(setting, n_pidjax)
+    g, delays = g[:n_controllers], delays[:n_controllers]
+    timing = timed(partial(python_control_indices, g, delays, model), repeats)
+    reference = {k: v[:n_controllers] for k, v in results[model, setting, n_pidjax].items()}
+    row = {
+        "model": model,
+        "setting": setting,
+        "controllers": n_controllers,
+        "delay_model": "dfr2" if model == "dfr2" else f"pade({PADE_ORDER})",
+        "agreement_with_pidjax": agreement(timing.pop("value"), reference),
+    }
+    row.update(timing, ctrl_per_s=n_controllers / timing["median_s"])
+    print(f"  python-control {model:5} {setting:8}: {row['ctrl_per_s']:.1f} ctrl/s ({row['delay_model']})")
+    return row
 
 
 def numpy_label(row):
@@ -251,33 +233,60 @@ def numpy_label(row):
     return f"numpy {row['model']:5} {row['setting']:8} N={row['n']}{nodes}"
 
 
-def bench_numpy(dfr2_sizes, exact_size, n_reference, repeats, results):
+def numpy_jobs(dfr2_sizes, exact_size):
     """dfr2 on L = 0.1 at every size and on the nine delays at the smallest; the exact reference at one size."""
     jobs = [("dfr2", "L=0.1", n, None) for n in dfr2_sizes] + [("dfr2", "9 delays", dfr2_sizes[0], None)]
-    jobs += [("exact", "L=0.1", exact_size, nodes) for nodes in (REFERENCE_NODES, MATCHED_NODES)]
-    rows = []
-    for model, setting, n, nodes in jobs:
-        g, delays = pairs(setting, n)
-        row = {"model": model, "setting": setting, "n": n}
-        if model == "exact":
-            g = g[:n_reference]
-            run = partial(numpy_exact_indices, g, SETTINGS["L=0.1"], nodes)
-            row.update(method="tests/reference.py dead_time_reference", nodes_per_sample=nodes)
-        else:
-            run = partial(numpy_dfr2_indices, g, delays)
-            row.update(method="expm of the augmented matrix, einsum loop over samples")
-        row["evaluations"] = len(g)
-        timing = timed(run, repeats)
-        value = timing.pop("value")
-        if model == "dfr2":
-            row["discretise_median_s"] = timed(partial(dfr2_discretised, g, delays), repeats)["median_s"]
-        if (model, setting, n) in results:
-            reference = {k: v[: len(g)] for k, v in results[model, setting, n].items()}
-            row["agreement_with_pidjax"] = agreement(value, reference)
-        row.update(timing, ctrl_per_s=len(g) / timing["median_s"])
-        print(f"  {numpy_label(row)}: {row['ctrl_per_s']:,.0f} ctrl/s")
-        rows.append(row)
-    return rows
+    return jobs + [("exact", "L=0.1", exact_size, nodes) for nodes in (REFERENCE_NODES, MATCHED_NODES)]
+
+
+def numpy_row(model, setting, n, nodes, n_reference, repeats, results):
+    g, delays = pairs(setting, n)
+    row = {"model": model, "setting": setting, "n": n}
+    if model == "exact":
+        g = g[:n_reference]
+        run = partial(numpy_exact_indices, g, SETTINGS["L=0.1"], nodes)
+        row.update(method="tests/reference.py dead_time_reference", nodes_per_sample=nodes)
+    else:
+        run = partial(numpy_dfr2_indices, g, delays)
+        row.update(method="expm of the augmented matrix, einsum loop over samples")
+    row["evaluations"] = len(g)
+    timing = timed(run, repeats)
+    value = timing.pop("value")
+    if model == "dfr2":
+        row["discretise_median_s"] = timed(partial(dfr2_discretised, g, delays), repeats)["median_s"]
+    if (model, setting, n) in results:
+        reference = {k: v[: len(g)] for k, v in results[model, setting, n].items()}
+        row["agreement_with_pidjax"] = agreement(value, reference)
+    row.update(timing, ctrl_per_s=len(g) / timing["median_s"])
+    print(f"  {numpy_label(row)}: {row['ctrl_per_s']:,.0f} ctrl/s")
+    return row
+
+
+def bench_cases(sizes, jobs, n_controllers, n_reference, repeats, budget):
+    """pidjax, python-control and numpy rows of every case, and pidjax's indices by (model, setting, N).
+
+    The speed of this shared machine drifts by about 2x over minutes, so each
+    baseline runs right after the pidjax size it is compared with.
+
+    A size whose estimated cost exceeds ``budget`` s is skipped. With the
+    defaults only the nine delays in the exact model reach it: their smallest
+    delay sets the internal step of the whole batch, and their largest the
+    length of the delay buffer.
+    """
+    pj_rows, pc_rows, np_rows, results = [], [], [], {}
+    for model, setting in CASES:
+        per_evaluation = None
+        for n in sizes:
+            row = pidjax_row(model, setting, n, repeats, per_evaluation, budget, results)
+            pj_rows.append(row)
+            if "min_s" in row:
+                # The fastest call, which other load on the machine inflates least.
+                per_evaluation = row["min_s"] / row["evaluations"]
+            for job in jobs:
+                if job[:3] == (model, setting, n):
+                    np_rows.append(numpy_row(*job, n_reference, repeats, results))
+        pc_rows.append(python_control_row(model, setting, sizes[0], n_controllers, repeats, results))
+    return pj_rows, pc_rows, np_rows, results
 
 
 def exact_accuracy(results, n_pidjax, n_controllers, fine_nodes):
@@ -531,9 +540,10 @@ def main():
     print(f"pidjax.evaluate, {N_SAMPLES} samples, {dtype}, median of {args.repeats} calls after a warm-up")
     print(f"load average at start (1, 5, 15 min): {load}")
 
-    pj_rows, results = bench_pidjax(sizes, args.repeats, args.case_budget)
-    pc_rows = bench_python_control(sizes, n_control, args.repeats, results)
-    np_rows = bench_numpy(dfr2_numpy, exact_numpy, n_reference, args.repeats, results)
+    jobs = numpy_jobs(dfr2_numpy, exact_numpy)
+    pj_rows, pc_rows, np_rows, results = bench_cases(
+        sizes, jobs, n_control, n_reference, args.repeats, args.case_budget
+    )
     float32 = bench_float32(n_error, n_time, args.repeats)
     summary = summary_rows(pj_rows, pc_rows, np_rows)
     accuracy = exact_accuracy(results, sizes[0], n_accuracy, fine_nodes)

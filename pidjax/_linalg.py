@@ -1,10 +1,12 @@
 """Small dense linear algebra on batches laid out batch-last.
 
 The time loops run over whole populations at once. Measured on a 2-core CPU
-(``experiments/bench_layout.py``), a step written with the batch as the last,
-contiguous axis and the tiny matrix products unrolled into elementwise
-operations is about three times faster than ``vmap`` over a one-controller
-step, whose ``dot_general`` on 4 x 4 matrices XLA does not fuse. So matrices
+(``experiments/bench_layout.py``, 10 000 members), a step written with the
+batch as the last, contiguous axis and the tiny matrix products unrolled into
+elementwise operations is about twice as fast as ``vmap`` over a
+one-controller step, whose ``dot_general`` on 4 x 4 matrices XLA does not
+fuse, and about five times as fast when run in chunks of 512 members that stay
+in cache (``_api._chunked``). So matrices
 here are ``(n, m, *batch)`` and vectors ``(n, *batch)``; a matrix shared by the
 whole batch is simply ``(n, m)`` and broadcasts.
 """
