@@ -261,11 +261,12 @@ def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substep
         raise ValueError("substeps must be given when plant.delay is traced")
     else:
         scales = [smallest] if smallest > 0 else []
-        for name in plant.time_constant_fields:
-            scales.append(float(np.min(_concrete(getattr(plant, name)))))
         if path == "digital":
-            if options.filter_time is not None and _concrete(options.filter_time) is not None:
-                scales.append(float(np.min(_concrete(options.filter_time))))
+            # Time scales that are traced cannot shape the step; the others do.
+            candidates = [getattr(plant, name) for name in plant.time_constant_fields]
+            if options.filter_time is not None:
+                candidates.append(options.filter_time)
+            scales += [float(np.min(v)) for v in map(_concrete, candidates) if v is not None]
             n_sub = math.ceil(DIGITAL_POINTS * dt / min(scales)) if scales else 1
         else:
             n_sub = _aligned_substeps(positive, dt, max(1, math.ceil(POINTS_PER_DELAY * dt / smallest)))
@@ -488,7 +489,9 @@ def evaluate(
         substeps: internal steps per sample for the exact model and for limited
             actuators; by default chosen from the smallest delay (10 internal
             steps per dead time) and, with limits, the fastest time constant.
-        max_delay: upper bound on the delay, needed only when the delay is traced.
+        max_delay: upper bound on the delay, needed only when the delay is traced;
+            then also pass ``substeps`` so that every delay spans at least one
+            internal step (zero delays are only recognised when concrete).
 
     Returns:
         :class:`Indices`, each field of the broadcast batch shape.
