@@ -13,8 +13,10 @@ whole batch is simply ``(n, m)`` and broadcasts.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jax import lax
+from jax.scipy.linalg import expm as dense_expm
 
 # Squarings cover scaled norms up to 2**_MAX_SQUARINGS * _TARGET_NORM: with
 # dt = 0.01 a closed-loop matrix norm of 4e7. Larger ones only come from absurd
@@ -51,6 +53,7 @@ def dot(v, x):
     return sum(v[j] * x[j] for j in range(v.shape[0]))
 
 
+@jax.custom_vjp
 def expm(a):
     """Matrix exponential of a batch ``(n, n, ...)`` by scaling, Taylor and squaring.
 
@@ -72,6 +75,29 @@ def expm(a):
         return jnp.where(i < squarings, matmul(x, x), x)
 
     return lax.fori_loop(0, _MAX_SQUARINGS, square, result)
+
+
+def _expm_forward(a):
+    return expm(a), a
+
+
+def _expm_backward(a, cotangent):
+    """Adjoint of the Frechet derivative: ``L(A, .)^T = L(A^T, .)``, read off
+    the upper right block of ``expm([[A^T, G], [0, A^T]])``.
+
+    Differentiating the unrolled forward pass instead makes XLA compile for
+    minutes; the block exponential is only needed when gradients are.
+    """
+    n = a.shape[0]
+    a_t = jnp.swapaxes(a, 0, 1)
+    zeros = jnp.zeros_like(a)
+    blocks = jnp.concatenate([jnp.concatenate([a_t, cotangent], axis=1), jnp.concatenate([zeros, a_t], axis=1)], axis=0)
+    flat = jnp.reshape(blocks, (2 * n, 2 * n, -1))
+    exponentials = jax.vmap(dense_expm, in_axes=2, out_axes=2)(flat)
+    return (jnp.reshape(exponentials[:n, n:], a.shape),)
+
+
+expm.defvjp(_expm_forward, _expm_backward)
 
 
 def block(rows):

@@ -81,3 +81,19 @@ def test_ultimate_against_closed_form():
         ku, tu = pidjax.ultimate(pidjax.FOPDT(2.0, 1.0, delay))
         assert float(ku) == pytest.approx(np.sqrt(1 + w**2) / 2.0, rel=1e-10)
         assert float(tu) == pytest.approx(2 * np.pi / w, rel=1e-10)
+
+
+@pytest.mark.parametrize("model", ["dfr2", "exact"])
+@pytest.mark.parametrize("index,rtol", [("ise", 1e-6), ("itse", 1e-6), ("itae", 1e-4)])
+def test_gradient_matches_finite_differences(model, index, rtol):
+    """Reverse-mode gradients through the whole simulation. |e| has kinks where
+    the error crosses zero, so ITAE's central differences are looser."""
+
+    def value(gains):
+        return getattr(pidjax.evaluate(gains, PLANT, delay_model=model), index)
+
+    g = jnp.asarray([5.0, 10.0, 0.2])
+    grad = np.asarray(jax.grad(value)(g))
+    step = 1e-6
+    fd = [(float(value(g + step * e)) - float(value(g - step * e))) / (2 * step) for e in np.eye(3)]
+    np.testing.assert_allclose(grad, fd, rtol=rtol)
