@@ -101,3 +101,10 @@ def fmt(value, spec: str = ".3g") -> str:
 def write_json(path: pathlib.Path, data: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(data, indent=2) + "\n")
+
+
+def write_report(args: argparse.Namespace, name: str, load: list[float], dtype: str, config: dict, **sections) -> None:
+    """The JSON every benchmark writes: its name, the machine, its settings, its results."""
+    settings = {"quick": args.quick, "dtype": dtype, "repeats": args.repeats, **config}
+    write_json(args.output, {"benchmark": name, "environment": environment(load), "config": settings, **sections})
+    print(f"\nload average at end (1, 5, 15 min): {load_average()}; wrote {args.output.name}")

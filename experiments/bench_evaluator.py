@@ -18,7 +18,7 @@ import control
 import jax
 import numpy as np
 import scipy.linalg
-from _bench import check_repeats, environment, fmt, load_average, parser, table, timed, write_json
+from _bench import check_repeats, fmt, load_average, parser, table, timed, write_report
 
 import pidjax
 
@@ -559,36 +559,31 @@ def main():
 
     print_report(summary, pc_rows, np_rows, accuracy, checks, float32, counts)
 
-    write_json(
-        args.output,
+    write_report(
+        args,
+        NAME,
+        load,
+        dtype,
         {
-            "benchmark": NAME,
-            "environment": environment(load),
-            "config": {
-                "quick": args.quick,
-                "dtype": dtype,
-                "repeats": args.repeats,
-                "case_budget_s": args.case_budget,
-                "dt": DT,
-                "horizon": HORIZON,
-                "n_samples": N_SAMPLES,
-                "seed": SEED,
-                "factors": FACTORS,
-                "delays": {k: np.asarray(v).tolist() for k, v in SETTINGS.items()},
-                "pade_order": PADE_ORDER,
-                "reference_nodes_per_sample": [REFERENCE_NODES, MATCHED_NODES],
-                "fine_nodes_per_sample": fine_nodes,
-            },
-            "summary": summary,
-            "pidjax": pj_rows,
-            "python_control": pc_rows,
-            "numpy": np_rows,
-            "exact_accuracy": accuracy,
-            "targets": checks,
-            "float32": float32,
+            "case_budget_s": args.case_budget,
+            "dt": DT,
+            "horizon": HORIZON,
+            "n_samples": N_SAMPLES,
+            "seed": SEED,
+            "factors": FACTORS,
+            "delays": {k: np.asarray(v).tolist() for k, v in SETTINGS.items()},
+            "pade_order": PADE_ORDER,
+            "reference_nodes_per_sample": [REFERENCE_NODES, MATCHED_NODES],
+            "fine_nodes_per_sample": fine_nodes,
         },
+        summary=summary,
+        pidjax=pj_rows,
+        python_control=pc_rows,
+        numpy=np_rows,
+        exact_accuracy=accuracy,
+        targets=checks,
+        float32=float32,
     )
-    print(f"\nload average at end (1, 5, 15 min): {load_average()}; wrote {args.output.name}")
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _bench import check_repeats, environment, load_average, parser, table, timed, write_json
+from _bench import check_repeats, load_average, parser, table, timed, write_report
 
 NAME = "bench_layout"
 SEED = 0
@@ -141,28 +141,23 @@ def main():
     )
     agree = all(r["allclose_vs_a"] for r in rows)
     print(f"all variants agree with A (rtol {rtol:g}): {agree}")
-    write_json(
-        args.output,
+    write_report(
+        args,
+        NAME,
+        load,
+        np.dtype(dtype).name,
         {
-            "benchmark": NAME,
-            "environment": environment(load),
-            "config": {
-                "quick": args.quick,
-                "dtype": np.dtype(dtype).name,
-                "repeats": args.repeats,
-                "steps": STEPS,
-                "states": N_STATE,
-                "seed": SEED,
-                "spectral_radii": RADII,
-                "sizes": sizes,
-                "chunks": chunks,
-                "rtol": rtol,
-            },
-            "all_agree": agree,
-            "rows": rows,
+            "steps": STEPS,
+            "states": N_STATE,
+            "seed": SEED,
+            "spectral_radii": RADII,
+            "sizes": sizes,
+            "chunks": chunks,
+            "rtol": rtol,
         },
+        all_agree=agree,
+        rows=rows,
     )
-    print(f"\nload average at end (1, 5, 15 min): {load_average()}; wrote {args.output.name}")
     if not agree:
         raise SystemExit("variants disagree")
 

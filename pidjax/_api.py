@@ -15,7 +15,7 @@ from ._delay import DELAY_MODELS, PADE_ORDERS
 from ._frequency import Margins, nyquist_stable
 from ._frequency import margins as _margins_one
 from ._frequency import ultimate as _ultimate_one
-from ._loop import SIMULATORS, LoopConfig, closed_loop, delayed_plant
+from ._loop import SIMULATORS, LoopConfig, batch_axes, rational_closed_loop
 from ._measures import CONVENTIONS, Indices, StepMetrics, indices_from_sums, step_metrics_from_response
 from ._plants import PLANT_TYPES
 
@@ -196,12 +196,8 @@ def _prepare(gains, plant, options):
     return flat_gains, plant, opts, batch_shape
 
 
-def _axes(tree):
-    return jax.tree_util.tree_map(lambda v: None if jnp.ndim(v) == 0 else 0, tree)
-
-
 def _batched(fn, gains, plant, opts):
-    return jax.vmap(fn, in_axes=(0, _axes(plant), _axes(opts)))(gains, plant, opts)
+    return jax.vmap(fn, in_axes=batch_axes((gains, plant, opts)))(gains, plant, opts)
 
 
 # ------------------------------------------------------------- configuration
@@ -305,8 +301,7 @@ def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substep
 
 
 def _rational_stable(gains, plant, opts, cfg):
-    a_p, b_p, c_p = delayed_plant(plant, cfg.delay_model, cfg.pade_order)
-    loop = closed_loop(gains, a_p, b_p, c_p, opts, cfg.has_filter)
+    loop = rational_closed_loop(gains, plant, opts, cfg)
     finite = jnp.all(jnp.isfinite(loop.f_matrix))
     # Eigenvalues rather than a Routh table: a nearly improper derivative
     # (1 + Kd C B small) puts one pole orders of magnitude faster than the
@@ -345,23 +340,13 @@ def _chunked(fn, gains, plant, opts, chunk):
 
     def split(v):
         if jnp.ndim(v) == 0:
-            return v
+            # Shared scalars ride along, one copy per chunk, and stay scalars.
+            return jnp.broadcast_to(v, (n_chunks,))
         # Padding repeats the last member, so it is as well-behaved as the batch.
         v = jnp.concatenate([v, jnp.repeat(v[-1:], padded - size, axis=0)])
         return jnp.reshape(v, (n_chunks, chunk, *v.shape[1:]))
 
-    batched = jax.tree_util.tree_map(split, (gains, plant, opts))
-    is_batched = jax.tree_util.tree_map(lambda v: jnp.ndim(v) > 0, (gains, plant, opts))
-    flat_is_batched = jax.tree_util.tree_leaves(is_batched)
-    leaves, treedef = jax.tree_util.tree_flatten(batched)
-    xs = [leaf for leaf, b in zip(leaves, flat_is_batched, strict=False) if b]
-
-    def one_chunk(chunk_leaves):
-        it = iter(chunk_leaves)
-        merged = [next(it) if b else leaf for leaf, b in zip(leaves, flat_is_batched, strict=False)]
-        return fn(*jax.tree_util.tree_unflatten(treedef, merged))
-
-    out = jax.lax.map(one_chunk, xs)
+    out = jax.lax.map(lambda args: fn(*args), jax.tree_util.tree_map(split, (gains, plant, opts)))
     return jax.tree_util.tree_map(lambda v: jnp.reshape(v, (padded, *v.shape[2:]))[:size], out)
 
 
@@ -582,7 +567,7 @@ def is_stable(
 @partial(jax.jit, static_argnames=("delay_model", "pade_order"))
 def _ultimate_flat(plant, delay_model, pade_order):
     fn = partial(_ultimate_one, delay_model=delay_model, pade_order=pade_order)
-    return jax.vmap(fn, in_axes=(_axes(plant),))(plant)
+    return jax.vmap(fn, in_axes=(batch_axes(plant),))(plant)
 
 
 def ultimate(plant, *, delay_model: str = "exact", pade_order: int = 4):

@@ -100,11 +100,6 @@ def _expm_backward(a, cotangent):
 expm.defvjp(_expm_forward, _expm_backward)
 
 
-def block(rows):
-    """Assemble one matrix from a nested list of 2-D blocks."""
-    return jnp.concatenate([jnp.concatenate(row, axis=-1) for row in rows], axis=-2)
-
-
 def batch_last(x):
     """Move the leading batch axis of ``x`` to the end."""
     return jnp.moveaxis(x, 0, -1)

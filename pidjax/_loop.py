@@ -33,7 +33,7 @@ from jax import lax
 from jax.scipy.linalg import expm as dense_expm
 
 from ._delay import approximant
-from ._linalg import batch_last, block, dot, expm, matvec
+from ._linalg import batch_last, dot, expm, matvec
 
 # |y| beyond this (the setpoint is 1) counts as divergence; the state freezes
 # there so that nothing overflows, and the indices take the penalty.
@@ -102,7 +102,7 @@ def delayed_plant(plant, delay_model: str, pade_order: int):
     c_d = jnp.where(zero_delay, 0.0, jnp.asarray(apx_c)).astype(dtype)
     d_d = jnp.where(zero_delay, 1.0, apx_d).astype(dtype)
     n_g = a_g.shape[0]
-    a_p = block([[a_g, jnp.outer(b_g, c_d)], [jnp.zeros((n_d, n_g), dtype), a_d]])
+    a_p = jnp.block([[a_g, jnp.outer(b_g, c_d)], [jnp.zeros((n_d, n_g), dtype), a_d]])
     b_p = jnp.concatenate([b_g * d_d, b_d])
     c_p = jnp.concatenate([c_g, jnp.zeros(n_d, dtype)])
     return a_p, b_p, c_p
@@ -138,7 +138,7 @@ def closed_loop(gains, a_p, b_p, c_p, opts, has_filter: bool) -> ClosedLoop:
         ku_x = -(kp + kd / tf) * c_p
         ku = jnp.concatenate([ku_x, jnp.stack([ki, -kd / tf])])
         kr = kp * b + kd * c / tf
-        f_matrix = block(
+        f_matrix = jnp.block(
             [
                 [a_p + jnp.outer(b_p, ku_x), (b_p * ki)[:, None], (-b_p * kd / tf)[:, None]],
                 [-c_p[None, :], jnp.zeros((1, 2), dtype)],
@@ -157,7 +157,7 @@ def closed_loop(gains, a_p, b_p, c_p, opts, has_filter: bool) -> ClosedLoop:
         ku_x = -(kp * c_p + kd * (c_p @ a_p)) / den
         ku = jnp.concatenate([ku_x, jnp.stack([ki / den])])
         kr = kp * b / den
-        f_matrix = block(
+        f_matrix = jnp.block(
             [
                 [a_p + jnp.outer(b_p, ku_x), (b_p * ki / den)[:, None]],
                 [-c_p[None, :], jnp.zeros((1, 1), dtype)],
@@ -169,17 +169,28 @@ def closed_loop(gains, a_p, b_p, c_p, opts, has_filter: bool) -> ClosedLoop:
     return ClosedLoop(f_matrix, f_vector, cy, ku, kr, initial, well_posed)
 
 
+def batch_axes(tree):
+    """vmap axes of a flat batch: 0 for batched leaves, None for shared scalars."""
+    return jax.tree_util.tree_map(lambda v: None if jnp.ndim(v) == 0 else 0, tree)
+
+
 def _map(fn, *args):
     """``fn`` over the batch of ``args`` (vmapped where a leaf is batched).
 
     Returns leaves batch-last, or unbatched when no argument is batched, so a
     plant shared by the whole batch is set up once.
     """
-    axes = jax.tree_util.tree_map(lambda v: None if jnp.ndim(v) == 0 else 0, args)
+    axes = batch_axes(args)
     if all(a is None for a in jax.tree_util.tree_leaves(axes, is_leaf=lambda a: a is None)):
         return fn(*args)
     out = jax.vmap(fn, in_axes=axes)(*args)
     return jax.tree_util.tree_map(batch_last, out)
+
+
+def rational_closed_loop(gains, plant, opts, cfg: LoopConfig) -> ClosedLoop:
+    """The closed loop of one controller with the configured rational delay model."""
+    a_p, b_p, c_p = delayed_plant(plant, cfg.delay_model, cfg.pade_order)
+    return closed_loop(gains, a_p, b_p, c_p, opts, cfg.has_filter)
 
 
 def _accumulate(sums: Sums, error, time):
@@ -251,16 +262,13 @@ def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     batch = gains.shape[0]
 
     def setup(g, p, o):
-        a_p, b_p, c_p = delayed_plant(p, cfg.delay_model, cfg.pade_order)
-        loop = closed_loop(g, a_p, b_p, c_p, o, cfg.has_filter)
+        loop = rational_closed_loop(g, p, o, cfg)
         n = loop.f_matrix.shape[0]
-        augmented = jnp.zeros((n + 1, n + 1), a_p.dtype)
+        augmented = jnp.zeros((n + 1, n + 1), loop.f_matrix.dtype)
         augmented = augmented.at[:n, :n].set(loop.f_matrix * cfg.dt)
         return loop, augmented.at[:n, n].set(loop.f_vector * cfg.dt)
 
-    loop, augmented = jax.tree_util.tree_map(
-        batch_last, jax.vmap(setup, in_axes=_in_axes(plant, opts))(gains, plant, opts)
-    )
+    loop, augmented = _map(setup, gains, plant, opts)
     dtype = augmented.dtype
     n = loop.f_matrix.shape[0]
     discrete = expm(augmented)
@@ -276,10 +284,6 @@ def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     init = _RationalCarry(loop.initial, jnp.zeros(batch, bool))
     final, sums, output, control, errors = _sample_loop(fine_step, init, batch, dtype, cfg)
     return _result(sums, errors, final.diverged, output, control, cfg)
-
-
-def _in_axes(plant, opts):
-    return (0, *jax.tree_util.tree_map(lambda v: None if jnp.ndim(v) == 0 else 0, (plant, opts)))
 
 
 def _fractional_delay(delay, h, dtype):
@@ -334,7 +338,7 @@ def dead_time_plant(plant, opts, has_filter: bool) -> DeadTimeLoop:
     if has_filter:
         tf = jnp.asarray(opts["filter_time"], dtype)
         c = jnp.asarray(opts["derivative_setpoint_weight"], dtype)
-        f_matrix = block(
+        f_matrix = jnp.block(
             [
                 [a, jnp.zeros((n, 2), dtype)],
                 [-c_out[None, :], jnp.zeros((1, 2), dtype)],
@@ -347,8 +351,8 @@ def dead_time_plant(plant, opts, has_filter: bool) -> DeadTimeLoop:
         dy = jnp.zeros(2, dtype)
     else:
         cb = c_out @ b_in
-        f_matrix = block([[a, jnp.zeros((n, 1), dtype)], [-c_out[None, :], jnp.zeros((1, 1), dtype)]])
-        g_matrix = block(
+        f_matrix = jnp.block([[a, jnp.zeros((n, 1), dtype)], [-c_out[None, :], jnp.zeros((1, 1), dtype)]])
+        g_matrix = jnp.block(
             [
                 [b_in[:, None], (a @ b_in)[:, None]],
                 [jnp.zeros((1, 1), dtype), -jnp.reshape(cb, (1, 1))],
@@ -375,7 +379,7 @@ def dead_time_controller(gains, plant, opts, has_filter: bool) -> DeadTimeContro
     else:
         cb = c_out @ b_in
         dy = jnp.stack([jnp.zeros((), dtype), cb])
-        h_matrix = block(
+        h_matrix = jnp.block(
             [
                 [-kp * c_out[None, :], jnp.reshape(ki, (1, 1))],
                 [-kd * c_out[None, :], jnp.zeros((1, 1), dtype)],
@@ -428,7 +432,7 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
 
     loop, (phi, gamma1, gamma2, gamma_r), ratio = _map(plant_setup, plant, opts)
     controller = partial(dead_time_controller, has_filter=cfg.has_filter)
-    ctrl = jax.tree_util.tree_map(batch_last, jax.vmap(controller, in_axes=_in_axes(plant, opts))(gains, plant, opts))
+    ctrl = _map(controller, gains, plant, opts)
     dtype = ctrl.jr.dtype
     whole_up = jnp.ceil(ratio).astype(jnp.int32)
     whole_down = jnp.floor(ratio).astype(jnp.int32)
