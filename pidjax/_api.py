@@ -15,7 +15,8 @@ from ._delay import DELAY_MODELS, PADE_ORDERS
 from ._frequency import Margins, nyquist_stable
 from ._frequency import margins as _margins_one
 from ._frequency import ultimate as _ultimate_one
-from ._loop import SIMULATORS, LoopConfig, batch_axes, rational_closed_loop
+from ._linalg import expm
+from ._loop import SIMULATORS, LoopConfig, batch_axes, rational_closed_loop, transition_verdict
 from ._measures import CONVENTIONS, Indices, StepMetrics, indices_from_sums, step_metrics_from_response
 from ._plants import PLANT_TYPES
 
@@ -30,6 +31,9 @@ VERDICT_POINTS = 128
 # Members simulated together, by path; see _chunked.
 CHUNK = {"rational": 512, "dead_time": 1024, "digital": 1024}
 MARGIN_POINTS = 4096
+# A batch of concrete delays in the exact model runs as one kernel per
+# internal step size, up to this many kernels (each compiles separately).
+MAX_DELAY_GROUPS = 8
 
 
 class Trajectory(NamedTuple):
@@ -301,13 +305,19 @@ def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substep
 
 
 def _rational_stable(gains, plant, opts, cfg):
+    """The rational kernel's verdict for one controller (see ``transition_verdict``).
+
+    Not eigenvalues of the closed-loop matrix: LAPACK's per-matrix calls cost
+    more than the whole simulation. Not a Routh table either: a nearly
+    improper derivative (1 + Kd C B small) puts one pole orders of magnitude
+    faster than the rest, and the Routh table of so stiff a polynomial loses
+    the slow ones, while in ``exp(F dt)`` that pole is simply near zero.
+    """
     loop = rational_closed_loop(gains, plant, opts, cfg)
     finite = jnp.all(jnp.isfinite(loop.f_matrix))
-    # Eigenvalues rather than a Routh table: a nearly improper derivative
-    # (1 + Kd C B small) puts one pole orders of magnitude faster than the
-    # rest, and the Routh table of so stiff a polynomial loses the slow ones.
-    poles = jnp.linalg.eigvals(jnp.where(finite, loop.f_matrix, 0.0))
-    return jnp.all(jnp.real(poles) < 0) & loop.well_posed & finite
+    transition = expm(jnp.where(finite, loop.f_matrix, 0.0) * cfg.dt)
+    observe = jnp.stack([loop.cy, loop.ku])
+    return transition_verdict(transition, 0, observe) & loop.well_posed & finite
 
 
 def _stable(gains, plant, opts, cfg, n_points=VERDICT_POINTS):
@@ -354,9 +364,12 @@ def _run(gains, plant, opts, cfg, mixed):
     """The simulation of the flat batch and its stability verdict."""
 
     def simulate_and_judge(g, p, o):
+        result = SIMULATORS[cfg.path](g, p, o, cfg)
+        if result.stable is not None:
+            return result, result.stable
         # The verdict is a boolean: no gradient flows through it, so none is traced.
         frozen = jax.lax.stop_gradient((g, p, o))
-        return SIMULATORS[cfg.path](g, p, o, cfg), _batched(lambda *args: _stable(*args, cfg), *frozen)
+        return result, _batched(lambda *args: _stable(*args, cfg), *frozen)
 
     zero_delay = plant.delay == 0
     if mixed:
@@ -446,6 +459,51 @@ def _common(gains, plant, delay_model, pade_order, options):
     return pade_order, options, flat_gains, flat_plant, opts, batch_shape
 
 
+def _delay_groups(plant, dt, path, substeps):
+    """Members that share an internal step, or None for a single kernel.
+
+    One kernel must take the step of its smallest delay, so in a batch from
+    0.01 s to 1 s every member would pay the ten substeps that 0.01 s needs.
+    Grouped by the step each delay needs alone, the large delays run at one
+    substep; all groups still trace into one compiled function.
+    """
+    delays = _concrete(plant.delay)
+    if path != "dead_time" or substeps is not None or delays is None or delays.ndim == 0:
+        return None
+    values, inverse = np.unique(delays, return_inverse=True)
+    keys = np.array(
+        [0 if v == 0 else _aligned_substeps([v], dt, max(1, math.ceil(POINTS_PER_DELAY * dt / v))) for v in values]
+    )[inverse]
+    groups = [np.flatnonzero(keys == k) for k in np.unique(keys)]
+    return groups if 1 < len(groups) <= MAX_DELAY_GROUPS else None
+
+
+@partial(jax.jit, static_argnames=("flat_fn", "configs", "static"))
+def _grouped(parts, order, flat_fn, configs, static):
+    outs = [flat_fn(*part, *config, *static) for part, config in zip(parts, configs, strict=True)]
+    return jax.tree_util.tree_map(lambda *leaves: jnp.take(jnp.concatenate(leaves), order, axis=0), *outs)
+
+
+def _dispatch(flat_fn, g, p, o, configure, static, dt, substeps):
+    """``flat_fn(g, p, o, cfg, mixed, *static)`` over the flat batch, as one
+    kernel or, for concrete delays of the exact model, one per internal step."""
+    cfg, mixed = configure(p)
+    groups = _delay_groups(p, dt, cfg.path, substeps)
+    if groups is None:
+        return flat_fn(g, p, o, cfg, mixed, *static)
+    parts, configs = [], []
+    for members in groups:
+
+        def take(v, members=members):
+            return v if jnp.ndim(v) == 0 else v[members]
+
+        part = (g[members], jax.tree_util.tree_map(take, p), jax.tree_util.tree_map(take, o))
+        parts.append(part)
+        configs.append(configure(part[1]))
+    order = jnp.asarray(np.argsort(np.concatenate(groups)))
+    return _grouped(tuple(parts), order, flat_fn, tuple(configs), tuple(static))
+
+
 def evaluate(
     gains,
     plant,
@@ -484,8 +542,11 @@ def evaluate(
     _check_choice("convention", convention, CONVENTIONS)
     dt, horizon, n_samples = _check_sampling(dt, horizon)
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
-    cfg, mixed = _loop_config(p, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, False)
-    return _reshape(_evaluate_flat(g, p, o, cfg, mixed, convention), batch_shape)
+
+    def configure(plant):
+        return _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, False)
+
+    return _reshape(_dispatch(_evaluate_flat, g, p, o, configure, (convention,), dt, substeps), batch_shape)
 
 
 def simulate(
@@ -503,8 +564,11 @@ def simulate(
     """Sampled step response (time, output, control, error); see :func:`evaluate`."""
     dt, horizon, n_samples = _check_sampling(dt, horizon)
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
-    cfg, mixed = _loop_config(p, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True)
-    output, control, stable = _reshape(_simulate_flat(g, p, o, cfg, mixed), batch_shape)
+
+    def configure(plant):
+        return _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True)
+
+    output, control, stable = _reshape(_dispatch(_simulate_flat, g, p, o, configure, (), dt, substeps), batch_shape)
     time = jnp.arange(n_samples, dtype=output.dtype) * dt
     return Trajectory(time, output, control, 1.0 - output, stable)
 
@@ -533,8 +597,11 @@ def step_metrics(
     if not 0 <= rise_limits[0] < rise_limits[1] <= 1:
         raise ValueError(f"rise_limits must satisfy 0 <= low < high <= 1; got {rise_limits}")
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
-    cfg, mixed = _loop_config(p, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True)
-    result = _step_metrics_flat(g, p, o, cfg, mixed, rise_limits, settling_band)
+
+    def configure(plant):
+        return _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True)
+
+    result = _dispatch(_step_metrics_flat, g, p, o, configure, (rise_limits, settling_band), dt, substeps)
     return _reshape(result, batch_shape)
 
 

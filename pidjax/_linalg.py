@@ -13,6 +13,8 @@ whole batch is simply ``(n, m)`` and broadcasts.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 from jax import lax
@@ -57,9 +59,11 @@ def dot(v, x):
 def expm(a):
     """Matrix exponential of a batch ``(n, n, ...)`` by scaling, Taylor and squaring.
 
-    A fixed Taylor order and a fixed, masked number of squarings keep the
-    function free of data-dependent loops, so it stays reverse-mode
-    differentiable and treats every batch member alike.
+    Each member is scaled to norm at most 0.5; the degree-10 Taylor polynomial
+    is evaluated in the Paterson-Stockmeyer form (five products instead of
+    ten) and squared back only as often as the largest member of the batch
+    needs. Its gradient is the custom rule below, so the forward pass is free
+    to loop on data.
     """
     n = a.shape[0]
     norm = jnp.max(jnp.sum(jnp.abs(a), axis=1), axis=0)
@@ -67,14 +71,25 @@ def expm(a):
     scaled = a / (2.0**squarings)
     eye = jnp.eye(n, dtype=a.dtype).reshape((n, n) + (1,) * (a.ndim - 2))
     eye = jnp.broadcast_to(eye, a.shape)
-    result = eye
-    for k in range(_TAYLOR_ORDER, 0, -1):
-        result = eye + matmul(scaled, result) / k
+    square = matmul(scaled, scaled)
+    cube = matmul(square, scaled)
+    coefficients = [1.0 / math.factorial(k) for k in range(_TAYLOR_ORDER + 1)]
 
-    def square(i, x):
-        return jnp.where(i < squarings, matmul(x, x), x)
+    def chunk(k):
+        """``sum_{i<3} c[3k+i] scaled**i``, the k-th coefficient in powers of the cube."""
+        terms = [eye, scaled, square]
+        return sum(coefficients[3 * k + i] * terms[i] for i in range(3) if 3 * k + i <= _TAYLOR_ORDER)
 
-    return lax.fori_loop(0, _MAX_SQUARINGS, square, result)
+    result = chunk(_TAYLOR_ORDER // 3)
+    for k in range(_TAYLOR_ORDER // 3 - 1, -1, -1):
+        result = chunk(k) + matmul(cube, result)
+
+    def body(state):
+        i, x = state
+        return i + 1, jnp.where(i < squarings, matmul(x, x), x)
+
+    most = jnp.max(squarings)
+    return lax.while_loop(lambda state: state[0] < most, body, (jnp.zeros((), squarings.dtype), result))[1]
 
 
 def _expm_forward(a):

@@ -33,7 +33,7 @@ from jax import lax
 from jax.scipy.linalg import expm as dense_expm
 
 from ._delay import approximant
-from ._linalg import batch_last, dot, expm, matvec
+from ._linalg import batch_last, dot, expm, matmul, matvec
 
 # |y| beyond this (the setpoint is 1) counts as divergence; the state freezes
 # there so that nothing overflows, and the indices take the penalty.
@@ -71,6 +71,7 @@ class LoopResult(NamedTuple):
     diverged: jnp.ndarray
     output: jnp.ndarray | None  # (n_samples,) when with_trajectory
     control: jnp.ndarray | None
+    stable: jnp.ndarray | None = None  # the kernel's own verdict, where it has one
 
 
 def _options(opts, dtype):
@@ -252,38 +253,162 @@ def _sample_loop(fine_step, init, batch, dtype, cfg):
     return final, sums, output, control, errors
 
 
-class _RationalCarry(NamedTuple):
-    state: jnp.ndarray  # (n, batch)
-    diverged: jnp.ndarray  # (batch,)
+# The rational loop advances this many samples per scan step: the step's few
+# fused array operations then do enough work to hide their fixed cost.
+RATIONAL_BLOCK = 8
+# The verdict follows the sampled loop over 2**VERDICT_DOUBLINGS samples.
+VERDICT_DOUBLINGS = 48
+
+
+def transition_verdict(power, doublings_done, observe):
+    """Whether the observed modes of ``x[k+1] = T x[k]`` decay.
+
+    ``power`` is ``T**(2**doublings_done)`` (n, n, batch); squaring it up to
+    ``T**(2**VERDICT_DOUBLINGS)`` drives every mode with ``|lambda| < 1`` to
+    zero and every other one to a large, infinite or NaN value. The modes
+    that count are those seen by the rows of ``observe`` (r, n, batch), the
+    output and the control: an integrator that ``Ki = 0`` cuts off is neither.
+    With ``T = exp(F dt)`` a pole counts as stable when its real part is below
+    about ``-7 / (2**48 dt)`` (-2.5e-12 / s at dt = 0.01).
+    """
+    power = lax.fori_loop(doublings_done, VERDICT_DOUBLINGS, lambda _, p: matmul(p, p), power)
+    seen = jnp.stack([sum(observe[r, k] * power[k] for k in range(power.shape[0])) for r in range(observe.shape[0])])
+    scale = jnp.max(jnp.abs(observe), axis=1, keepdims=True)
+    return jnp.all(jnp.abs(seen) <= 1e-3 * scale, axis=(0, 1))
+
+
+def _block_rows(first_row, transition, count):
+    """``first_row @ transition**j`` for j < count: (count, n, batch)."""
+    rows = [first_row]
+    for _ in range(count - 1):
+        rows.append(jnp.sum(rows[-1][:, None] * transition, axis=0))
+    return jnp.stack(rows)
+
+
+def _quadratic(rows, weights):
+    """``sum_j weights[j] rows[j] rows[j]^T`` (n, n, batch)."""
+    return sum(w * rows[j][:, None] * rows[j][None, :] for j, w in enumerate(weights))
+
+
+def _form(matrix, z):
+    """``z^T matrix z`` for a symmetric batch of matrices, unrolled: it runs
+    at every step of the scan, where a reduction over leading axes is slow."""
+    n = z.shape[0]
+    diagonal = sum(matrix[i, i] * z[i] * z[i] for i in range(n))
+    return diagonal + 2.0 * sum(matrix[i, k] * z[i] * z[k] for i in range(n) for k in range(i + 1, n))
+
+
+class _Block(NamedTuple):
+    """What one block of ``count`` samples needs, starting from the state ``z``.
+
+    ``error_rows[j] . z`` is the error ``e = 1 - y`` at sample j of the block
+    (the augmented state ``z = (xi, 1)`` carries the setpoint); the squared
+    errors of the block sum to ``z^T squares z`` and their times since the
+    block start weight to ``z^T timed_squares z``.
+    """
+
+    error_rows: jnp.ndarray
+    squares: jnp.ndarray
+    timed_squares: jnp.ndarray
+
+
+def _block(error_rows, dt):
+    count = error_rows.shape[0]
+    return _Block(
+        error_rows,
+        _quadratic(error_rows, [1.0] * count),
+        _quadratic(error_rows, [j * dt for j in range(count)]),
+    )
+
+
+def _block_sums(block: _Block, z, start_time, dt):
+    """Index sums over one block; the absolute errors need every sample, the
+    squared ones only two quadratic forms of the block's starting state."""
+    errors = [jnp.clip(dot(row, z), -DIVERGENCE_BOUND, DIVERGENCE_BOUND) for row in block.error_rows]
+    iae = sum(jnp.abs(e) for e in errors)
+    itae = sum((start_time + j * dt) * jnp.abs(e) for j, e in enumerate(errors))
+    ise = _form(block.squares, z)
+    itse = start_time * ise + _form(block.timed_squares, z)
+    return Sums(ise, iae, itae, itse), errors
 
 
 def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
-    """Exact sampled step response of the linear loop with a rational delay."""
+    """Exact sampled step response of the linear loop with a rational delay.
+
+    The augmented state ``z = (xi, 1)`` obeys ``z[k+1] = A z[k]`` with ``A``
+    the exponential of the closed loop over one sample. The scan advances
+    :data:`RATIONAL_BLOCK` samples per step with ``A**RATIONAL_BLOCK`` and reads the
+    samples in between off precomputed rows ``c A**j``.
+
+    A response whose output leaves ``|y| <= DIVERGENCE_BOUND`` at the start
+    of a block freezes there, so nothing overflows; its samples are clipped to
+    the bound and its absolute errors then sum past the bound, which marks
+    it diverged.
+    """
     batch = gains.shape[0]
+    m = RATIONAL_BLOCK
 
     def setup(g, p, o):
         loop = rational_closed_loop(g, p, o, cfg)
         n = loop.f_matrix.shape[0]
         augmented = jnp.zeros((n + 1, n + 1), loop.f_matrix.dtype)
         augmented = augmented.at[:n, :n].set(loop.f_matrix * cfg.dt)
-        return loop, augmented.at[:n, n].set(loop.f_vector * cfg.dt)
+        augmented = augmented.at[:n, n].set(loop.f_vector * cfg.dt)
+        error_row = jnp.concatenate([-loop.cy, jnp.ones(1, loop.cy.dtype)])
+        control_row = jnp.concatenate([loop.ku, loop.kr[None]])
+        return loop, augmented, error_row, control_row
 
-    loop, augmented = _map(setup, gains, plant, opts)
+    loop, augmented, error_row, control_row = _map(setup, gains, plant, opts)
     dtype = augmented.dtype
     n = loop.f_matrix.shape[0]
-    discrete = expm(augmented)
-    transition, forcing = discrete[:n, :n], discrete[:n, n]
+    a = expm(augmented)
+    power = a
+    for _ in range(m.bit_length() - 1):
+        # One broadcast product, not an unrolled one: differentiated, chains of
+        # unrolled products take XLA minutes to compile.
+        power = jnp.sum(power[:, :, None] * power[None, :, :], axis=1)
 
-    def fine_step(carry: _RationalCarry):
-        y, out_of_bounds = _bounded(dot(loop.cy, carry.state))
-        diverged = carry.diverged | out_of_bounds
-        u = dot(loop.ku, carry.state) + loop.kr if cfg.with_trajectory else y
-        state = jnp.where(diverged, carry.state, matvec(transition, carry.state) + forcing)
-        return _RationalCarry(state, diverged), (y, u)
+    full_blocks = (cfg.n_samples - 1) // m
+    tail = cfg.n_samples - full_blocks * m
+    error_rows = _block_rows(error_row, a, m)
+    block, last_block = _block(error_rows, cfg.dt), _block(error_rows[:tail], cfg.dt)
+    control_rows = _block_rows(control_row, a, m) if cfg.with_trajectory else None
 
-    init = _RationalCarry(loop.initial, jnp.zeros(batch, bool))
-    final, sums, output, control, errors = _sample_loop(fine_step, init, batch, dtype, cfg)
-    return _result(sums, errors, final.diverged, output, control, cfg)
+    def advance(z):
+        frozen = ~(jnp.abs(1.0 - dot(error_row, z)) <= DIVERGENCE_BOUND)
+        return jnp.where(frozen, z, matvec(power, z))
+
+    def step(carry, start_time):
+        z, sums = carry
+        block_sums, errors = _block_sums(block, z, start_time, cfg.dt)
+        sums = Sums(*(s + b for s, b in zip(sums, block_sums, strict=True)))
+        if cfg.with_trajectory:
+            outputs = (1.0 - jnp.stack(errors), jnp.stack([dot(row, z) for row in control_rows]))
+        else:
+            outputs = None
+        return (advance(z), sums), outputs
+
+    z0 = jnp.concatenate([loop.initial, jnp.ones((1, batch), dtype)])
+    starts = jnp.arange(full_blocks, dtype=dtype) * (m * cfg.dt)
+    (z, sums), outputs = lax.scan(step, (z0, _zero_sums(batch, dtype)), starts)
+    last_sums, last_errors = _block_sums(last_block, z, full_blocks * m * cfg.dt, cfg.dt)
+    sums = Sums(*(s + b for s, b in zip(sums, last_sums, strict=True)))
+    diverged = ~(sums.iae < DIVERGENCE_BOUND - 1.0)
+
+    transition = lax.stop_gradient(power[:n, :n])
+    observe = lax.stop_gradient(jnp.stack([loop.cy, loop.ku]))
+    stable = transition_verdict(transition, m.bit_length() - 1, observe) & loop.well_posed
+
+    if cfg.with_trajectory:
+        last_controls = jnp.stack([dot(row, z) for row in control_rows[:tail]])
+        output = jnp.concatenate([jnp.reshape(outputs[0], (-1, batch)), 1.0 - jnp.stack(last_errors)])
+        control = jnp.concatenate([jnp.reshape(outputs[1], (-1, batch)), last_controls])
+        output = jnp.clip(jnp.nan_to_num(output.T), -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
+        control = jnp.nan_to_num(control.T, posinf=1e12, neginf=-1e12)
+    else:
+        output = control = None
+    first_error = jnp.clip(dot(error_row, z0), -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
+    return LoopResult(sums, first_error, last_errors[-1], diverged, output, control, stable)
 
 
 def _fractional_delay(delay, h, dtype):

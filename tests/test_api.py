@@ -84,16 +84,37 @@ def test_ultimate_against_closed_form():
 
 
 @pytest.mark.parametrize("model", ["dfr2", "exact"])
-@pytest.mark.parametrize("index,rtol", [("ise", 1e-6), ("itse", 1e-6), ("itae", 1e-4)])
-def test_gradient_matches_finite_differences(model, index, rtol):
+@pytest.mark.parametrize("index,rtol,step", [("ise", 1e-6, 1e-4), ("itse", 1e-6, 1e-4), ("itae", 1e-4, 1e-6)])
+def test_gradient_matches_finite_differences(model, index, rtol, step):
     """Reverse-mode gradients through the whole simulation. |e| has kinks where
-    the error crosses zero, so ITAE's central differences are looser."""
+    the error crosses zero, so ITAE's central differences are looser and take a
+    small step. The squared errors are smooth but summed as quadratic forms,
+    whose round-off (about 1e-13 relative) a 1e-6 step would amplify past the
+    tolerance; at 1e-4 the central difference's truncation error is ~1e-8."""
 
     def value(gains):
         return getattr(pidjax.evaluate(gains, PLANT, delay_model=model), index)
 
     g = jnp.asarray([5.0, 10.0, 0.2])
     grad = np.asarray(jax.grad(value)(g))
-    step = 1e-6
     fd = [(float(value(g + step * e)) - float(value(g - step * e))) / (2 * step) for e in np.eye(3)]
     np.testing.assert_allclose(grad, fd, rtol=rtol)
+
+
+def test_delay_groups_match_single_delay_calls():
+    """A batch of delays runs as one kernel per internal step; each member's
+    result is the one its delay gives alone, and a repeat does not recompile."""
+    delays = np.array([0.01, 0.05, 0.5, 0.0])
+    gains = np.array([[3.0, 2.0, 0.1], [5.0, 10.0, 0.2], [1.5, 1.0, 0.05]])
+    plant = pidjax.FOPDT(1.0, 1.0, delays[:, None])
+    assert len(_api._delay_groups(pidjax.FOPDT(1.0, 1.0, np.repeat(delays, 3)), 0.01, "dead_time", None)) == 4
+    together = pidjax.evaluate(gains, plant)
+    response = pidjax.simulate(gains, plant).output
+    for i, delay in enumerate(delays):
+        alone = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay))
+        for name in ("mse", "iae", "ise", "itae", "itse"):
+            np.testing.assert_allclose(getattr(together, name)[i], getattr(alone, name), rtol=1e-12)
+        np.testing.assert_allclose(response[i], pidjax.simulate(gains, pidjax.FOPDT(1.0, 1.0, delay)).output, rtol=1e-12)
+    size = _api._grouped._cache_size()
+    pidjax.evaluate(gains, plant)
+    assert _api._grouped._cache_size() == size

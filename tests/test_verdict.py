@@ -1,0 +1,66 @@
+"""The rational stability verdict against the roots of the closed-loop polynomial."""
+
+import numpy as np
+import pytest
+import scipy.signal
+from loops import closed_loop, delay_polynomials, plant_polynomials
+
+import pidjax
+
+# Loops whose rightmost root lies this close to the imaginary axis are left
+# out: there the verdict's documented resolution, not its correctness, decides.
+CLEAR = 1e-6
+
+CASES = [
+    ("dfr2", 4, "fopdt", 0.1),
+    ("pade", 3, "sopdt", 0.5),
+    ("pade", 6, "fopdt", 1.0),
+    ("dfr2", 4, "ipdt", 0.3),
+]
+
+
+def make_plant(kind, delay):
+    return {
+        "fopdt": pidjax.FOPDT(1.0, 1.0, delay),
+        "sopdt": pidjax.SOPDT(1.0, 1.0, 0.5, delay),
+        "ipdt": pidjax.IPDT(1.0, delay),
+    }[kind]
+
+
+def rightmost_root(gains, kind, model, order, delay):
+    """Largest real part of the closed-loop poles, the integrator cancelled when Ki = 0."""
+    _, den = closed_loop(gains, plant_polynomials(kind), delay_polynomials(model, delay, order))
+    if gains[1] == 0:
+        den, remainder = np.polydiv(den, [1.0, 0.0])
+        assert np.allclose(remainder, 0.0)
+    return np.max(np.roots(den).real)
+
+
+@pytest.mark.parametrize(("model", "order", "kind", "delay"), CASES)
+def test_verdict_matches_polynomial_roots(model, order, kind, delay):
+    rng = np.random.default_rng(order + len(kind))
+    gains = np.exp(rng.uniform(np.log(1e-2), np.log(1e2), size=(400, 3)))
+    gains[::7, 1] = 0.0  # P and PD controllers: an integrator cut off from the loop
+    gains[::11, 2] = 0.0
+    plant = make_plant(kind, delay)
+    rightmost = np.array([rightmost_root(g, kind, model, order, delay) for g in gains])
+    clear = np.abs(rightmost) > CLEAR
+    expected = rightmost < 0
+    verdict = np.asarray(pidjax.is_stable(gains, plant, delay_model=model, pade_order=order))
+    indices = pidjax.evaluate(gains, plant, delay_model=model, pade_order=order)
+    assert clear.mean() > 0.95
+    assert 0.1 < expected[clear].mean() < 0.9
+    np.testing.assert_array_equal(verdict[clear], expected[clear])
+    np.testing.assert_array_equal(np.asarray(indices.stable)[clear], expected[clear])
+
+
+@pytest.mark.parametrize("gains", [(0.8, 0.0, 0.0), (0.8, 0.0, 0.05)])
+def test_p_and_pd_controllers_are_simulated_not_penalised(gains):
+    delay = 0.1
+    time = np.arange(1501) * 0.01
+    num, den = closed_loop(gains, plant_polynomials("fopdt"), delay_polynomials("dfr2", delay))
+    _, expected = scipy.signal.step(scipy.signal.lti(num, den), T=time)
+    output = np.asarray(pidjax.simulate(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model="dfr2").output)
+    # The same 1e-6 relative agreement as every other rational loop.
+    np.testing.assert_allclose(output, expected, rtol=1e-6, atol=1e-9)
+    assert bool(pidjax.is_stable(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model="dfr2"))
