@@ -114,7 +114,9 @@ def test_delay_groups_match_single_delay_calls():
         alone = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay))
         for name in ("mse", "iae", "ise", "itae", "itse"):
             np.testing.assert_allclose(getattr(together, name)[i], getattr(alone, name), rtol=1e-12)
-        np.testing.assert_allclose(response[i], pidjax.simulate(gains, pidjax.FOPDT(1.0, 1.0, delay)).output, rtol=1e-12)
+        np.testing.assert_allclose(
+            response[i], pidjax.simulate(gains, pidjax.FOPDT(1.0, 1.0, delay)).output, rtol=1e-12
+        )
     size = _api._grouped._cache_size()
     pidjax.evaluate(gains, plant)
     assert _api._grouped._cache_size() == size
