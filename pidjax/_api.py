@@ -16,7 +16,7 @@ from ._frequency import Margins, nyquist_stable
 from ._frequency import margins as _margins_one
 from ._frequency import ultimate as _ultimate_one
 from ._linalg import expm
-from ._loop import SIMULATORS, LoopConfig, batch_axes, rational_closed_loop, transition_verdict
+from ._loop import SIMULATORS, LoopConfig, batch_axes, loop_verdict, rational_closed_loop
 from ._measures import CONVENTIONS, Indices, StepMetrics, indices_from_sums, step_metrics_from_response
 from ._plants import PLANT_TYPES
 
@@ -224,6 +224,12 @@ def _aligned_substeps(delays, dt, minimum):
     return UNALIGNED_REFINEMENT * minimum
 
 
+def _exact_substeps(positive_delays, dt):
+    """Default substeps of the exact model for these (positive) delays."""
+    smallest = float(np.min(positive_delays))
+    return _aligned_substeps(positive_delays, dt, max(1, math.ceil(POINTS_PER_DELAY * dt / smallest)))
+
+
 def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, with_trajectory):
     """Static configuration; the paths needed for this batch of delays."""
     delays = _concrete(plant.delay)
@@ -269,7 +275,7 @@ def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substep
             scales += [float(np.min(v)) for v in map(_concrete, candidates) if v is not None]
             n_sub = math.ceil(DIGITAL_POINTS * dt / min(scales)) if scales else 1
         else:
-            n_sub = _aligned_substeps(positive, dt, max(1, math.ceil(POINTS_PER_DELAY * dt / smallest)))
+            n_sub = _exact_substeps(positive, dt)
         n_sub = max(1, n_sub)
         if n_sub > MAX_SUBSTEPS:
             raise ValueError(
@@ -316,8 +322,7 @@ def _rational_stable(gains, plant, opts, cfg):
     loop = rational_closed_loop(gains, plant, opts, cfg)
     finite = jnp.all(jnp.isfinite(loop.f_matrix))
     transition = expm(jnp.where(finite, loop.f_matrix, 0.0) * cfg.dt)
-    observe = jnp.stack([loop.cy, loop.ku])
-    return transition_verdict(transition, 0, observe) & loop.well_posed & finite
+    return loop_verdict(loop, transition, 0) & finite
 
 
 def _stable(gains, plant, opts, cfg, n_points=VERDICT_POINTS):
@@ -471,9 +476,7 @@ def _delay_groups(plant, dt, path, substeps):
     if path != "dead_time" or substeps is not None or delays is None or delays.ndim == 0:
         return None
     values, inverse = np.unique(delays, return_inverse=True)
-    keys = np.array(
-        [0 if v == 0 else _aligned_substeps([v], dt, max(1, math.ceil(POINTS_PER_DELAY * dt / v))) for v in values]
-    )[inverse]
+    keys = np.array([0 if v == 0 else _exact_substeps(np.array([v]), dt) for v in values])[inverse]
     groups = [np.flatnonzero(keys == k) for k in np.unique(keys)]
     return groups if 1 < len(groups) <= MAX_DELAY_GROUPS else None
 
@@ -484,9 +487,17 @@ def _grouped(parts, order, flat_fn, configs, static):
     return jax.tree_util.tree_map(lambda *leaves: jnp.take(jnp.concatenate(leaves), order, axis=0), *outs)
 
 
-def _dispatch(flat_fn, g, p, o, configure, static, dt, substeps):
+def _dispatch(
+    flat_fn, static, g, p, o, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, with_trajectory
+):
     """``flat_fn(g, p, o, cfg, mixed, *static)`` over the flat batch, as one
     kernel or, for concrete delays of the exact model, one per internal step."""
+
+    def configure(plant):
+        return _loop_config(
+            plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, with_trajectory
+        )
+
     cfg, mixed = configure(p)
     groups = _delay_groups(p, dt, cfg.path, substeps)
     if groups is None:
@@ -542,11 +553,8 @@ def evaluate(
     _check_choice("convention", convention, CONVENTIONS)
     dt, horizon, n_samples = _check_sampling(dt, horizon)
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
-
-    def configure(plant):
-        return _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, False)
-
-    return _reshape(_dispatch(_evaluate_flat, g, p, o, configure, (convention,), dt, substeps), batch_shape)
+    args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, False)
+    return _reshape(_dispatch(_evaluate_flat, (convention,), g, p, o, *args), batch_shape)
 
 
 def simulate(
@@ -564,11 +572,8 @@ def simulate(
     """Sampled step response (time, output, control, error); see :func:`evaluate`."""
     dt, horizon, n_samples = _check_sampling(dt, horizon)
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
-
-    def configure(plant):
-        return _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True)
-
-    output, control, stable = _reshape(_dispatch(_simulate_flat, g, p, o, configure, (), dt, substeps), batch_shape)
+    args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True)
+    output, control, stable = _reshape(_dispatch(_simulate_flat, (), g, p, o, *args), batch_shape)
     time = jnp.arange(n_samples, dtype=output.dtype) * dt
     return Trajectory(time, output, control, 1.0 - output, stable)
 
@@ -597,11 +602,8 @@ def step_metrics(
     if not 0 <= rise_limits[0] < rise_limits[1] <= 1:
         raise ValueError(f"rise_limits must satisfy 0 <= low < high <= 1; got {rise_limits}")
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
-
-    def configure(plant):
-        return _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True)
-
-    result = _dispatch(_step_metrics_flat, g, p, o, configure, (rise_limits, settling_band), dt, substeps)
+    args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True)
+    result = _dispatch(_step_metrics_flat, (rise_limits, settling_band), g, p, o, *args)
     return _reshape(result, batch_shape)
 
 

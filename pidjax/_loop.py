@@ -221,7 +221,7 @@ def _bounded(y):
     return jnp.clip(y, -DIVERGENCE_BOUND, DIVERGENCE_BOUND), out_of_bounds
 
 
-def _result(sums, errors, diverged, output, control, cfg):
+def _result(sums, first_error, last_error, diverged, output, control, cfg, stable=None):
     """Assemble the result, batch first."""
     if cfg.with_trajectory:
         bound = DIVERGENCE_BOUND
@@ -229,7 +229,7 @@ def _result(sums, errors, diverged, output, control, cfg):
         control = jnp.nan_to_num(control.T, posinf=1e12, neginf=-1e12)
     else:
         output = control = None
-    return LoopResult(sums, errors[0], errors[-1], diverged, output, control)
+    return LoopResult(sums, first_error, last_error, diverged, output, control, stable)
 
 
 def _sample_loop(fine_step, init, batch, dtype, cfg):
@@ -253,9 +253,11 @@ def _sample_loop(fine_step, init, batch, dtype, cfg):
     return final, sums, output, control, errors
 
 
-# The rational loop advances this many samples per scan step: the step's few
+# The rational loop advances 2**_BLOCK_DOUBLINGS samples per scan step (the
+# step's transition is the one-sample one squared that often): the step's few
 # fused array operations then do enough work to hide their fixed cost.
-RATIONAL_BLOCK = 8
+_BLOCK_DOUBLINGS = 3
+RATIONAL_BLOCK = 2**_BLOCK_DOUBLINGS
 # The verdict follows the sampled loop over 2**VERDICT_DOUBLINGS samples.
 VERDICT_DOUBLINGS = 48
 
@@ -275,6 +277,13 @@ def transition_verdict(power, doublings_done, observe):
     seen = jnp.stack([sum(observe[r, k] * power[k] for k in range(power.shape[0])) for r in range(observe.shape[0])])
     scale = jnp.max(jnp.abs(observe), axis=1, keepdims=True)
     return jnp.all(jnp.abs(seen) <= 1e-3 * scale, axis=(0, 1))
+
+
+def loop_verdict(loop: ClosedLoop, power, doublings_done):
+    """:func:`transition_verdict` of a closed loop, whose output and control
+    are what is observed, given ``exp(F dt)**(2**doublings_done)``."""
+    observe = jnp.stack([loop.cy, loop.ku])
+    return transition_verdict(power, doublings_done, observe) & loop.well_posed
 
 
 def _block_rows(first_row, transition, count):
@@ -363,7 +372,7 @@ def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     n = loop.f_matrix.shape[0]
     a = expm(augmented)
     power = a
-    for _ in range(m.bit_length() - 1):
+    for _ in range(_BLOCK_DOUBLINGS):
         # One broadcast product, not an unrolled one: differentiated, chains of
         # unrolled products take XLA minutes to compile.
         power = jnp.sum(power[:, :, None] * power[None, :, :], axis=1)
@@ -395,20 +404,16 @@ def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     sums = Sums(*(s + b for s, b in zip(sums, last_sums, strict=True)))
     diverged = ~(sums.iae < DIVERGENCE_BOUND - 1.0)
 
-    transition = lax.stop_gradient(power[:n, :n])
-    observe = lax.stop_gradient(jnp.stack([loop.cy, loop.ku]))
-    stable = transition_verdict(transition, m.bit_length() - 1, observe) & loop.well_posed
+    stable = loop_verdict(lax.stop_gradient(loop), lax.stop_gradient(power[:n, :n]), _BLOCK_DOUBLINGS)
 
     if cfg.with_trajectory:
         last_controls = jnp.stack([dot(row, z) for row in control_rows[:tail]])
         output = jnp.concatenate([jnp.reshape(outputs[0], (-1, batch)), 1.0 - jnp.stack(last_errors)])
         control = jnp.concatenate([jnp.reshape(outputs[1], (-1, batch)), last_controls])
-        output = jnp.clip(jnp.nan_to_num(output.T), -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
-        control = jnp.nan_to_num(control.T, posinf=1e12, neginf=-1e12)
     else:
         output = control = None
     first_error = jnp.clip(dot(error_row, z0), -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
-    return LoopResult(sums, first_error, last_errors[-1], diverged, output, control, stable)
+    return _result(sums, first_error, last_errors[-1], diverged, output, control, cfg, stable)
 
 
 def _fractional_delay(delay, h, dtype):
@@ -609,7 +614,7 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         jnp.zeros(batch, bool),
     )
     final, sums, output, control, errors = _sample_loop(fine_step, init, batch, dtype, cfg)
-    return _result(sums, errors, final.diverged, output, control, cfg)
+    return _result(sums, errors[0], errors[-1], final.diverged, output, control, cfg)
 
 
 class _DigitalCarry(NamedTuple):
@@ -700,7 +705,7 @@ def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         jnp.zeros(batch, bool),
     )
     final, sums, output, control, errors = _sample_loop(fine_step, init, batch, dtype, cfg)
-    return _result(sums, errors, final.diverged, output, control, cfg)
+    return _result(sums, errors[0], errors[-1], final.diverged, output, control, cfg)
 
 
 SIMULATORS = {

@@ -5,6 +5,17 @@ from __future__ import annotations
 import control
 import numpy as np
 
+import pidjax
+
+
+def plant_of(kind, delay):
+    """The pidjax plant whose polynomials ``plant_polynomials(kind)`` gives."""
+    return {
+        "fopdt": pidjax.FOPDT(1.0, 1.0, delay),
+        "sopdt": pidjax.SOPDT(1.0, 1.0, 0.5, delay),
+        "ipdt": pidjax.IPDT(1.0, delay),
+    }[kind]
+
 
 def plant_polynomials(kind, gain=1.0, time_constant=1.0, time_constant_2=0.5):
     """(num, den), descending powers, of the rational part of a plant."""

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import scipy.signal
 from conftest import PAPER_DELAYS
-from loops import closed_loop, delay_polynomials, plant_polynomials
+from loops import closed_loop, delay_polynomials, plant_of, plant_polynomials
 
 import pidjax
 
@@ -18,14 +18,6 @@ RTOL, ATOL = 1e-6, 1e-9
 def scipy_step(num, den):
     _, y = scipy.signal.step(scipy.signal.lti(num, den), T=TIME)
     return y
-
-
-def plant_of(kind, delay):
-    return {
-        "fopdt": pidjax.FOPDT(1.0, 1.0, delay),
-        "sopdt": pidjax.SOPDT(1.0, 1.0, 0.5, delay),
-        "ipdt": pidjax.IPDT(1.0, delay),
-    }[kind]
 
 
 def stabilising_gains(plant, model, order, rng, count):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import scipy.signal
-from loops import closed_loop, delay_polynomials, plant_polynomials
+from loops import closed_loop, delay_polynomials, plant_of, plant_polynomials
 
 import pidjax
 
@@ -17,14 +17,6 @@ CASES = [
     ("pade", 6, "fopdt", 1.0),
     ("dfr2", 4, "ipdt", 0.3),
 ]
-
-
-def make_plant(kind, delay):
-    return {
-        "fopdt": pidjax.FOPDT(1.0, 1.0, delay),
-        "sopdt": pidjax.SOPDT(1.0, 1.0, 0.5, delay),
-        "ipdt": pidjax.IPDT(1.0, delay),
-    }[kind]
 
 
 def rightmost_root(gains, kind, model, order, delay):
@@ -42,7 +34,7 @@ def test_verdict_matches_polynomial_roots(model, order, kind, delay):
     gains = np.exp(rng.uniform(np.log(1e-2), np.log(1e2), size=(400, 3)))
     gains[::7, 1] = 0.0  # P and PD controllers: an integrator cut off from the loop
     gains[::11, 2] = 0.0
-    plant = make_plant(kind, delay)
+    plant = plant_of(kind, delay)
     rightmost = np.array([rightmost_root(g, kind, model, order, delay) for g in gains])
     clear = np.abs(rightmost) > CLEAR
     expected = rightmost < 0
