@@ -181,9 +181,9 @@ def numpy_exact_indices(g, delay, nodes):
 # ------------------------------------------------------------------ pidjax
 
 
-def evaluator(g, p, model):
+def evaluator(g, p, model, threads=None):
     def run():
-        result = pidjax.evaluate(g, p, delay_model=model)
+        result = pidjax.evaluate(g, p, delay_model=model, threads=threads)
         result.ise.block_until_ready()
         return result
 
@@ -300,6 +300,28 @@ def exact_accuracy(results, n_pidjax, n_controllers, fine_nodes):
     return {"controllers": n_controllers, "fine_nodes_per_sample": fine_nodes, "errors": errors}
 
 
+# ------------------------------------------------------------------ threads
+
+
+def bench_threads(n, repeats):
+    """Every core (the default) against one, on L = 0.1, each pair timed back to back."""
+    out = {}
+    for model in ("dfr2", "exact"):
+        g, p = gains("L=0.1", n), plant("L=0.1")
+        one = timed(evaluator(g, p, model, threads=1), repeats)
+        every = timed(evaluator(g, p, model), repeats)
+        for t in (one, every):
+            t.pop("value")
+        out[model] = {
+            "n": n,
+            "cores": pidjax.available_cores(),
+            "one_thread": one | {"ctrl_per_s": n / one["median_s"]},
+            "default": every | {"ctrl_per_s": n / every["median_s"]},
+            "speedup": one["median_s"] / every["median_s"],
+        }
+    return out
+
+
 # ------------------------------------------------------------------ float32
 
 
@@ -414,7 +436,7 @@ def targets(summary, np_rows, quick):
     return checks
 
 
-def print_report(summary, pc_rows, np_rows, accuracy, checks, float32, counts):
+def print_report(summary, pc_rows, np_rows, accuracy, checks, float32, threads, counts):
     print()
     print(
         table(
@@ -490,6 +512,23 @@ def print_report(summary, pc_rows, np_rows, accuracy, checks, float32, counts):
         )
     )
 
+    print(f"\nthreads, L=0.1: the default (every one of {pidjax.available_cores()} cores) against one")
+    print(
+        table(
+            ["model", "N", "one thread ctrl/s", "default ctrl/s", "speed-up"],
+            [
+                [
+                    model,
+                    v["n"],
+                    f"{v['one_thread']['ctrl_per_s']:,.0f}",
+                    f"{v['default']['ctrl_per_s']:,.0f}",
+                    f"{v['speedup']:.2f}",
+                ]
+                for model, v in threads.items()
+            ],
+        )
+    )
+
     print(f"\nfloat32 against float64, L=0.1, relative error over {counts['n_error']} controllers (both stable)")
     print(
         table(
@@ -537,7 +576,10 @@ def main():
         n_error, n_time, n_accuracy, fine_nodes = 1000, 10_000, 20, FINE_NODES
     dtype = "float32" if args.float32 else "float64"
     load = load_average()
-    print(f"pidjax.evaluate, {N_SAMPLES} samples, {dtype}, median of {args.repeats} calls after a warm-up")
+    print(
+        f"pidjax.evaluate, {N_SAMPLES} samples, {dtype}, median of {args.repeats} calls after a warm-up, "
+        f"on every one of {pidjax.available_cores()} cores (python-control and numpy run on one; see 'threads')"
+    )
     print(f"load average at start (1, 5, 15 min): {load}")
 
     jobs = numpy_jobs(dfr2_numpy, exact_numpy)
@@ -545,6 +587,7 @@ def main():
         sizes, jobs, n_control, n_reference, args.repeats, args.case_budget
     )
     float32 = bench_float32(n_error, n_time, args.repeats)
+    threads = bench_threads(n_time, args.repeats)
     summary = summary_rows(pj_rows, pc_rows, np_rows)
     accuracy = exact_accuracy(results, sizes[0], n_accuracy, fine_nodes)
     checks = targets(summary, np_rows, args.quick)
@@ -557,7 +600,7 @@ def main():
         "n_time": n_time,
     }
 
-    print_report(summary, pc_rows, np_rows, accuracy, checks, float32, counts)
+    print_report(summary, pc_rows, np_rows, accuracy, checks, float32, threads, counts)
 
     write_report(
         args,
@@ -583,6 +626,7 @@ def main():
         exact_accuracy=accuracy,
         targets=checks,
         float32=float32,
+        threads=threads,
     )
 
 

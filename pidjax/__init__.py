@@ -1,7 +1,7 @@
 """pidjax: fast, batched PID tuning and evaluation for plants with dead time."""
 
 from . import paper, rules
-from ._api import Trajectory, evaluate, is_stable, margins, simulate, step_metrics, ultimate
+from ._api import Trajectory, available_cores, evaluate, is_stable, margins, simulate, step_metrics, ultimate
 from ._controller import PIDOptions
 from ._delay import DELAY_MODELS
 from ._frequency import Margins
@@ -25,6 +25,7 @@ __all__ = [
     "StepMetrics",
     "Trajectory",
     "UNSTABLE_PENALTY",
+    "available_cores",
     "evaluate",
     "is_stable",
     "margins",

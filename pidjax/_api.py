@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from typing import NamedTuple
 
@@ -16,7 +18,7 @@ from ._frequency import Margins, nyquist_stable
 from ._frequency import margins as _margins_one
 from ._frequency import ultimate as _ultimate_one
 from ._linalg import expm
-from ._loop import SIMULATORS, LoopConfig, batch_axes, loop_verdict, rational_closed_loop
+from ._loop import SIMULATORS, LoopConfig, batch_axes, dead_time_block, loop_verdict, rational_closed_loop
 from ._measures import CONVENTIONS, Indices, StepMetrics, indices_from_sums, step_metrics_from_response
 from ._plants import PLANT_TYPES
 
@@ -27,13 +29,18 @@ UNALIGNED_REFINEMENT = 4
 # Internal steps per fastest time scale for the sampled-data (limited) PID.
 DIGITAL_POINTS = 20
 MAX_SUBSTEPS = 2000
+# Internal steps per scan step of the exact model, at most: enough to hide the
+# fixed cost of a scan step, few enough that the unrolled block compiles fast.
+MAX_BLOCK = 5
 VERDICT_POINTS = 128
 # Members simulated together, by path; see _chunked.
-CHUNK = {"rational": 512, "dead_time": 1024, "digital": 1024}
+CHUNK = {"rational": 512, "dead_time": 256, "digital": 1024}
 MARGIN_POINTS = 4096
 # A batch of concrete delays in the exact model runs as one kernel per
 # internal step size, up to this many kernels (each compiles separately).
 MAX_DELAY_GROUPS = 8
+# Members per thread at least: smaller shares cost more in dispatch than they save.
+MIN_THREAD_BATCH = 512
 
 
 class Trajectory(NamedTuple):
@@ -289,6 +296,14 @@ def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substep
             "the exact model needs at least one internal step per delay"
         )
     buffer_length = int(math.ceil(largest / h + 1e-9)) + 2 if path != "rational" else 1
+    aligned, common_steps, block = False, None, 1
+    if path == "dead_time" and smallest is not None and smallest > 0:
+        steps = np.unique(positive) / h
+        aligned = bool(np.all(np.abs(steps - np.round(steps)) <= 1e-9 * np.maximum(1.0, steps)))
+        if aligned and steps.size == 1 and not any_zero:
+            common_steps = int(round(steps[0]))
+        block = dead_time_block(int(math.floor(smallest / h + 1e-9)), n_sub, MAX_BLOCK, common_steps)
+    # Otherwise a traced delay may be as short as one internal step: block 1.
     config = LoopConfig(
         path=path,
         delay_model=delay_model,
@@ -297,6 +312,9 @@ def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substep
         n_samples=n_samples,
         substeps=n_sub,
         buffer_length=buffer_length,
+        block=block,
+        aligned=aligned,
+        common_steps=common_steps,
         has_filter=options.has_filter,
         antiwindup=options.antiwindup,
         with_trajectory=with_trajectory,
@@ -378,9 +396,9 @@ def _run(gains, plant, opts, cfg, mixed):
 
     zero_delay = plant.delay == 0
     if mixed:
-        # Zero delays still pass through the dead-time kernel, harmlessly at one
-        # internal step, and their results are then replaced.
-        plant_for_kernel = plant._replace(delay=jnp.where(zero_delay, cfg.dt / cfg.substeps, plant.delay))
+        # Zero delays still pass through the dead-time kernel, harmlessly as
+        # long as its block, and their results are then replaced.
+        plant_for_kernel = plant._replace(delay=jnp.where(zero_delay, cfg.block * cfg.dt / cfg.substeps, plant.delay))
     else:
         plant_for_kernel = plant
     result, stable = _chunked(simulate_and_judge, gains, plant_for_kernel, opts, CHUNK[cfg.path])
@@ -482,37 +500,115 @@ def _delay_groups(plant, dt, path, substeps):
 
 
 @partial(jax.jit, static_argnames=("flat_fn", "configs", "static"))
-def _grouped(parts, order, flat_fn, configs, static):
+def _grouped(parts, flat_fn, configs, static):
     outs = [flat_fn(*part, *config, *static) for part, config in zip(parts, configs, strict=True)]
-    return jax.tree_util.tree_map(lambda *leaves: jnp.take(jnp.concatenate(leaves), order, axis=0), *outs)
+    return jax.tree_util.tree_map(lambda *leaves: jnp.concatenate(leaves), *outs)
+
+
+@jax.jit
+def _assemble(outs, positions):
+    """The threads' outputs in member order."""
+    return jax.tree_util.tree_map(lambda *leaves: jnp.take(jnp.concatenate(leaves), positions, axis=0), *outs)
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return max(1, os.cpu_count() or 1)
+
+
+def _check_threads(threads):
+    if threads is None:
+        return available_cores()
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+        raise ValueError(f"threads must be a positive integer or None (every available core); got {threads!r}")
+    return int(threads)
+
+
+_POOL: ThreadPoolExecutor | None = None
+
+
+def _pool(workers: int) -> ThreadPoolExecutor:
+    global _POOL
+    if _POOL is None or _POOL._max_workers < workers:
+        _POOL = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="pidjax")
+    return _POOL
+
+
+def _is_traced(tree) -> bool:
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(tree))
 
 
 def _dispatch(
-    flat_fn, static, g, p, o, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, with_trajectory
+    flat_fn,
+    static,
+    g,
+    p,
+    o,
+    options,
+    delay_model,
+    pade_order,
+    dt,
+    n_samples,
+    substeps,
+    max_delay,
+    with_trajectory,
+    threads,
 ):
-    """``flat_fn(g, p, o, cfg, mixed, *static)`` over the flat batch, as one
-    kernel or, for concrete delays of the exact model, one per internal step."""
+    """``flat_fn(g, p, o, cfg, mixed, *static)`` over the flat batch.
+
+    Concrete delays of the exact model run as one kernel per internal step
+    (see :func:`_delay_groups`). Outside a trace, a large batch is split over
+    ``threads`` equal parts run at once from a thread pool: XLA runs each
+    compiled loop on one core, and equal parts share one compilation.
+    """
 
     def configure(plant):
         return _loop_config(
             plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, with_trajectory
         )
 
-    cfg, mixed = configure(p)
-    groups = _delay_groups(p, dt, cfg.path, substeps)
-    if groups is None:
-        return flat_fn(g, p, o, cfg, mixed, *static)
-    parts, configs = [], []
-    for members in groups:
+    size = g.shape[0]
+    groups = _delay_groups(p, dt, configure(p)[0].path, substeps)
+    workers = 1 if _is_traced((g, p, o)) else min(threads, max(1, size // MIN_THREAD_BATCH))
+    if groups is None and workers == 1:
+        return flat_fn(g, p, o, *configure(p), *static)
+    groups = groups or [np.arange(size)]
 
-        def take(v, members=members):
+    def take(members):
+        def pick(v):
             return v if jnp.ndim(v) == 0 else v[members]
 
-        part = (g[members], jax.tree_util.tree_map(take, p), jax.tree_util.tree_map(take, o))
-        parts.append(part)
-        configs.append(configure(part[1]))
-    order = jnp.asarray(np.argsort(np.concatenate(groups)))
-    return _grouped(tuple(parts), order, flat_fn, tuple(configs), tuple(static))
+        return (g[members], jax.tree_util.tree_map(pick, p), jax.tree_util.tree_map(pick, o))
+
+    configs = tuple(configure(take(members)[1]) for members in groups)
+    # Each worker takes an equal, padded share of every group.
+    shares = [-(-len(members) // workers) for members in groups]
+    assignments = []
+    for w in range(workers):
+        assigned = []
+        for members, share in zip(groups, shares, strict=True):
+            piece = members[w * share : (w + 1) * share]
+            fill = piece[-1] if piece.size else members[-1]
+            assigned.append(np.concatenate([piece, np.full(share - piece.size, fill, dtype=members.dtype)]))
+        assignments.append(assigned)
+
+    def run(assigned):
+        parts = tuple(take(members) for members in assigned)
+        if len(parts) == 1:
+            return flat_fn(*parts[0], *configs[0], *static)
+        return _grouped(parts, flat_fn, configs, tuple(static))
+
+    if workers == 1:
+        outs = [run(assignments[0])]
+    else:
+        outs = list(_pool(workers).map(run, assignments))
+    members = np.concatenate([np.concatenate(assigned) for assigned in assignments])
+    positions = np.empty(size, dtype=np.int64)
+    # The first row of each member: padding rows repeat members computed elsewhere.
+    positions[members[::-1]] = np.arange(members.size)[::-1]
+    return _assemble(tuple(outs), jnp.asarray(positions))
 
 
 def evaluate(
@@ -527,6 +623,7 @@ def evaluate(
     options: PIDOptions | None = None,
     substeps: int | None = None,
     max_delay: float | None = None,
+    threads: int | None = None,
 ) -> Indices:
     """The five performance indices of the unit setpoint step response.
 
@@ -546,14 +643,20 @@ def evaluate(
         max_delay: upper bound on the delay, needed only when the delay is traced;
             then also pass ``substeps`` so that every delay spans at least one
             internal step (zero delays are only recognised when concrete).
+        threads: how many parts a large batch is split into (each of at
+            least 512 members), run at once on as many cores; by default every
+            core this process may use (:func:`available_cores`). Results do not
+            depend on it beyond round-off. Inside ``jax.jit`` or ``vmap`` the
+            batch runs as one part.
 
     Returns:
         :class:`Indices`, each field of the broadcast batch shape.
     """
     _check_choice("convention", convention, CONVENTIONS)
     dt, horizon, n_samples = _check_sampling(dt, horizon)
+    threads = _check_threads(threads)
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
-    args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, False)
+    args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, False, threads)
     return _reshape(_dispatch(_evaluate_flat, (convention,), g, p, o, *args), batch_shape)
 
 
@@ -568,11 +671,13 @@ def simulate(
     options: PIDOptions | None = None,
     substeps: int | None = None,
     max_delay: float | None = None,
+    threads: int | None = None,
 ) -> Trajectory:
     """Sampled step response (time, output, control, error); see :func:`evaluate`."""
     dt, horizon, n_samples = _check_sampling(dt, horizon)
+    threads = _check_threads(threads)
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
-    args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True)
+    args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True, threads)
     output, control, stable = _reshape(_dispatch(_simulate_flat, (), g, p, o, *args), batch_shape)
     time = jnp.arange(n_samples, dtype=output.dtype) * dt
     return Trajectory(time, output, control, 1.0 - output, stable)
@@ -591,9 +696,11 @@ def step_metrics(
     max_delay: float | None = None,
     settling_band: float = 0.05,
     rise_limits: tuple[float, float] = (0.0, 0.95),
+    threads: int | None = None,
 ) -> StepMetrics:
     """Overshoot, settling, rise and peak time of the step response, see :class:`StepMetrics`."""
     dt, horizon, n_samples = _check_sampling(dt, horizon)
+    threads = _check_threads(threads)
     settling_band = _check_positive_float("settling_band", settling_band)
     try:
         rise_limits = (float(rise_limits[0]), float(rise_limits[1]))
@@ -602,7 +709,7 @@ def step_metrics(
     if not 0 <= rise_limits[0] < rise_limits[1] <= 1:
         raise ValueError(f"rise_limits must satisfy 0 <= low < high <= 1; got {rise_limits}")
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
-    args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True)
+    args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True, threads)
     result = _dispatch(_step_metrics_flat, (rise_limits, settling_band), g, p, o, *args)
     return _reshape(result, batch_shape)
 
@@ -617,7 +724,21 @@ def margins(
 ) -> Margins:
     """Gain, phase and delay margins, Ms and the paper's SM; see :class:`Margins`."""
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
-    cfg = LoopConfig("rational", delay_model, pade_order, 0.01, 1, 1, 1, options.has_filter, options.antiwindup, False)
+    cfg = LoopConfig(
+        path="rational",
+        delay_model=delay_model,
+        pade_order=pade_order,
+        dt=0.01,
+        n_samples=1,
+        substeps=1,
+        buffer_length=1,
+        block=1,
+        aligned=False,
+        common_steps=None,
+        has_filter=options.has_filter,
+        antiwindup=options.antiwindup,
+        with_trajectory=False,
+    )
     return _reshape(_margins_flat(g, p, o, cfg), batch_shape)
 
 

@@ -15,7 +15,9 @@ whole flat batch (see ``_linalg`` for why):
   derivative is moved through the plant, so its impulses at the setpoint step
   and at every multiple of the delay are represented exactly as jumps of the
   output; the buffer keeps both one-sided limits at every internal node so that
-  those jumps are not smeared when the delay is a whole number of steps.
+  those jumps are not smeared when the delay is a whole number of steps. The
+  scan advances a block of internal steps at a time, no longer than the
+  shortest delay, so a block's delayed inputs all come from earlier blocks.
 * ``digital``: actuator limits. The PID runs as a sampled-data controller at
   the internal step with zero-order hold (backward-difference derivative,
   forward-Euler integral with anti-windup); the plant and the delay, exact or
@@ -24,6 +26,7 @@ whole flat batch (see ``_linalg`` for why):
 
 from __future__ import annotations
 
+import functools
 from functools import partial
 from typing import NamedTuple
 
@@ -50,6 +53,9 @@ class LoopConfig(NamedTuple):
     n_samples: int
     substeps: int
     buffer_length: int
+    block: int  # internal steps per scan step of the dead-time kernel
+    aligned: bool  # every delay a whole number of internal steps
+    common_steps: int | None  # that number, when the whole batch shares one delay
     has_filter: bool
     antiwindup: str
     with_trajectory: bool
@@ -533,88 +539,222 @@ def _read(buffer, node):
     return jnp.take_along_axis(buffer, index, axis=0)[0]
 
 
-class _FineCarry(NamedTuple):
-    state: jnp.ndarray  # (n, batch)
-    # The controller signal w on the last buffer_length internal steps, as a
-    # ring of segments: segment j holds (w(t_j+), w(t_{j+1}-)), the one-sided
-    # limits at both ends of the step, shape (buffer_length, 2, 2, batch).
-    # One slot written per step keeps the update in place.
-    segments: jnp.ndarray
-    # The two segments this step reads, fetched by the previous step after its
-    # write: reading only the updated ring lets XLA update it in place instead
-    # of copying it every step.
-    fetched_start: jnp.ndarray  # (2, 2, batch)
-    fetched_end: jnp.ndarray
-    step: jnp.ndarray  # index of the internal node the state belongs to
-    diverged: jnp.ndarray
+def _gather_rows(ring, rows):
+    """``ring[rows]`` along the first axis; ``rows`` (block,) shared or (block, batch), in range."""
+    if rows.ndim == 1:
+        return jnp.take(ring, rows, axis=0, mode="clip")
+    index = jnp.reshape(rows, (rows.shape[0],) + (1,) * (ring.ndim - 2) + rows.shape[1:])
+    return jnp.take_along_axis(ring, index, axis=0, mode="clip")
+
+
+def dead_time_block(shortest_steps: int, substeps: int, cap: int, common_steps: int | None = None) -> int:
+    """Internal steps per scan step of the dead-time kernel.
+
+    At most the whole number of internal steps in the shortest delay (then a
+    block only reads what earlier blocks wrote) and at most ``cap``; a multiple
+    or a divisor of ``substeps``, so that the sampled nodes of a block are the
+    same in every block; and, when the whole batch shares one delay of
+    ``common_steps`` internal steps, preferably a divisor of it, so that a
+    block reads one earlier block whole.
+    """
+    limit = max(1, min(shortest_steps, cap))
+    sizes = [b for b in range(1, limit + 1) if b % substeps == 0 or substeps % b == 0]
+    if common_steps is not None:
+        dividing = [b for b in sizes if common_steps % b == 0]
+        sizes = dividing or sizes
+    return max(sizes)
+
+
+def _lifted(a, dims):
+    """``a`` with its batch axis last, of length 1 where the batch shares it."""
+    return jnp.reshape(a, a.shape[:dims] + (-1,))
+
+
+def _block_transfer(phi, size):
+    """The map from a block's first state and its inputs to all its states.
+
+    With ``x[k+1] = Phi x[k] + u[k]`` over the block,
+    ``x[k] = Phi**k x[0] + sum_(j < k) Phi**(k-1-j) u[j]`` for k = 0..size:
+    returned as ``T`` of shape ((size + 1) n, (size + 1) n, b) acting on
+    ``(x[0], u[0], ..., u[size-1])`` stacked, ``b`` the batch or 1.
+    """
+    n = phi.shape[0]
+    phi = _lifted(phi, 2)
+    powers = [jnp.broadcast_to(jnp.eye(n, dtype=phi.dtype)[:, :, None], phi.shape)]
+    for _ in range(size):
+        powers.append(matmul(phi, powers[-1]))
+    zero = jnp.zeros_like(phi)
+    rows = []
+    for k in range(size + 1):
+        blocks = [powers[k]] + [powers[k - 1 - j] if j < k else zero for j in range(size)]
+        rows.append(jnp.concatenate(blocks, axis=1))
+    return jnp.concatenate(rows, axis=0)
+
+
+class _BlockCarry(NamedTuple):
+    state: jnp.ndarray  # (n, batch) at the block's first internal node
+    # The controller signal w on past internal steps, as a ring: row j holds
+    # (w(t_j+), w(t_{j+1}-)), the one-sided limits at both ends of step j,
+    # shape (ring rows, 2, m, batch). A block writes its rows in place.
+    ring: jnp.ndarray
+    # The rows the block reads (one set for delays that are whole numbers of
+    # steps, two to interpolate between otherwise), gathered by the previous
+    # block after its write: reading only the updated ring lets XLA update it
+    # in place instead of copying it every step. (block, 2, m, batch) each.
+    fetched: tuple
+    # Running ISE, IAE, ITAE and ITSE sums and the largest |y| so far, (5, batch).
+    sums: jnp.ndarray
 
 
 def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
-    """Sampled step response of the linear loop with a true dead time."""
+    """Sampled step response of the linear loop with a true dead time.
+
+    The scan advances ``cfg.block`` internal steps at a time, never more than
+    the shortest delay spans: every delayed value a block needs was written by
+    earlier blocks, so they are all read at once, and the block's states
+    follow from its first one and those inputs by one linear map
+    (:func:`_block_transfer`), a matrix product when the batch shares the plant.
+    """
     batch = gains.shape[0]
     h = cfg.dt / cfg.substeps
+    size = cfg.block
 
     def plant_setup(p, o):
         loop = dead_time_plant(p, o, cfg.has_filter)
-        steps = _foh_discretisation(loop.f_matrix, loop.g_matrix, loop.g_setpoint, h)
-        ratio = _fractional_delay(p.delay, h, loop.f_matrix.dtype)
-        return loop, steps, ratio
+        return loop, _foh_discretisation(loop.f_matrix, loop.g_matrix, loop.g_setpoint, h)
 
-    loop, (phi, gamma1, gamma2, gamma_r), ratio = _map(plant_setup, plant, opts)
-    controller = partial(dead_time_controller, has_filter=cfg.has_filter)
-    ctrl = _map(controller, gains, plant, opts)
+    # The discretisation does not involve the delay, so a delay sweep of one
+    # plant shares it.
+    delay_free = plant._replace(delay=jnp.zeros((), plant.delay.dtype))
+    loop, (phi, gamma1, gamma2, gamma_r) = _map(plant_setup, delay_free, opts)
+    shared_plant = phi.ndim == 2
+    transfer = _block_transfer(phi, size)
+    gamma1, gamma2, gamma_r = _lifted(gamma1, 2), _lifted(gamma2, 2), _lifted(gamma_r, 1)
+    cy, dy = _lifted(loop.cy, 1), _lifted(loop.dy, 1)
+    ctrl = _map(partial(dead_time_controller, has_filter=cfg.has_filter), gains, plant, opts)
     dtype = ctrl.jr.dtype
+    n, m = gamma1.shape[:2]
+
+    ratio = _fractional_delay(plant.delay, h, dtype)
     whole_up = jnp.ceil(ratio).astype(jnp.int32)
     whole_down = jnp.floor(ratio).astype(jnp.int32)
     theta_start = whole_up - ratio
     theta_end = 1.0 + whole_down - ratio
-    nb = cfg.buffer_length
-    derivative_gain = gains[:, 2]
+    ring_blocks = -(-cfg.buffer_length // size)
+    ring_rows = ring_blocks * size
+    offsets = jnp.arange(size, dtype=jnp.int32)
+    # A shared delay of whole blocks reads one earlier block whole.
+    block_aligned = cfg.aligned and whole_up.ndim == 0 and cfg.common_steps is not None
+    block_aligned = block_aligned and cfg.common_steps % size == 0
 
-    def interpolate(segment, theta):
-        return (1.0 - theta) * segment[0] + theta * segment[1]
+    def fetch(ring, start):
+        """The delayed segments of the block from node ``start``."""
+        if block_aligned:
+            return (lax.dynamic_slice_in_dim(ring, (start - cfg.common_steps) % ring_rows, size, 0),)
+        nodes = start + offsets
+        if whole_up.ndim:
+            nodes = nodes[:, None]
+        if cfg.aligned:
+            return (_gather_rows(ring, (nodes - whole_up) % ring_rows),)
+        return (
+            _gather_rows(ring, (nodes - whole_up) % ring_rows),
+            _gather_rows(ring, (nodes - whole_down) % ring_rows),
+        )
 
-    def output_map(state, w_delayed):
-        return jnp.clip(matvec(ctrl.h_matrix, state) + matvec(ctrl.j_matrix, w_delayed) + ctrl.jr, -1e12, 1e12)
+    if size % cfg.substeps == 0:
+        sample_rows, blocks_per_sample = list(range(0, size, cfg.substeps)), 1
+    else:
+        sample_rows, blocks_per_sample = [0], cfg.substeps // size
+    last_node = (cfg.n_samples - 1) * cfg.substeps
+    full_blocks = last_node // size
+    final_rows = sample_rows[: (last_node % size) // cfg.substeps + 1]
 
-    def fine_step(carry: _FineCarry):
-        k = carry.step
-        w_start = interpolate(carry.fetched_start, theta_start)
-        w_end = interpolate(carry.fetched_end, theta_end)
-        y, out_of_bounds = _bounded(dot(loop.cy, carry.state) + dot(loop.dy, w_start))
-        diverged = carry.diverged | out_of_bounds
-        w_right = output_map(carry.state, w_start)
-        advanced = matvec(phi, carry.state) + matvec(gamma1, w_start) + matvec(gamma2, w_end - w_start)
-        advanced = advanced + _column(gamma_r)
-        state = jnp.where(diverged, carry.state, advanced)
-        segment = jnp.stack([w_right, output_map(state, w_end)])
-        segments = lax.dynamic_update_index_in_dim(carry.segments, segment, k % nb, 0)
-        fetched_start = _read(segments, (k + 1 - whole_up) % nb)
-        fetched_end = _read(segments, (k + 1 - whole_down) % nb)
-        if cfg.with_trajectory and cfg.has_filter:
-            u = w_right[0]
-        elif cfg.with_trajectory:
+    def mix(coefficients, rows):
+        """``sum_q coefficients[:, q] rows[:, q]``: (k, q, b) against (block, q, batch)."""
+        return sum(coefficients[None, :, q] * rows[:, None, q] for q in range(rows.shape[1]))
+
+    def block_step(carry: _BlockCarry, index, rows_used):
+        start = index * size
+        if cfg.aligned:
+            delayed = carry.fetched[0]  # (block, 2, m, batch): w(t - L) at both ends of each step
+        else:
+            first, second = carry.fetched
+            w_start = first[:, 0] + theta_start * (first[:, 1] - first[:, 0])
+            w_end = second[:, 0] + theta_end * (second[:, 1] - second[:, 0])
+            delayed = jnp.stack([w_start, w_end], axis=1)
+        w_start, w_end = delayed[:, 0], delayed[:, 1]
+        drive = mix(gamma1, w_start) + mix(gamma2, w_end - w_start) + gamma_r  # (block, n, batch)
+        inputs = jnp.concatenate([carry.state, jnp.reshape(drive, (size * n, batch))])
+        if shared_plant:
+            states = jnp.dot(transfer[:, :, 0], inputs, precision=lax.Precision.HIGHEST)
+        else:
+            states = sum(transfer[:, c] * inputs[c] for c in range(inputs.shape[0]))
+        states = jnp.reshape(states, (size + 1, n, batch))
+        both_ends = jnp.stack([states[:size], states[1:]], axis=1)  # (block, 2, n, batch)
+        segments = sum(ctrl.h_matrix[:, i] * both_ends[:, :, None, i] for i in range(n))
+        segments = segments + sum(ctrl.j_matrix[:, q] * delayed[:, :, None, q] for q in range(m)) + ctrl.jr
+        segments = jnp.clip(segments, -1e12, 1e12)
+        ring = lax.dynamic_update_slice_in_dim(carry.ring, segments, (index % ring_blocks) * size, 0)
+
+        y = sum(cy[i] * states[:size, i] for i in range(n)) + sum(dy[q] * w_start[:, q] for q in range(m))
+        y = jnp.clip(y, -DIVERGENCE_BOUND, DIVERGENCE_BOUND)  # NaN only from absurd gains; the penalty replaces it
+        sample_time = (index // blocks_per_sample).astype(dtype) * (cfg.dt * size * blocks_per_sample / cfg.substeps)
+        weight = 1.0 if blocks_per_sample == 1 else (index % blocks_per_sample == 0).astype(dtype)
+        errors = [1.0 - y[j] for j in rows_used]
+        times = [sample_time + j // cfg.substeps * cfg.dt for j in rows_used]
+        sums = carry.sums
+        largest = functools.reduce(jnp.maximum, [sums[4]] + [jnp.abs(y[j]) for j in range(size)])
+        sums = jnp.stack(
+            [
+                sums[0] + weight * sum(e * e for e in errors),
+                sums[1] + weight * sum(jnp.abs(e) for e in errors),
+                sums[2] + weight * sum(t * jnp.abs(e) for t, e in zip(times, errors, strict=True)),
+                sums[3] + weight * sum(t * e * e for t, e in zip(times, errors, strict=True)),
+                largest,
+            ]
+        )
+        # A response leaving the bound freezes there, so nothing overflows.
+        frozen = ~(largest < DIVERGENCE_BOUND)
+        carry = _BlockCarry(jnp.where(frozen, carry.state, states[size]), ring, fetch(ring, start + size), sums)
+        if not cfg.with_trajectory:
+            return carry, errors[-1]
+        if cfg.has_filter:
+            u = segments[:, 0, 0]
+        else:
             # The regular part of the control signal: the impulses of an ideal
             # derivative at the jumps of the error are not representable.
-            rate = matvec(loop.f_matrix, carry.state) + matvec(loop.g_matrix, w_start)
-            rate = rate + _column(loop.g_setpoint)
-            slope = dot(loop.cy, rate) + dot(loop.dy, w_end - w_start) / h
-            u = w_right[0] - derivative_gain * slope
-        else:
-            u = y
-        return _FineCarry(state, segments, fetched_start, fetched_end, k + 1, diverged), (y, u)
+            f_matrix, g_matrix = _lifted(loop.f_matrix, 2), _lifted(loop.g_matrix, 2)
+            rate = mix(f_matrix, states[:size]) + mix(g_matrix, w_start) + _lifted(loop.g_setpoint, 1)
+            change = w_end - w_start
+            slope = sum(cy[i] * rate[:, i] for i in range(n)) + sum(dy[q] * change[:, q] for q in range(m)) / h
+            u = segments[:, 0, 0] - gains[:, 2] * slope
+        return carry, (jnp.stack([y[j] for j in rows_used]), jnp.stack([u[j] for j in rows_used]))
 
-    n = loop.f_matrix.shape[0]
-    init = _FineCarry(
-        jnp.zeros((n, batch), dtype),
-        jnp.zeros((nb, 2, 2, batch), dtype),
-        jnp.zeros((2, 2, batch), dtype),
-        jnp.zeros((2, 2, batch), dtype),
-        jnp.zeros((), jnp.int32),
-        jnp.zeros(batch, bool),
-    )
-    final, sums, output, control, errors = _sample_loop(fine_step, init, batch, dtype, cfg)
-    return _result(sums, errors[0], errors[-1], final.diverged, output, control, cfg)
+    ring = jnp.zeros((ring_rows, 2, m, batch), dtype)
+    init = _BlockCarry(jnp.zeros((n, batch), dtype), ring, fetch(ring, 0), jnp.zeros((5, batch), dtype))
+
+    def scanned(carry, index):
+        carry, out = block_step(carry, index, sample_rows)
+        return carry, out if cfg.with_trajectory else None
+
+    carry, outputs = lax.scan(scanned, init, jnp.arange(full_blocks, dtype=jnp.int32))
+    carry, last = block_step(carry, jnp.asarray(full_blocks, jnp.int32), final_rows)
+    if cfg.with_trajectory:
+
+        def samples(full, tail):
+            return jnp.concatenate([jnp.reshape(full, (-1, batch))[::blocks_per_sample], tail])
+
+        output, control = samples(outputs[0], last[0]), samples(outputs[1], last[1])
+        last_error = 1.0 - output[-1]
+    else:
+        output = control = None
+        last_error = last
+    # Node 0 reads only the time before the step, when nothing is applied: a
+    # delay of at least one internal step keeps y(0+) = 0.
+    first_error = jnp.ones((batch,), dtype)
+    sums = Sums(*carry.sums[:4])
+    diverged = ~(carry.sums[4] < DIVERGENCE_BOUND)
+    return _result(sums, first_error, last_error, diverged, output, control, cfg)
 
 
 class _DigitalCarry(NamedTuple):

@@ -120,3 +120,59 @@ def test_delay_groups_match_single_delay_calls():
     size = _api._grouped._cache_size()
     pidjax.evaluate(gains, plant)
     assert _api._grouped._cache_size() == size
+
+
+def test_threads_match_one_thread(monkeypatch):
+    """A batch split over threads (unevenly, across delay groups) gives each
+    member the result it gets in one part; a repeat does not recompile."""
+    monkeypatch.setattr(_api, "MIN_THREAD_BATCH", 2)
+    rng = np.random.default_rng(3)
+    gains = np.array([3.0, 4.0, 0.2]) * rng.uniform(0.5, 1.2, size=(7, 1, 3))
+    for plant, model in [
+        (pidjax.FOPDT(1.0, 1.0, np.array([0.02, 0.1, 0.3])), "exact"),
+        (pidjax.FOPDT(1.0, 1.0, 0.1), "exact"),
+        (pidjax.FOPDT(1.0, 1.0, np.array([0.05, 0.2])), "dfr2"),
+    ]:
+        one = pidjax.evaluate(gains, plant, delay_model=model, threads=1)
+        three = pidjax.evaluate(gains, plant, delay_model=model, threads=3)
+        for name in pidjax.INDEX_NAMES:
+            np.testing.assert_allclose(getattr(three, name), getattr(one, name), rtol=1e-12)
+        np.testing.assert_array_equal(three.stable, one.stable)
+        np.testing.assert_allclose(
+            pidjax.simulate(gains, plant, delay_model=model, threads=3).output,
+            pidjax.simulate(gains, plant, delay_model=model, threads=1).output,
+            rtol=1e-12,
+            atol=1e-14,
+        )
+    sizes = _api._evaluate_flat._cache_size(), _api._grouped._cache_size()
+    pidjax.evaluate(gains * 1.1, plant, delay_model=model, threads=3)
+    pidjax.evaluate(gains * 0.9, pidjax.FOPDT(1.0, 1.0, np.array([0.02, 0.1, 0.3])), threads=3)
+    assert (_api._evaluate_flat._cache_size(), _api._grouped._cache_size()) == sizes
+
+
+@pytest.mark.parametrize(
+    "plant,options",
+    [
+        (pidjax.FOPDT(1.0, 1.0, 0.1), None),
+        (pidjax.FOPDT(1.0, 1.0, 0.0137), None),
+        (pidjax.FOPDT(1.0, 1.0, np.array([0.05, 0.12, 0.5])), None),
+        (pidjax.FOPDT(1.0, np.array([0.5, 2.0]), 0.3), None),
+        (pidjax.SOPDT(1.0, 1.0, 0.4, 0.2), pidjax.PIDOptions(filter_time=0.05, setpoint_weight=0.7)),
+        (pidjax.IPDT(1.0, 0.2), None),
+    ],
+)
+def test_block_scheme_matches_single_steps(monkeypatch, plant, options):
+    """The dead-time kernel's blocks of internal steps (one linear map per block)
+    give the responses of stepping one internal step at a time, to round-off."""
+    gains = np.array([[1.2, 1.5, 0.1], [2.0, 3.0, 0.2], [0.8, 0.6, 0.0]])[:, None, :]
+    if isinstance(plant, pidjax.IPDT):
+        gains = gains * 0.2
+    blocked = pidjax.simulate(gains, plant, options=options)
+    blocked_indices = pidjax.evaluate(gains, plant, options=options)
+    monkeypatch.setattr(_api, "MAX_BLOCK", 1)
+    single = pidjax.simulate(gains, plant, options=options)
+    single_indices = pidjax.evaluate(gains, plant, options=options)
+    np.testing.assert_allclose(blocked.output, single.output, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(blocked.control, single.control, rtol=1e-10, atol=1e-10)
+    for name in pidjax.INDEX_NAMES:
+        np.testing.assert_allclose(getattr(blocked_indices, name), getattr(single_indices, name), rtol=1e-10)

@@ -15,13 +15,22 @@ import pidjax
 pytestmark = pytest.mark.slow
 
 
+# The default step's 0.5 % holds for loops with at least this phase margin
+# (degrees). Nearer the stability boundary a loop rings through the whole
+# horizon and every discretisation's phase error accumulates over its cycles:
+# below 5 degrees the error at L = 0.01 reaches about 2 %, and it grows without
+# bound as the margin vanishes, like the indices themselves.
+MIN_PHASE_MARGIN = 5.0
+
+
 @pytest.mark.parametrize("delay", PAPER_DELAYS)
 def test_many_random_controllers_against_dead_time_reference(delay):
     plant = pidjax.FOPDT(1.0, 1.0, delay)
     zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant))
     gains = zn * np.random.default_rng(1).uniform(0.2, 1.0, size=(40, 3))
     ours = pidjax.evaluate(gains, plant)
-    keep = np.asarray(ours.stable)
+    keep = np.asarray(ours.stable) & (np.asarray(pidjax.margins(gains, plant).phase_margin) >= MIN_PHASE_MARGIN)
+    assert keep.sum() >= 30
     y = dead_time_reference(gains[keep], 1.0, 1.0, delay, 0.01, 1501, reference_nodes(delay))
     expected = integral_indices(1.0 - y, 0.01)
     for name in pidjax.INDEX_NAMES:

@@ -43,6 +43,9 @@ def no_compilation(monkeypatch):
         ({"options": pidjax.PIDOptions(output_limits=(1.0, -1.0))}, "options.output_limits"),
         ({"options": pidjax.PIDOptions(output_limits=(-1.0, 1.0), antiwindup="none")}, "options.antiwindup"),
         ({"substeps": 0}, "substeps"),
+        ({"threads": 0}, "threads"),
+        ({"threads": 1.5}, "threads"),
+        ({"threads": True}, "threads"),
         ({"plant": pidjax.FOPDT(1.0, 1.0, 1e-7)}, "dt"),
     ],
 )
