@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from typing import NamedTuple
@@ -18,7 +19,15 @@ from ._frequency import Margins, nyquist_stable
 from ._frequency import margins as _margins_one
 from ._frequency import ultimate as _ultimate_one
 from ._linalg import expm
-from ._loop import SIMULATORS, LoopConfig, batch_axes, dead_time_block, loop_verdict, rational_closed_loop
+from ._loop import (
+    SIMULATORS,
+    LoopConfig,
+    batch_axes,
+    dead_time_block,
+    loop_verdict,
+    rational_closed_loop,
+    whole_steps_tolerance,
+)
 from ._measures import CONVENTIONS, Indices, StepMetrics, indices_from_sums, step_metrics_from_response
 from ._plants import PLANT_TYPES
 
@@ -214,7 +223,7 @@ def _batched(fn, gains, plant, opts):
 # ------------------------------------------------------------- configuration
 
 
-def _aligned_substeps(delays, dt, minimum):
+def _aligned_substeps(delays, dt, minimum, tolerance):
     """Substeps for the exact model: at least ``minimum``, and if possible such
     that every delay is a whole number of internal steps.
 
@@ -226,7 +235,7 @@ def _aligned_substeps(delays, dt, minimum):
     ratios = np.unique(np.asarray(delays, float)) / dt
     for n in range(minimum, ALIGNMENT_SEARCH * minimum + 1):
         scaled = ratios * n
-        if np.all(np.abs(scaled - np.round(scaled)) <= 1e-9 * np.maximum(1.0, scaled)):
+        if np.all(np.abs(scaled - np.round(scaled)) <= tolerance * np.maximum(1.0, scaled)):
             return n
     return UNALIGNED_REFINEMENT * minimum
 
@@ -234,7 +243,8 @@ def _aligned_substeps(delays, dt, minimum):
 def _exact_substeps(positive_delays, dt):
     """Default substeps of the exact model for these (positive) delays."""
     smallest = float(np.min(positive_delays))
-    return _aligned_substeps(positive_delays, dt, max(1, math.ceil(POINTS_PER_DELAY * dt / smallest)))
+    minimum = max(1, math.ceil(POINTS_PER_DELAY * dt / smallest))
+    return _aligned_substeps(positive_delays, dt, minimum, whole_steps_tolerance(positive_delays.dtype))
 
 
 def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, with_trajectory):
@@ -298,11 +308,12 @@ def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substep
     buffer_length = int(math.ceil(largest / h + 1e-9)) + 2 if path != "rational" else 1
     aligned, common_steps, block = False, None, 1
     if path == "dead_time" and smallest is not None and smallest > 0:
-        steps = np.unique(positive) / h
-        aligned = bool(np.all(np.abs(steps - np.round(steps)) <= 1e-9 * np.maximum(1.0, steps)))
-        if aligned and steps.size == 1 and not any_zero:
-            common_steps = int(round(steps[0]))
-        block = dead_time_block(int(math.floor(smallest / h + 1e-9)), n_sub, MAX_BLOCK, common_steps)
+        steps = np.unique(positive).astype(float) / h
+        tolerance = whole_steps_tolerance(positive.dtype)
+        aligned = bool(np.all(np.abs(steps - np.round(steps)) <= tolerance * np.maximum(1.0, steps)))
+        if aligned and delays.ndim == 0:
+            common_steps = int(round(float(steps[0])))
+        block = dead_time_block(int(math.floor(smallest / h * (1 + tolerance))), n_sub, MAX_BLOCK)
     # Otherwise a traced delay may be as short as one internal step: block 1.
     config = LoopConfig(
         path=path,
@@ -361,9 +372,9 @@ def _select(mask, when_true, when_false):
 def _chunked(fn, gains, plant, opts, chunk):
     """``fn`` over the flat batch in sequential chunks of ``chunk`` members.
 
-    A time step touches a few dozen numbers per member; in chunks of about a
-    thousand members that working set stays in the CPU cache for the whole
-    scan instead of streaming through memory at every step.
+    A time step touches a few dozen numbers per member; in chunks of a few
+    hundred members (``CHUNK``) that working set stays in the CPU cache for
+    the whole scan instead of streaming through memory at every step.
     """
     size = gains.shape[0]
     if chunk is None or size <= chunk:
@@ -526,14 +537,19 @@ def _check_threads(threads):
     return int(threads)
 
 
-_POOL: ThreadPoolExecutor | None = None
+_POOL: tuple[ThreadPoolExecutor, int] | None = None
+_POOL_LOCK = threading.Lock()
 
 
 def _pool(workers: int) -> ThreadPoolExecutor:
+    """A shared pool of at least ``workers`` threads (a smaller one is replaced)."""
     global _POOL
-    if _POOL is None or _POOL._max_workers < workers:
-        _POOL = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="pidjax")
-    return _POOL
+    with _POOL_LOCK:
+        if _POOL is None or _POOL[1] < workers:
+            if _POOL is not None:
+                _POOL[0].shutdown(wait=False)
+            _POOL = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="pidjax"), workers
+        return _POOL[0]
 
 
 def _is_traced(tree) -> bool:
@@ -559,9 +575,11 @@ def _dispatch(
     """``flat_fn(g, p, o, cfg, mixed, *static)`` over the flat batch.
 
     Concrete delays of the exact model run as one kernel per internal step
-    (see :func:`_delay_groups`). Outside a trace, a large batch is split over
-    ``threads`` equal parts run at once from a thread pool: XLA runs each
-    compiled loop on one core, and equal parts share one compilation.
+    (see :func:`_delay_groups`). Outside a trace, a large batch is split into
+    up to ``threads`` equal parts of at least ``MIN_THREAD_BATCH`` members, run
+    at once from a thread pool: XLA runs each compiled loop on one core, and
+    equal parts share one compilation. The workers run under the caller's
+    float64 setting (JAX keeps a ``with jax.enable_x64(...)`` per thread).
     """
 
     def configure(plant):
@@ -576,13 +594,30 @@ def _dispatch(
         return flat_fn(g, p, o, *configure(p), *static)
     groups = groups or [np.arange(size)]
 
-    def take(members):
-        def pick(v):
-            return v if jnp.ndim(v) == 0 else v[members]
+    # A plant or option field that is one value over a whole group is passed
+    # as a scalar: the kernel then shares the plant's discretisation and, for
+    # a single delay, reads its delay line a block at a time.
+    def uniform(tree, members):
+        def one_value(v):
+            value = _concrete(v)
+            return value is not None and (value.ndim == 0 or bool(np.all(value[members] == value[members[0]])))
 
-        return (g[members], jax.tree_util.tree_map(pick, p), jax.tree_util.tree_map(pick, o))
+        return jax.tree_util.tree_map(one_value, tree)
 
-    configs = tuple(configure(take(members)[1]) for members in groups)
+    shared = [(uniform(p, members), uniform(o, members)) for members in groups]
+
+    def pick(v, members, scalar):
+        if jnp.ndim(v) == 0:
+            return v
+        return v[members[0]] if scalar else v[members]
+
+    def take(members, group):
+        plant_scalar, option_scalar = shared[group]
+        plant = jax.tree_util.tree_map(lambda v, c: pick(v, members, c), p, plant_scalar)
+        opts = jax.tree_util.tree_map(lambda v, c: pick(v, members, c), o, option_scalar)
+        return g[members], plant, opts
+
+    configs = tuple(configure(take(members, i)[1]) for i, members in enumerate(groups))
     # Each worker takes an equal, padded share of every group.
     shares = [-(-len(members) // workers) for members in groups]
     assignments = []
@@ -594,20 +629,22 @@ def _dispatch(
             assigned.append(np.concatenate([piece, np.full(share - piece.size, fill, dtype=members.dtype)]))
         assignments.append(assigned)
 
+    x64 = bool(jax.config.jax_enable_x64)
+
     def run(assigned):
-        parts = tuple(take(members) for members in assigned)
-        if len(parts) == 1:
-            return flat_fn(*parts[0], *configs[0], *static)
-        return _grouped(parts, flat_fn, configs, tuple(static))
+        parts = tuple(take(members, i) for i, members in enumerate(assigned))
+        with jax.enable_x64(x64):
+            if len(parts) == 1:
+                return flat_fn(*parts[0], *configs[0], *static)
+            return _grouped(parts, flat_fn, configs, tuple(static))
 
     if workers == 1:
         outs = [run(assignments[0])]
     else:
         outs = list(_pool(workers).map(run, assignments))
     members = np.concatenate([np.concatenate(assigned) for assigned in assignments])
-    positions = np.empty(size, dtype=np.int64)
-    # The first row of each member: padding rows repeat members computed elsewhere.
-    positions[members[::-1]] = np.arange(members.size)[::-1]
+    # Each member's first row; the padding rows repeat members computed elsewhere.
+    _, positions = np.unique(members, return_index=True)
     return _assemble(tuple(outs), jnp.asarray(positions))
 
 

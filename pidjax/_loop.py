@@ -422,11 +422,18 @@ def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     return _result(sums, first_error, last_errors[-1], diverged, output, control, cfg, stable)
 
 
+def whole_steps_tolerance(dtype) -> float:
+    """Relative distance from a whole number of steps that counts as whole: a
+    few units of the delay's own precision (a float32 0.1 s is 1.5e-8 off)."""
+    return max(1e-9, 4.0 * float(jnp.finfo(dtype).eps))
+
+
 def _fractional_delay(delay, h, dtype):
     """``delay / h``, snapped to a whole number of steps when within rounding."""
     ratio = jnp.asarray(delay, dtype) / h
     nearest = jnp.round(ratio)
-    return jnp.where(jnp.abs(ratio - nearest) <= 1e-9 * jnp.maximum(1.0, ratio), nearest, ratio)
+    close = jnp.abs(ratio - nearest) <= whole_steps_tolerance(dtype) * jnp.maximum(1.0, ratio)
+    return jnp.where(close, nearest, ratio)
 
 
 def _foh_discretisation(f_matrix, g_matrix, g_setpoint, h):
@@ -547,22 +554,16 @@ def _gather_rows(ring, rows):
     return jnp.take_along_axis(ring, index, axis=0, mode="clip")
 
 
-def dead_time_block(shortest_steps: int, substeps: int, cap: int, common_steps: int | None = None) -> int:
+def dead_time_block(shortest_steps: int, substeps: int, cap: int) -> int:
     """Internal steps per scan step of the dead-time kernel.
 
     At most the whole number of internal steps in the shortest delay (then a
     block only reads what earlier blocks wrote) and at most ``cap``; a multiple
-    or a divisor of ``substeps``, so that the sampled nodes of a block are the
-    same in every block; and, when the whole batch shares one delay of
-    ``common_steps`` internal steps, preferably a divisor of it, so that a
-    block reads one earlier block whole.
+    or a divisor of ``substeps``, so that the sampled rows of a block are the
+    same in every block that holds a sample.
     """
     limit = max(1, min(shortest_steps, cap))
-    sizes = [b for b in range(1, limit + 1) if b % substeps == 0 or substeps % b == 0]
-    if common_steps is not None:
-        dividing = [b for b in sizes if common_steps % b == 0]
-        sizes = dividing or sizes
-    return max(sizes)
+    return max(b for b in range(1, limit + 1) if b % substeps == 0 or substeps % b == 0)
 
 
 def _lifted(a, dims):
@@ -602,7 +603,8 @@ class _BlockCarry(NamedTuple):
     # block after its write: reading only the updated ring lets XLA update it
     # in place instead of copying it every step. (block, 2, m, batch) each.
     fetched: tuple
-    # Running ISE, IAE, ITAE and ITSE sums and the largest |y| so far, (5, batch).
+    # Running ISE, IAE, ITAE and ITSE sums and the largest |y| so far (NaN
+    # once the response is), (5, batch).
     sums: jnp.ndarray
 
 
@@ -636,10 +638,16 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     n, m = gamma1.shape[:2]
 
     ratio = _fractional_delay(plant.delay, h, dtype)
-    whole_up = jnp.ceil(ratio).astype(jnp.int32)
-    whole_down = jnp.floor(ratio).astype(jnp.int32)
+    if cfg.aligned:
+        # Every delay is a whole number of steps (the configuration checked).
+        whole_up = whole_down = jnp.round(ratio).astype(jnp.int32)
+    else:
+        whole_up = jnp.ceil(ratio).astype(jnp.int32)
+        whole_down = jnp.floor(ratio).astype(jnp.int32)
     theta_start = whole_up - ratio
     theta_end = 1.0 + whole_down - ratio
+    if not (size % cfg.substeps == 0 or cfg.substeps % size == 0):
+        raise ValueError(f"block {size} must be a multiple or a divisor of substeps {cfg.substeps}")
     ring_blocks = -(-cfg.buffer_length // size)
     ring_rows = ring_blocks * size
     offsets = jnp.arange(size, dtype=jnp.int32)
@@ -673,7 +681,7 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         """``sum_q coefficients[:, q] rows[:, q]``: (k, q, b) against (block, q, batch)."""
         return sum(coefficients[None, :, q] * rows[:, None, q] for q in range(rows.shape[1]))
 
-    def block_step(carry: _BlockCarry, index, rows_used):
+    def block_step(carry: _BlockCarry, index, rows_used, rows_inside=size):
         start = index * size
         if cfg.aligned:
             delayed = carry.fetched[0]  # (block, 2, m, batch): w(t - L) at both ends of each step
@@ -696,14 +704,16 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         segments = jnp.clip(segments, -1e12, 1e12)
         ring = lax.dynamic_update_slice_in_dim(carry.ring, segments, (index % ring_blocks) * size, 0)
 
-        y = sum(cy[i] * states[:size, i] for i in range(n)) + sum(dy[q] * w_start[:, q] for q in range(m))
-        y = jnp.clip(y, -DIVERGENCE_BOUND, DIVERGENCE_BOUND)  # NaN only from absurd gains; the penalty replaces it
+        raw = sum(cy[i] * states[:size, i] for i in range(n)) + sum(dy[q] * w_start[:, q] for q in range(m))
+        # A NaN (only from absurd gains) stays NaN in the largest |y|, which
+        # marks the response diverged; the penalty then replaces its sums.
+        y = jnp.clip(raw, -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
         sample_time = (index // blocks_per_sample).astype(dtype) * (cfg.dt * size * blocks_per_sample / cfg.substeps)
         weight = 1.0 if blocks_per_sample == 1 else (index % blocks_per_sample == 0).astype(dtype)
         errors = [1.0 - y[j] for j in rows_used]
         times = [sample_time + j // cfg.substeps * cfg.dt for j in rows_used]
         sums = carry.sums
-        largest = functools.reduce(jnp.maximum, [sums[4]] + [jnp.abs(y[j]) for j in range(size)])
+        largest = functools.reduce(jnp.maximum, [sums[4]] + [jnp.abs(raw[j]) for j in range(rows_inside)])
         sums = jnp.stack(
             [
                 sums[0] + weight * sum(e * e for e in errors),
@@ -714,7 +724,7 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
             ]
         )
         # A response leaving the bound freezes there, so nothing overflows.
-        frozen = ~(largest < DIVERGENCE_BOUND)
+        frozen = ~(largest <= DIVERGENCE_BOUND)
         carry = _BlockCarry(jnp.where(frozen, carry.state, states[size]), ring, fetch(ring, start + size), sums)
         if not cfg.with_trajectory:
             return carry, errors[-1]
@@ -738,7 +748,7 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         return carry, out if cfg.with_trajectory else None
 
     carry, outputs = lax.scan(scanned, init, jnp.arange(full_blocks, dtype=jnp.int32))
-    carry, last = block_step(carry, jnp.asarray(full_blocks, jnp.int32), final_rows)
+    carry, last = block_step(carry, jnp.asarray(full_blocks, jnp.int32), final_rows, last_node % size + 1)
     if cfg.with_trajectory:
 
         def samples(full, tail):
@@ -753,7 +763,7 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     # delay of at least one internal step keeps y(0+) = 0.
     first_error = jnp.ones((batch,), dtype)
     sums = Sums(*carry.sums[:4])
-    diverged = ~(carry.sums[4] < DIVERGENCE_BOUND)
+    diverged = ~(carry.sums[4] <= DIVERGENCE_BOUND)
     return _result(sums, first_error, last_error, diverged, output, control, cfg)
 
 

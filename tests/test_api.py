@@ -176,3 +176,24 @@ def test_block_scheme_matches_single_steps(monkeypatch, plant, options):
     np.testing.assert_allclose(blocked.control, single.control, rtol=1e-10, atol=1e-10)
     for name in pidjax.INDEX_NAMES:
         np.testing.assert_allclose(getattr(blocked_indices, name), getattr(single_indices, name), rtol=1e-10)
+
+
+def test_threads_follow_the_callers_precision(monkeypatch):
+    """The worker threads run under the calling context's x64 setting."""
+    monkeypatch.setattr(_api, "MIN_THREAD_BATCH", 2)
+    gains = GAINS.astype(np.float32)
+    with jax.enable_x64(False):
+        one = pidjax.evaluate(gains, PLANT, threads=1)
+        two = pidjax.evaluate(gains, PLANT, threads=2)
+    assert one.ise.dtype == two.ise.dtype == jnp.float32
+    np.testing.assert_allclose(two.ise, one.ise, rtol=1e-6)
+
+
+def test_float32_delays_count_as_whole_steps():
+    """A float32 0.1 s is 1.5e-8 off a whole number of 0.01 s steps; it still
+    takes the aligned one-substep scheme that the float64 delay takes."""
+    for dtype in (np.float32, np.float64):
+        plant = pidjax.FOPDT(dtype(1.0), dtype(1.0), dtype(0.1))
+        *_, p, o, _ = _api._common(GAINS.astype(dtype), plant, "exact", 4, None)
+        cfg, _ = _api._loop_config(p, pidjax.PIDOptions(), "exact", 4, 0.01, 1501, None, None, False)
+        assert (cfg.substeps, cfg.aligned, cfg.common_steps) == (1, True, 10)
