@@ -11,7 +11,9 @@ uniformly from [0.5, 1.2]; 1501 samples (dt = 0.01 s, horizon 15 s), default
 from __future__ import annotations
 
 import pathlib
+import statistics
 import sys
+import time
 from functools import partial
 
 import control
@@ -304,22 +306,33 @@ def exact_accuracy(results, n_pidjax, n_controllers, fine_nodes):
 
 
 def bench_threads(n, repeats):
-    """Every core (the default) against one, on L = 0.1, each pair timed back to back."""
+    """Every core (the default) against one, on L = 0.1. The two alternate call
+    by call, so the drift of this shared machine's speed hits both alike; the
+    speed-up is the median of the per-pair ratios."""
     out = {}
     for model in ("dfr2", "exact"):
         g, p = gains("L=0.1", n), plant("L=0.1")
-        one = timed(evaluator(g, p, model, threads=1), repeats)
-        every = timed(evaluator(g, p, model), repeats)
-        for t in (one, every):
-            t.pop("value")
+        one, every = evaluator(g, p, model, threads=1), evaluator(g, p, model)
+        one(), every()
+        pairs_s = []
+        for _ in range(2 * repeats):
+            pairs_s.append([timed_once(one), timed_once(every)])
+        one_s, every_s = (statistics.median(t) for t in zip(*pairs_s, strict=True))
         out[model] = {
             "n": n,
             "cores": pidjax.available_cores(),
-            "one_thread": one | {"ctrl_per_s": n / one["median_s"]},
-            "default": every | {"ctrl_per_s": n / every["median_s"]},
-            "speedup": one["median_s"] / every["median_s"],
+            "pairs_s": pairs_s,
+            "one_thread": {"median_s": one_s, "ctrl_per_s": n / one_s},
+            "default": {"median_s": every_s, "ctrl_per_s": n / every_s},
+            "speedup": statistics.median(a / b for a, b in pairs_s),
         }
     return out
+
+
+def timed_once(fn):
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
 
 
 # ------------------------------------------------------------------ float32
