@@ -28,20 +28,24 @@ def check_repeats(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
         p.error("--repeats must be at least 3")
 
 
+def timed_once(fn):
+    """``fn()`` and its wall time in seconds."""
+    start = time.perf_counter()
+    value = fn()
+    return value, time.perf_counter() - start
+
+
 def timed(fn, repeats: int) -> dict:
     """Wall times of one warm-up call and ``repeats`` further calls of ``fn``.
 
     ``fn`` must block until its work is done. The first call carries tracing
     and compilation, so ``compile_s`` is its excess over the steady median.
     """
-    start = time.perf_counter()
-    value = fn()
-    first = time.perf_counter() - start
+    value, first = timed_once(fn)
     times = []
     for _ in range(repeats):
-        start = time.perf_counter()
-        value = fn()
-        times.append(time.perf_counter() - start)
+        value, seconds = timed_once(fn)
+        times.append(seconds)
     median = statistics.median(times)
     return {
         "first_s": first,

@@ -13,14 +13,13 @@ from __future__ import annotations
 import pathlib
 import statistics
 import sys
-import time
 from functools import partial
 
 import control
 import jax
 import numpy as np
 import scipy.linalg
-from _bench import check_repeats, fmt, load_average, parser, table, timed, write_report
+from _bench import check_repeats, fmt, load_average, parser, table, timed, timed_once, write_report
 
 import pidjax
 
@@ -316,7 +315,7 @@ def bench_threads(n, repeats):
         one(), every()
         pairs_s = []
         for _ in range(2 * repeats):
-            pairs_s.append([timed_once(one), timed_once(every)])
+            pairs_s.append([timed_once(one)[1], timed_once(every)[1]])
         one_s, every_s = (statistics.median(t) for t in zip(*pairs_s, strict=True))
         out[model] = {
             "n": n,
@@ -327,12 +326,6 @@ def bench_threads(n, repeats):
             "speedup": statistics.median(a / b for a, b in pairs_s),
         }
     return out
-
-
-def timed_once(fn):
-    start = time.perf_counter()
-    fn()
-    return time.perf_counter() - start
 
 
 # ------------------------------------------------------------------ float32

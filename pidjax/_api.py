@@ -223,6 +223,11 @@ def _batched(fn, gains, plant, opts):
 # ------------------------------------------------------------- configuration
 
 
+def _whole(ratios, tolerance) -> bool:
+    """Whether every ratio is a whole number, to ``tolerance`` relative."""
+    return bool(np.all(np.abs(ratios - np.round(ratios)) <= tolerance * np.maximum(1.0, ratios)))
+
+
 def _aligned_substeps(delays, dt, minimum, tolerance):
     """Substeps for the exact model: at least ``minimum``, and if possible such
     that every delay is a whole number of internal steps.
@@ -234,8 +239,7 @@ def _aligned_substeps(delays, dt, minimum, tolerance):
     """
     ratios = np.unique(np.asarray(delays, float)) / dt
     for n in range(minimum, ALIGNMENT_SEARCH * minimum + 1):
-        scaled = ratios * n
-        if np.all(np.abs(scaled - np.round(scaled)) <= tolerance * np.maximum(1.0, scaled)):
+        if _whole(ratios * n, tolerance):
             return n
     return UNALIGNED_REFINEMENT * minimum
 
@@ -310,7 +314,7 @@ def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substep
     if path == "dead_time" and smallest is not None and smallest > 0:
         steps = np.unique(positive).astype(float) / h
         tolerance = whole_steps_tolerance(positive.dtype)
-        aligned = bool(np.all(np.abs(steps - np.round(steps)) <= tolerance * np.maximum(1.0, steps)))
+        aligned = _whole(steps, tolerance)
         if aligned and delays.ndim == 0:
             common_steps = int(round(float(steps[0])))
         block = dead_time_block(int(math.floor(smallest / h * (1 + tolerance))), n_sub, MAX_BLOCK)
@@ -556,6 +560,26 @@ def _is_traced(tree) -> bool:
     return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(tree))
 
 
+def _single_valued(tree, members):
+    """Per leaf: whether it holds one concrete value over ``members``."""
+
+    def one_value(v):
+        value = _concrete(v)
+        return value is not None and (value.ndim == 0 or bool(np.all(value[members] == value[members[0]])))
+
+    return jax.tree_util.tree_map(one_value, tree)
+
+
+def _subset(tree, members, single):
+    """The leaves of ``members``; a leaf of one value there (see
+    :func:`_single_valued`) as a scalar, so that the kernel shares the plant's
+    discretisation and, for a single delay, reads its delay line a block at a
+    time."""
+    return jax.tree_util.tree_map(
+        lambda v, one: v if jnp.ndim(v) == 0 else (v[members[0]] if one else v[members]), tree, single
+    )
+
+
 def _dispatch(
     flat_fn,
     static,
@@ -588,36 +612,21 @@ def _dispatch(
         )
 
     size = g.shape[0]
-    groups = _delay_groups(p, dt, configure(p)[0].path, substeps)
+    whole = configure(p)
+    groups = _delay_groups(p, dt, whole[0].path, substeps)
     workers = 1 if _is_traced((g, p, o)) else min(threads, max(1, size // MIN_THREAD_BATCH))
     if groups is None and workers == 1:
-        return flat_fn(g, p, o, *configure(p), *static)
+        return flat_fn(g, p, o, *whole, *static)
     groups = groups or [np.arange(size)]
-
-    # A plant or option field that is one value over a whole group is passed
-    # as a scalar: the kernel then shares the plant's discretisation and, for
-    # a single delay, reads its delay line a block at a time.
-    def uniform(tree, members):
-        def one_value(v):
-            value = _concrete(v)
-            return value is not None and (value.ndim == 0 or bool(np.all(value[members] == value[members[0]])))
-
-        return jax.tree_util.tree_map(one_value, tree)
-
-    shared = [(uniform(p, members), uniform(o, members)) for members in groups]
-
-    def pick(v, members, scalar):
-        if jnp.ndim(v) == 0:
-            return v
-        return v[members[0]] if scalar else v[members]
+    single = [(_single_valued(p, members), _single_valued(o, members)) for members in groups]
 
     def take(members, group):
-        plant_scalar, option_scalar = shared[group]
-        plant = jax.tree_util.tree_map(lambda v, c: pick(v, members, c), p, plant_scalar)
-        opts = jax.tree_util.tree_map(lambda v, c: pick(v, members, c), o, option_scalar)
-        return g[members], plant, opts
+        plant_single, option_single = single[group]
+        return g[members], _subset(p, members, plant_single), _subset(o, members, option_single)
 
-    configs = tuple(configure(take(members, i)[1]) for i, members in enumerate(groups))
+    configs = tuple(
+        configure(_subset(p, members, plant_single)) for members, (plant_single, _) in zip(groups, single, strict=True)
+    )
     # Each worker takes an equal, padded share of every group.
     shares = [-(-len(members) // workers) for members in groups]
     assignments = []

@@ -55,7 +55,7 @@ class LoopConfig(NamedTuple):
     buffer_length: int
     block: int  # internal steps per scan step of the dead-time kernel
     aligned: bool  # every delay a whole number of internal steps
-    common_steps: int | None  # that number, when the whole batch shares one delay
+    common_steps: int | None  # that number, when the whole batch shares one (scalar) delay
     has_filter: bool
     antiwindup: str
     with_trajectory: bool
@@ -652,8 +652,7 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     ring_rows = ring_blocks * size
     offsets = jnp.arange(size, dtype=jnp.int32)
     # A shared delay of whole blocks reads one earlier block whole.
-    block_aligned = cfg.aligned and whole_up.ndim == 0 and cfg.common_steps is not None
-    block_aligned = block_aligned and cfg.common_steps % size == 0
+    block_aligned = cfg.common_steps is not None and cfg.common_steps % size == 0
 
     def fetch(ring, start):
         """The delayed segments of the block from node ``start``."""
@@ -691,7 +690,8 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
             w_end = second[:, 0] + theta_end * (second[:, 1] - second[:, 0])
             delayed = jnp.stack([w_start, w_end], axis=1)
         w_start, w_end = delayed[:, 0], delayed[:, 1]
-        drive = mix(gamma1, w_start) + mix(gamma2, w_end - w_start) + gamma_r  # (block, n, batch)
+        change = w_end - w_start
+        drive = mix(gamma1, w_start) + mix(gamma2, change) + gamma_r  # (block, n, batch)
         inputs = jnp.concatenate([carry.state, jnp.reshape(drive, (size * n, batch))])
         if shared_plant:
             states = jnp.dot(transfer[:, :, 0], inputs, precision=lax.Precision.HIGHEST)
@@ -735,7 +735,6 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
             # derivative at the jumps of the error are not representable.
             f_matrix, g_matrix = _lifted(loop.f_matrix, 2), _lifted(loop.g_matrix, 2)
             rate = mix(f_matrix, states[:size]) + mix(g_matrix, w_start) + _lifted(loop.g_setpoint, 1)
-            change = w_end - w_start
             slope = sum(cy[i] * rate[:, i] for i in range(n)) + sum(dy[q] * change[:, q] for q in range(m)) / h
             u = segments[:, 0, 0] - gains[:, 2] * slope
         return carry, (jnp.stack([y[j] for j in rows_used]), jnp.stack([u[j] for j in rows_used]))

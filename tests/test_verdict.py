@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-import scipy.signal
 from loops import closed_loop, delay_polynomials, plant_of, plant_polynomials
+from test_rational import scipy_step
 
 import pidjax
 
@@ -49,9 +49,7 @@ def test_verdict_matches_polynomial_roots(model, order, kind, delay):
 @pytest.mark.parametrize("gains", [(0.8, 0.0, 0.0), (0.8, 0.0, 0.05)])
 def test_p_and_pd_controllers_are_simulated_not_penalised(gains):
     delay = 0.1
-    time = np.arange(1501) * 0.01
-    num, den = closed_loop(gains, plant_polynomials("fopdt"), delay_polynomials("dfr2", delay))
-    _, expected = scipy.signal.step(scipy.signal.lti(num, den), T=time)
+    expected = scipy_step(*closed_loop(gains, plant_polynomials("fopdt"), delay_polynomials("dfr2", delay)))
     output = np.asarray(pidjax.simulate(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model="dfr2").output)
     # The same 1e-6 relative agreement as every other rational loop.
     np.testing.assert_allclose(output, expected, rtol=1e-6, atol=1e-9)
