@@ -136,14 +136,21 @@ def nyquist_stable(gains, plant, opts, *, has_filter, n_points):
     target = reference * jnp.pi - integrators * jnp.pi / 2
     branch = jnp.round((target - start) / (2 * jnp.pi))
 
+    # One reduction reads the whole grid: XLA fuses F's trigonometry into each
+    # reduction over it, so a second one would evaluate it all again.
     fraction = f_im[:-1] / jnp.where(f_im[:-1] == f_im[1:], 1.0, f_im[:-1] - f_im[1:])
     re_at_crossing = f_re[:-1] + fraction * (f_re[1:] - f_re[:-1])
-    on_cut = re_at_crossing < 0
-    downward = jnp.sum(on_cut & (f_im[:-1] > 0) & (f_im[1:] <= 0))
-    upward = jnp.sum(on_cut & (f_im[:-1] <= 0) & (f_im[1:] > 0))
-    unstable_poles = reference - 2 * branch - 2 * (downward - upward)
+    # Downward crossings (Im F from > 0 to <= 0) count +1, upward ones -1.
+    above = (f_im > 0).astype(jnp.int32)
+    crossing = jnp.where(re_at_crossing < 0, above[:-1] - above[1:], 0)
+    # A pair with a non-finite point (the sum of both parts at both points is
+    # finite exactly when they all are, or overflows, as bad) adds more than all
+    # crossings together can take away, so the sum also says whether F is finite.
+    finite_pair = jnp.isfinite(f_re[:-1] + f_im[:-1] + f_re[1:] + f_im[1:])
+    total = jnp.sum(jnp.where(finite_pair, crossing, 2 * n_points))
+    finite = total < n_points
+    unstable_poles = reference - 2 * branch - 2 * total
 
-    finite = jnp.all(jnp.isfinite(f_re) & jnp.isfinite(f_im))
     top_gain = loop_re[-1] ** 2 + loop_im[-1] ** 2
     return finite & (unstable_poles == 0) & (top_gain < 1.0) & (neutral_gain(gains, plant, has_filter) < 1.0)
 

@@ -54,3 +54,54 @@ def test_p_and_pd_controllers_are_simulated_not_penalised(gains):
     # The same 1e-6 relative agreement as every other rational loop.
     np.testing.assert_allclose(output, expected, rtol=1e-6, atol=1e-9)
     assert bool(pidjax.is_stable(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model="dfr2"))
+
+
+# The dense grid of the independent winding count: fine enough that the delay
+# turns F by well under pi between neighbours up to its top frequency.
+WINDING_POINTS = 200_000
+# F this close to the origin somewhere on the grid: a loop at the stability
+# boundary, where the count depends on resolution rather than correctness.
+NEAR_BOUNDARY = 1e-3
+
+
+def right_half_plane_zeros(gains, delay):
+    """Zeros of F = 1 + C G e^{-sL} in the right half plane (FOPDT, K = T = 1)
+    from the unwrapped phase of F on a dense grid, not from axis crossings.
+
+    On the Nyquist contour, indented to the right around the controller's
+    integrator (m = 1 when Ki > 0), the argument of F changes by 2 dArg - m pi,
+    dArg its change from omega = 0+ to infinity, and this equals -2 pi Z.
+    Returns None for a loop too close to the boundary to call.
+    """
+    kp, ki, kd = gains
+    omega = np.geomspace(1e-7, 1e4 / delay, WINDING_POINTS)
+    s = 1j * omega
+    f = 1.0 + (kp + ki / s + kd * s) / (s + 1.0) * np.exp(-s * delay)
+    if np.min(np.abs(f)) < NEAR_BOUNDARY:
+        return None
+    phase = np.unwrap(np.angle(f))
+    m = int(ki != 0)
+    return round(m / 2 - (phase[-1] - phase[0]) / np.pi)
+
+
+@pytest.mark.parametrize("delay", [0.05, 0.3, 1.0])
+def test_exact_verdict_matches_dense_winding(delay):
+    rng = np.random.default_rng(int(delay * 100))
+    plant = pidjax.FOPDT(1.0, 1.0, delay)
+    # Around the Ziegler-Nichols gains, which sit near the boundary at every delay.
+    zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant))
+    gains = zn * np.exp(rng.uniform(np.log(0.1), np.log(4.0), size=(150, 3)))
+    gains[::7, 1] = 0.0
+    # An ideal derivative's echoes make the loop neutral at Kd K / T = 1; kept
+    # below 0.5 so that F stays near 1 at the top of the grid.
+    gains[:, 2] = np.minimum(gains[:, 2], 0.5 * rng.uniform(size=150))
+    zeros = [right_half_plane_zeros(g, delay) for g in gains]
+    clear = np.array([z is not None for z in zeros])
+    expected = np.array([z == 0 for z in zeros])
+    # is_stable counts on the margins' fine grid, evaluate on its own coarse one.
+    verdict = np.asarray(pidjax.is_stable(gains, plant))
+    simulated = np.asarray(pidjax.evaluate(gains, plant).stable)
+    assert clear.mean() > 0.95
+    assert 0.1 < expected[clear].mean() < 0.9
+    np.testing.assert_array_equal(verdict[clear], expected[clear])
+    np.testing.assert_array_equal(simulated[clear], expected[clear])
