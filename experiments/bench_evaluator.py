@@ -578,7 +578,7 @@ def main():
         sizes, dfr2_numpy, exact_numpy, n_reference, n_control = (20,), (20,), 20, 20, 2
         n_error, n_time, n_accuracy, fine_nodes = 20, 20, 5, 20
     else:
-        sizes, dfr2_numpy, exact_numpy, n_reference, n_control = (100, 1000, 10_000), (1000, 10_000), 1000, 1000, 20
+        sizes, dfr2_numpy, exact_numpy, n_reference, n_control = (100, 1000, 10_000), (1000, 10_000), 1000, 1000, 100
         n_error, n_time, n_accuracy, fine_nodes = 1000, 10_000, 20, FINE_NODES
     dtype = "float32" if args.float32 else "float64"
     load = load_average()
