@@ -32,12 +32,14 @@ N_SAMPLES = int(round(HORIZON / DT)) + 1
 # The paper's eq. 7: exp(-L s) ~ M(-L s) / M(L s), M(x) = 1 + 0.49 x + 0.0954 x^2.
 DFR2 = (0.0954, 0.49)
 PADE_ORDER = 10
-# Trapezoidal nodes per sample of the numpy exact-delay reference: the issue
-# prescribes 10, but at L = 0.1 one node already has about the error of pidjax's
-# default (one internal step per sample), so both are timed; the accuracy
-# section of the output measures the errors against FINE_NODES.
+# Trapezoidal nodes per sample of the numpy exact-delay reference. The target
+# compares with the fewest nodes that hold the exact model's 0.5 % at L = 0.1
+# (two: at one node the worst index is about 0.5 % off, at two about 0.13 %),
+# at the target's 10 000 controllers; ten nodes, far more accurate than pidjax's
+# default, are timed as well. The accuracy section of the output measures every
+# one of them against FINE_NODES.
 REFERENCE_NODES = 10
-MATCHED_NODES = 1
+MATCHED_NODES = 2
 FINE_NODES = 100
 SETTINGS = {"L=0.1": 0.1, "9 delays": np.array(pidjax.paper.DELAYS), "L=0.01": 0.01}
 CASES = (("dfr2", "L=0.1"), ("dfr2", "9 delays"), ("exact", "L=0.1"), ("exact", "9 delays"), ("exact", "L=0.01"))
@@ -235,16 +237,16 @@ def numpy_label(row):
 
 
 def numpy_jobs(dfr2_sizes, exact_size):
-    """dfr2 on L = 0.1 at every size and on the nine delays at the smallest; the exact reference at one size."""
+    """dfr2 on L = 0.1 at every size and on the nine delays at the smallest; the exact reference with
+    ``REFERENCE_NODES`` at ``exact_size`` and with ``MATCHED_NODES`` at the largest dfr2 size."""
     jobs = [("dfr2", "L=0.1", n, None) for n in dfr2_sizes] + [("dfr2", "9 delays", dfr2_sizes[0], None)]
-    return jobs + [("exact", "L=0.1", exact_size, nodes) for nodes in (REFERENCE_NODES, MATCHED_NODES)]
+    return jobs + [("exact", "L=0.1", exact_size, REFERENCE_NODES), ("exact", "L=0.1", dfr2_sizes[-1], MATCHED_NODES)]
 
 
-def numpy_row(model, setting, n, nodes, n_reference, repeats, results):
+def numpy_row(model, setting, n, nodes, repeats, results):
     g, delays = pairs(setting, n)
     row = {"model": model, "setting": setting, "n": n}
     if model == "exact":
-        g = g[:n_reference]
         run = partial(numpy_exact_indices, g, SETTINGS["L=0.1"], nodes)
         row.update(method="tests/reference.py dead_time_reference", nodes_per_sample=nodes)
     else:
@@ -263,7 +265,7 @@ def numpy_row(model, setting, n, nodes, n_reference, repeats, results):
     return row
 
 
-def bench_cases(sizes, jobs, n_controllers, n_reference, repeats, budget):
+def bench_cases(sizes, jobs, n_controllers, repeats, budget):
     """pidjax, python-control and numpy rows of every case, and pidjax's indices by (model, setting, N).
 
     The speed of this shared machine drifts by about 2x over minutes, so each
@@ -285,7 +287,7 @@ def bench_cases(sizes, jobs, n_controllers, n_reference, repeats, budget):
                 per_evaluation = row["min_s"] / row["evaluations"]
             for job in jobs:
                 if job[:3] == (model, setting, n):
-                    np_rows.append(numpy_row(*job, n_reference, repeats, results))
+                    np_rows.append(numpy_row(*job, repeats, results))
         pc_rows.append(python_control_row(model, setting, sizes[0], n_controllers, repeats, results))
     return pj_rows, pc_rows, np_rows, results
 
@@ -296,7 +298,7 @@ def exact_accuracy(results, n_pidjax, n_controllers, fine_nodes):
     ours = {k: v[:n_controllers] for k, v in results["exact", "L=0.1", n_pidjax].items()}
     fine = numpy_exact_indices(g, SETTINGS["L=0.1"], fine_nodes) | {"stable": ours["stable"]}
     errors = {"pidjax default": agreement(ours, fine)}
-    for nodes in (MATCHED_NODES, REFERENCE_NODES):
+    for nodes in sorted({1, MATCHED_NODES, REFERENCE_NODES}):
         errors[f"reference, {nodes} node(s)/sample"] = agreement(numpy_exact_indices(g, SETTINGS["L=0.1"], nodes), fine)
     return {"controllers": n_controllers, "fine_nodes_per_sample": fine_nodes, "errors": errors}
 
@@ -436,9 +438,8 @@ def targets(summary, np_rows, quick):
         if model == "dfr2":
             against_numpy(model)
         else:
-            against_numpy(model, nodes_per_sample=REFERENCE_NODES)
-            label = f" (extra: accuracy-matched, {MATCHED_NODES} node/sample)"
-            against_numpy(model, label, nodes_per_sample=MATCHED_NODES)
+            against_numpy(model, f" (accuracy-matched, {MATCHED_NODES} nodes/sample)", nodes_per_sample=MATCHED_NODES)
+            against_numpy(model, f" (extra: {REFERENCE_NODES} nodes/sample)", nodes_per_sample=REFERENCE_NODES)
     return checks
 
 
@@ -477,9 +478,9 @@ def print_report(summary, pc_rows, np_rows, accuracy, checks, float32, threads, 
     )
     print(
         f"python-control: {counts['n_control']} controllers one at a time; the exact model uses pade(L, {PADE_ORDER}) "
-        "as its delay. numpy: dfr2 by expm + einsum loop; exact by tests/reference.py on "
-        f"{counts['n_reference']} controllers, {REFERENCE_NODES} trapezoidal nodes per sample in the table "
-        f"(also timed at {MATCHED_NODES}, see the targets)."
+        "as its delay. numpy: dfr2 by expm + einsum loop; exact by tests/reference.py with "
+        f"{REFERENCE_NODES} trapezoidal nodes per sample at N = {counts['n_reference']} and {MATCHED_NODES} "
+        f"(the fewest within the exact model's 0.5 %) at N = {counts['n_matched']}."
     )
     print("Agreement of the baselines' indices with pidjax's on the same controllers (pidjax-stable ones):")
     labelled = [(f"python-control {r['model']:5} {r['setting']:8} ({r['delay_model']})", r) for r in pc_rows]
@@ -575,10 +576,10 @@ def main():
     if not args.float32:
         jax.config.update("jax_enable_x64", True)
     if args.quick:
-        sizes, dfr2_numpy, exact_numpy, n_reference, n_control = (20,), (20,), 20, 20, 2
+        sizes, dfr2_numpy, exact_numpy, n_control = (20,), (20,), 20, 2
         n_error, n_time, n_accuracy, fine_nodes = 20, 20, 5, 20
     else:
-        sizes, dfr2_numpy, exact_numpy, n_reference, n_control = (100, 1000, 10_000), (1000, 10_000), 1000, 1000, 100
+        sizes, dfr2_numpy, exact_numpy, n_control = (100, 1000, 10_000), (1000, 10_000), 1000, 100
         n_error, n_time, n_accuracy, fine_nodes = 1000, 10_000, 20, FINE_NODES
     dtype = "float32" if args.float32 else "float64"
     load = load_average()
@@ -589,9 +590,7 @@ def main():
     print(f"load average at start (1, 5, 15 min): {load}")
 
     jobs = numpy_jobs(dfr2_numpy, exact_numpy)
-    pj_rows, pc_rows, np_rows, results = bench_cases(
-        sizes, jobs, n_control, n_reference, args.repeats, args.case_budget
-    )
+    pj_rows, pc_rows, np_rows, results = bench_cases(sizes, jobs, n_control, args.repeats, args.case_budget)
     float32 = bench_float32(n_error, n_time, args.repeats)
     threads = bench_threads(n_time, args.repeats)
     summary = summary_rows(pj_rows, pc_rows, np_rows)
@@ -599,7 +598,8 @@ def main():
     checks = targets(summary, np_rows, args.quick)
     counts = {
         "n_control": n_control,
-        "n_reference": n_reference,
+        "n_reference": exact_numpy,
+        "n_matched": dfr2_numpy[-1],
         "n_accuracy": n_accuracy,
         "fine_nodes": fine_nodes,
         "n_error": n_error,

@@ -38,9 +38,11 @@ from jax.scipy.linalg import expm as dense_expm
 from ._delay import approximant
 from ._linalg import batch_last, dot, expm, matmul, matvec
 
-# |y| beyond this (the setpoint is 1) counts as divergence; the state freezes
-# there so that nothing overflows, and the indices take the penalty.
+# |y| beyond this (the setpoint is 1) counts as divergence, and the indices
+# take the penalty; the state then freezes (rational and digital kernels) or
+# stays within STATE_BOUND (dead-time kernel), so that nothing overflows.
 DIVERGENCE_BOUND = 1e6
+STATE_BOUND = 1e12
 
 
 class LoopConfig(NamedTuple):
@@ -698,10 +700,17 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         else:
             states = sum(transfer[:, c] * inputs[c] for c in range(inputs.shape[0]))
         states = jnp.reshape(states, (size + 1, n, batch))
-        both_ends = jnp.stack([states[:size], states[1:]], axis=1)  # (block, 2, n, batch)
-        segments = sum(ctrl.h_matrix[:, i] * both_ends[:, :, None, i] for i in range(n))
-        segments = segments + sum(ctrl.j_matrix[:, q] * delayed[:, :, None, q] for q in range(m)) + ctrl.jr
-        segments = jnp.clip(segments, -1e12, 1e12)
+        # w at both ends of each step, (block, 2, m, batch).
+        segments = jnp.stack(
+            [
+                sum(ctrl.h_matrix[:, i] * states[end : end + size, None, i] for i in range(n))
+                + sum(ctrl.j_matrix[:, q] * delayed[:, end, None, q] for q in range(m))
+                + ctrl.jr
+                for end in (0, 1)
+            ],
+            axis=1,
+        )
+        segments = jnp.clip(segments, -STATE_BOUND, STATE_BOUND)
         ring = lax.dynamic_update_slice_in_dim(carry.ring, segments, (index % ring_blocks) * size, 0)
 
         raw = sum(cy[i] * states[:size, i] for i in range(n)) + sum(dy[q] * w_start[:, q] for q in range(m))
@@ -723,9 +732,10 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
                 largest,
             ]
         )
-        # A response leaving the bound freezes there, so nothing overflows.
-        frozen = ~(largest <= DIVERGENCE_BOUND)
-        carry = _BlockCarry(jnp.where(frozen, carry.state, states[size]), ring, fetch(ring, start + size), sums)
+        # Bounded instead of frozen: a state this large has long taken y past
+        # the divergence bound, and a clip costs no pass over the block's outputs.
+        state = jnp.clip(states[size], -STATE_BOUND, STATE_BOUND)
+        carry = _BlockCarry(state, ring, fetch(ring, start + size), sums)
         if not cfg.with_trajectory:
             return carry, errors[-1]
         if cfg.has_filter:
@@ -742,11 +752,15 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     ring = jnp.zeros((ring_rows, 2, m, batch), dtype)
     init = _BlockCarry(jnp.zeros((n, batch), dtype), ring, fetch(ring, 0), jnp.zeros((5, batch), dtype))
 
-    def scanned(carry, index):
-        carry, out = block_step(carry, index, sample_rows)
-        return carry, out if cfg.with_trajectory else None
+    if cfg.with_trajectory:
 
-    carry, outputs = lax.scan(scanned, init, jnp.arange(full_blocks, dtype=jnp.int32))
+        def scanned(carry, index):
+            return block_step(carry, index, sample_rows)
+
+        carry, outputs = lax.scan(scanned, init, jnp.arange(full_blocks, dtype=jnp.int32))
+    else:
+        # The loop's own counter as the block index: no per-step slice of an index array.
+        carry = lax.fori_loop(0, full_blocks, lambda index, c: block_step(c, index, sample_rows)[0], init)
     carry, last = block_step(carry, jnp.asarray(full_blocks, jnp.int32), final_rows, last_node % size + 1)
     if cfg.with_trajectory:
 
