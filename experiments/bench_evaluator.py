@@ -45,6 +45,8 @@ SETTINGS = {"L=0.1": 0.1, "9 delays": np.array(pidjax.paper.DELAYS), "L=0.01": 0
 CASES = (("dfr2", "L=0.1"), ("dfr2", "9 delays"), ("exact", "L=0.1"), ("exact", "9 delays"), ("exact", "L=0.01"))
 TARGETS = {"dfr2": 100_000, "exact": 20_000}
 RATIO_TARGETS = {"python-control": 1000, "numpy": 10}
+# Rounds of the alternating pidjax / python-control / numpy calls behind the target ratios.
+ALTERNATING_ROUNDS = 5
 
 
 def plant(setting):
@@ -330,6 +332,46 @@ def bench_threads(n, repeats):
     return out
 
 
+def bench_alternating(n, n_control, rounds):
+    """The target ratios on L = 0.1, pidjax and each baseline alternating call
+    by call so that the drift of this shared machine's speed hits all alike;
+    each ratio is the median over ``rounds`` of the per-round ratios of rates.
+    python-control runs its first ``n_control`` controllers, numpy all ``n``
+    (the exact model with ``MATCHED_NODES``)."""
+    out = {}
+    for model in ("dfr2", "exact"):
+        g, delays = pairs("L=0.1", n)
+        ours = evaluator(g, plant("L=0.1"), model)
+        control_run = partial(python_control_indices, g[:n_control], delays[:n_control], model)
+        if model == "dfr2":
+            numpy_run = partial(numpy_dfr2_indices, g, delays)
+        else:
+            numpy_run = partial(numpy_exact_indices, g, SETTINGS["L=0.1"], MATCHED_NODES)
+        ours()
+        rates = []
+        for _ in range(rounds):
+            rates.append(
+                {
+                    "pidjax": n / timed_once(ours)[1],
+                    "python-control": n_control / timed_once(control_run)[1],
+                    "numpy": n / timed_once(numpy_run)[1],
+                }
+            )
+        out[model] = {
+            "n": n,
+            "n_python_control": n_control,
+            "numpy_nodes_per_sample": MATCHED_NODES if model == "exact" else None,
+            "rates_ctrl_per_s": rates,
+            "ratio_python_control": statistics.median(r["pidjax"] / r["python-control"] for r in rates),
+            "ratio_numpy": statistics.median(r["pidjax"] / r["numpy"] for r in rates),
+        }
+        print(
+            f"  alternating {model:5} L=0.1 N={n}: pidjax/python-control {out[model]['ratio_python_control']:,.0f} x, "
+            f"pidjax/numpy {out[model]['ratio_numpy']:.1f} x"
+        )
+    return out
+
+
 # ------------------------------------------------------------------ float32
 
 
@@ -404,8 +446,10 @@ def summary_rows(pj_rows, pc_rows, np_rows):
     return rows
 
 
-def targets(summary, np_rows, quick):
-    """The issue's targets on L = 0.1, each ratio to numpy at the largest size numpy ran at.
+def targets(summary, np_rows, alternating, quick):
+    """The issue's targets on L = 0.1: rates from the table, ratios from the
+    alternating calls (see :func:`bench_alternating`), and as extras the ratio
+    to the exact model's ten-node numpy reference.
 
     A quick run measures nothing at scale, so it meets nothing.
     """
@@ -433,12 +477,13 @@ def targets(summary, np_rows, quick):
     for model in ("dfr2", "exact"):
         row = find(summary, model=model, setting="L=0.1", n=10_000) or {}
         check(f"{model} ctrl/s at N=10000", row.get("pidjax_ctrl_per_s"), TARGETS[model], "ctrl/s")
+        paired = alternating[model]
+        n = paired["n"]
         goal = RATIO_TARGETS["python-control"]
-        check(f"{model} / python-control at N=10000", row.get("ratio_python_control"), goal, "x")
-        if model == "dfr2":
-            against_numpy(model)
-        else:
-            against_numpy(model, f" (accuracy-matched, {MATCHED_NODES} nodes/sample)", nodes_per_sample=MATCHED_NODES)
+        check(f"{model} / python-control at N={n}, alternating", paired["ratio_python_control"], goal, "x")
+        label = f" ({MATCHED_NODES} nodes/sample, accuracy-matched)" if model == "exact" else ""
+        check(f"{model} / numpy at N={n}, alternating{label}", paired["ratio_numpy"], RATIO_TARGETS["numpy"], "x")
+        if model == "exact":
             against_numpy(model, f" (extra: {REFERENCE_NODES} nodes/sample)", nodes_per_sample=REFERENCE_NODES)
     return checks
 
@@ -593,9 +638,10 @@ def main():
     pj_rows, pc_rows, np_rows, results = bench_cases(sizes, jobs, n_control, args.repeats, args.case_budget)
     float32 = bench_float32(n_error, n_time, args.repeats)
     threads = bench_threads(n_time, args.repeats)
+    alternating = bench_alternating(n_time, n_control, ALTERNATING_ROUNDS)
     summary = summary_rows(pj_rows, pc_rows, np_rows)
     accuracy = exact_accuracy(results, sizes[0], n_accuracy, fine_nodes)
-    checks = targets(summary, np_rows, args.quick)
+    checks = targets(summary, np_rows, alternating, args.quick)
     counts = {
         "n_control": n_control,
         "n_reference": exact_numpy,
@@ -633,6 +679,7 @@ def main():
         targets=checks,
         float32=float32,
         threads=threads,
+        alternating=alternating,
     )
 
 
