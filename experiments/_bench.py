@@ -35,6 +35,12 @@ def timed_once(fn):
     return value, time.perf_counter() - start
 
 
+def alternated(fns, rounds: int) -> list[list[float]]:
+    """Wall times of ``fns`` called in turn, ``rounds`` times: the drift of a
+    shared machine's speed then hits them all alike. One list per round."""
+    return [[timed_once(fn)[1] for fn in fns] for _ in range(rounds)]
+
+
 def timed(fn, repeats: int) -> dict:
     """Wall times of one warm-up call and ``repeats`` further calls of ``fn``.
 

@@ -19,7 +19,7 @@ import control
 import jax
 import numpy as np
 import scipy.linalg
-from _bench import check_repeats, fmt, load_average, parser, table, timed, timed_once, write_report
+from _bench import alternated, check_repeats, fmt, load_average, parser, table, timed, write_report
 
 import pidjax
 
@@ -240,9 +240,9 @@ def numpy_label(row):
 
 def numpy_jobs(dfr2_sizes, exact_size):
     """dfr2 on L = 0.1 at every size and on the nine delays at the smallest; the exact reference with
-    ``REFERENCE_NODES`` at ``exact_size`` and with ``MATCHED_NODES`` at the largest dfr2 size."""
+    ``REFERENCE_NODES`` at ``exact_size`` (with ``MATCHED_NODES`` it runs in :func:`bench_alternating`)."""
     jobs = [("dfr2", "L=0.1", n, None) for n in dfr2_sizes] + [("dfr2", "9 delays", dfr2_sizes[0], None)]
-    return jobs + [("exact", "L=0.1", exact_size, REFERENCE_NODES), ("exact", "L=0.1", dfr2_sizes[-1], MATCHED_NODES)]
+    return jobs + [("exact", "L=0.1", exact_size, REFERENCE_NODES)]
 
 
 def numpy_row(model, setting, n, nodes, repeats, results):
@@ -317,9 +317,7 @@ def bench_threads(n, repeats):
         g, p = gains("L=0.1", n), plant("L=0.1")
         one, every = evaluator(g, p, model, threads=1), evaluator(g, p, model)
         one(), every()
-        pairs_s = []
-        for _ in range(2 * repeats):
-            pairs_s.append([timed_once(one)[1], timed_once(every)[1]])
+        pairs_s = alternated((one, every), 2 * repeats)
         one_s, every_s = (statistics.median(t) for t in zip(*pairs_s, strict=True))
         out[model] = {
             "n": n,
@@ -348,15 +346,10 @@ def bench_alternating(n, n_control, rounds):
         else:
             numpy_run = partial(numpy_exact_indices, g, SETTINGS["L=0.1"], MATCHED_NODES)
         ours()
-        rates = []
-        for _ in range(rounds):
-            rates.append(
-                {
-                    "pidjax": n / timed_once(ours)[1],
-                    "python-control": n_control / timed_once(control_run)[1],
-                    "numpy": n / timed_once(numpy_run)[1],
-                }
-            )
+        rates = [
+            {"pidjax": n / ours_s, "python-control": n_control / control_s, "numpy": n / numpy_s}
+            for ours_s, control_s, numpy_s in alternated((ours, control_run, numpy_run), rounds)
+        ]
         out[model] = {
             "n": n,
             "n_python_control": n_control,
@@ -524,8 +517,8 @@ def print_report(summary, pc_rows, np_rows, accuracy, checks, float32, threads, 
     print(
         f"python-control: {counts['n_control']} controllers one at a time; the exact model uses pade(L, {PADE_ORDER}) "
         "as its delay. numpy: dfr2 by expm + einsum loop; exact by tests/reference.py with "
-        f"{REFERENCE_NODES} trapezoidal nodes per sample at N = {counts['n_reference']} and {MATCHED_NODES} "
-        f"(the fewest within the exact model's 0.5 %) at N = {counts['n_matched']}."
+        f"{REFERENCE_NODES} trapezoidal nodes per sample at N = {counts['n_reference']}, and in the alternating "
+        f"ratios with {MATCHED_NODES} (the fewest within the exact model's 0.5 %)."
     )
     print("Agreement of the baselines' indices with pidjax's on the same controllers (pidjax-stable ones):")
     labelled = [(f"python-control {r['model']:5} {r['setting']:8} ({r['delay_model']})", r) for r in pc_rows]
@@ -645,7 +638,6 @@ def main():
     counts = {
         "n_control": n_control,
         "n_reference": exact_numpy,
-        "n_matched": dfr2_numpy[-1],
         "n_accuracy": n_accuracy,
         "fine_nodes": fine_nodes,
         "n_error": n_error,

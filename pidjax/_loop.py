@@ -684,14 +684,13 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
 
     def block_step(carry: _BlockCarry, index, rows_used, rows_inside=size):
         start = index * size
+        # w(t - L) at the start and the end of each step, (block, m, batch) each.
         if cfg.aligned:
-            delayed = carry.fetched[0]  # (block, 2, m, batch): w(t - L) at both ends of each step
+            w_start, w_end = carry.fetched[0][:, 0], carry.fetched[0][:, 1]
         else:
             first, second = carry.fetched
             w_start = first[:, 0] + theta_start * (first[:, 1] - first[:, 0])
             w_end = second[:, 0] + theta_end * (second[:, 1] - second[:, 0])
-            delayed = jnp.stack([w_start, w_end], axis=1)
-        w_start, w_end = delayed[:, 0], delayed[:, 1]
         change = w_end - w_start
         drive = mix(gamma1, w_start) + mix(gamma2, change) + gamma_r  # (block, n, batch)
         inputs = jnp.concatenate([carry.state, jnp.reshape(drive, (size * n, batch))])
@@ -704,9 +703,9 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         segments = jnp.stack(
             [
                 sum(ctrl.h_matrix[:, i] * states[end : end + size, None, i] for i in range(n))
-                + sum(ctrl.j_matrix[:, q] * delayed[:, end, None, q] for q in range(m))
+                + sum(ctrl.j_matrix[:, q] * w_delayed[:, None, q] for q in range(m))
                 + ctrl.jr
-                for end in (0, 1)
+                for end, w_delayed in enumerate((w_start, w_end))
             ],
             axis=1,
         )

@@ -17,6 +17,12 @@ def plant_of(kind, delay):
     }[kind]
 
 
+def exact_loop(gains, delay, omega):
+    """L(j omega) = C G e^{-j omega L} of the ideal PID on the FOPDT with K = T = 1."""
+    s = 1j * omega
+    return (gains[0] + gains[1] / s + gains[2] * s) / (s + 1) * np.exp(-s * delay)
+
+
 def plant_polynomials(kind, gain=1.0, time_constant=1.0, time_constant_2=0.5):
     """(num, den), descending powers, of the rational part of a plant."""
     if kind == "fopdt":

@@ -6,7 +6,7 @@ import control
 import numpy as np
 import pytest
 import scipy.optimize
-from loops import delay_polynomials, open_loop, plant_polynomials
+from loops import delay_polynomials, exact_loop, open_loop, plant_polynomials
 
 import pidjax
 
@@ -35,11 +35,6 @@ def test_rational_margins_match_python_control(model, order):
         assert float(ours.phase_crossover_frequency[i]) == pytest.approx(wpc, rel=RTOL)
         assert float(ours.gain_crossover_frequency[i]) == pytest.approx(wgc, rel=RTOL)
         assert float(ours.stability_margin[i]) == pytest.approx(g[0] * gm, rel=RTOL)
-
-
-def exact_loop(g, delay, w):
-    s = 1j * w
-    return (g[0] + g[1] / s + g[2] * s) / (s + 1) * np.exp(-s * delay)
 
 
 @pytest.mark.parametrize("delay", [0.05, 0.4, 1.0])

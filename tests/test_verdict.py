@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from loops import closed_loop, delay_polynomials, plant_of, plant_polynomials
+from loops import closed_loop, delay_polynomials, exact_loop, plant_of, plant_polynomials
 from test_rational import scipy_step
 
 import pidjax
@@ -73,14 +73,11 @@ def right_half_plane_zeros(gains, delay):
     dArg its change from omega = 0+ to infinity, and this equals -2 pi Z.
     Returns None for a loop too close to the boundary to call.
     """
-    kp, ki, kd = gains
-    omega = np.geomspace(1e-7, 1e4 / delay, WINDING_POINTS)
-    s = 1j * omega
-    f = 1.0 + (kp + ki / s + kd * s) / (s + 1.0) * np.exp(-s * delay)
+    f = 1.0 + exact_loop(gains, delay, np.geomspace(1e-7, 1e4 / delay, WINDING_POINTS))
     if np.min(np.abs(f)) < NEAR_BOUNDARY:
         return None
     phase = np.unwrap(np.angle(f))
-    m = int(ki != 0)
+    m = int(gains[1] != 0)
     return round(m / 2 - (phase[-1] - phase[0]) / np.pi)
 
 
