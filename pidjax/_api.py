@@ -24,6 +24,7 @@ from ._loop import (
     LoopConfig,
     batch_axes,
     dead_time_block,
+    delay_line_block,
     loop_verdict,
     rational_closed_loop,
     whole_steps_tolerance,
@@ -40,7 +41,7 @@ DIGITAL_POINTS = 20
 MAX_SUBSTEPS = 2000
 # Internal steps per scan step of the exact model, at most: enough to hide the
 # fixed cost of a scan step, few enough that the unrolled block compiles fast.
-MAX_BLOCK = 5
+MAX_BLOCK = 10
 VERDICT_POINTS = 128
 # Members simulated together, by path; see _chunked.
 CHUNK = {"rational": 512, "dead_time": 256, "digital": 1024}
@@ -310,7 +311,7 @@ def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substep
             "the exact model needs at least one internal step per delay"
         )
     buffer_length = int(math.ceil(largest / h + 1e-9)) + 2 if path != "rational" else 1
-    aligned, common_steps, block = False, None, 1
+    aligned, common_steps, block, slots = False, None, 1, 0
     if path == "dead_time" and smallest is not None and smallest > 0:
         steps = np.unique(positive).astype(float) / h
         tolerance = whole_steps_tolerance(positive.dtype)
@@ -318,6 +319,12 @@ def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substep
         if aligned and delays.ndim == 0:
             common_steps = int(round(float(steps[0])))
         block = dead_time_block(int(math.floor(smallest / h * (1 + tolerance))), n_sub, MAX_BLOCK)
+        if common_steps is not None:
+            # A shared delay that is a whole number of not much shorter blocks
+            # is read a block at a time, without per-member gathers.
+            line_block = delay_line_block(common_steps, n_sub, MAX_BLOCK)
+            if 2 * line_block >= block:
+                block, slots = line_block, common_steps // line_block
     # Otherwise a traced delay may be as short as one internal step: block 1.
     config = LoopConfig(
         path=path,
@@ -330,6 +337,7 @@ def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substep
         block=block,
         aligned=aligned,
         common_steps=common_steps,
+        slots=slots,
         has_filter=options.has_filter,
         antiwindup=options.antiwindup,
         with_trajectory=with_trajectory,
@@ -781,6 +789,7 @@ def margins(
         block=1,
         aligned=False,
         common_steps=None,
+        slots=0,
         has_filter=options.has_filter,
         antiwindup=options.antiwindup,
         with_trajectory=False,

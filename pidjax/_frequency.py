@@ -23,6 +23,59 @@ _BISECTIONS = 48
 MS_CAP = 1e12
 
 
+# pi / 2 in three parts of at most 33 significant bits (fdlibm's), so that
+# k * part is exact for |k| < 2**20, and the kernels' minimax coefficients for
+# sin and cos on [-pi/4, pi/4] (fdlibm's __kernel_sin and __kernel_cos).
+_HALF_PI_PARTS = (1.57079632673412561417e00, 6.07710050630396597660e-11, 2.02226624871116645580e-21)
+_SIN_COEFFICIENTS = (
+    -1.66666666666666324348e-01,
+    8.33333333332248946124e-03,
+    -1.98412698298579493134e-04,
+    2.75573137070700676789e-06,
+    -2.50507602534068634195e-08,
+    1.58969099521155010221e-10,
+)
+_COS_COEFFICIENTS = (
+    4.16666666666666019037e-02,
+    -1.38888888888741095749e-03,
+    2.48015872894767294178e-05,
+    -2.75573143513906633035e-07,
+    2.08757232129817482790e-09,
+    -1.13596475577881948265e-11,
+)
+
+
+def _polynomial(coefficients, x):
+    result = coefficients[-1]
+    for c in reversed(coefficients[:-1]):
+        result = c + x * result
+    return result
+
+
+def sincos(x):
+    """``(cos x, sin x)`` from one shared range reduction, for float64 ``|x|``
+    below about 1.6e6 (the Nyquist grid's delay phase stays under 6e5).
+
+    XLA's float64 cos and sin each reduce the argument on their own and take
+    several times longer; here the reduction modulo pi / 2 is Cody-Waite's in
+    three parts and both kernels are polynomials, accurate to a few units of
+    the last place (tested against numpy). Other dtypes use jnp's.
+    """
+    if x.dtype != jnp.float64:
+        return jnp.cos(x), jnp.sin(x)
+    quarter = jnp.round(x * (2.0 / jnp.pi))
+    r = x
+    for part in _HALF_PI_PARTS:
+        r = r - quarter * part
+    r2 = r * r
+    sine = r + r * r2 * _polynomial(_SIN_COEFFICIENTS, r2)
+    cosine = 1.0 - 0.5 * r2 + r2 * r2 * _polynomial(_COS_COEFFICIENTS, r2)
+    turn = jnp.bitwise_and(quarter.astype(jnp.int64), 3)
+    cos = jnp.where(turn == 0, cosine, jnp.where(turn == 1, -sine, jnp.where(turn == 2, -cosine, sine)))
+    sin = jnp.where(turn == 0, sine, jnp.where(turn == 1, cosine, jnp.where(turn == 2, -sine, -cosine)))
+    return cos, sin
+
+
 def controller_response(gains, opts, s, has_filter: bool):
     kp, ki, kd = gains[0], gains[1], gains[2]
     if has_filter:
@@ -122,7 +175,7 @@ def nyquist_stable(gains, plant, opts, *, has_filter, n_points):
     g_re, g_im = plant.response_parts(omega)
     cg_re = c_re * g_re - c_im * g_im
     cg_im = c_re * g_im + c_im * g_re
-    cos, sin = jnp.cos(omega * plant.delay), jnp.sin(omega * plant.delay)
+    cos, sin = sincos(omega * plant.delay)
     loop_re = cg_re * cos + cg_im * sin
     loop_im = cg_im * cos - cg_re * sin
     f_re, f_im = 1.0 + loop_re, loop_im

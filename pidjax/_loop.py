@@ -11,11 +11,12 @@ whole flat batch (see ``_linalg`` for why):
 * ``dead_time``: no actuator limits and a true dead time. The plant and the
   controller's integrator (and derivative filter) are integrated exactly over
   an internal step ``h = dt / substeps``; only the delayed controller signal is
-  interpolated, linearly, from a ring buffer of its past values. An ideal
-  derivative is moved through the plant, so its impulses at the setpoint step
-  and at every multiple of the delay are represented exactly as jumps of the
-  output; the buffer keeps both one-sided limits at every internal node so that
-  those jumps are not smeared when the delay is a whole number of steps. The
+  interpolated, linearly, from a buffer of the past signals it is formed from
+  (output, integrator, filter state). An ideal derivative is moved through
+  the plant, so its impulses at the setpoint step and at every multiple of the
+  delay are represented exactly as jumps of the output; the buffer keeps both
+  one-sided limits of the output at every internal node so that those jumps
+  are not smeared when the delay is a whole number of steps. The
   scan advances a block of internal steps at a time, no longer than the
   shortest delay, so a block's delayed inputs all come from earlier blocks.
 * ``digital``: actuator limits. The PID runs as a sampled-data controller at
@@ -26,7 +27,6 @@ whole flat batch (see ``_linalg`` for why):
 
 from __future__ import annotations
 
-import functools
 from functools import partial
 from typing import NamedTuple
 
@@ -39,8 +39,9 @@ from ._delay import approximant
 from ._linalg import batch_last, dot, expm, matmul, matvec
 
 # |y| beyond this (the setpoint is 1) counts as divergence, and the indices
-# take the penalty; the state then freezes (rational and digital kernels) or
-# stays within STATE_BOUND (dead-time kernel), so that nothing overflows.
+# take the penalty; the state then freezes (rational and digital kernels), or
+# the output stays within the bound and the other states within STATE_BOUND
+# (dead-time kernel), so that nothing overflows.
 DIVERGENCE_BOUND = 1e6
 STATE_BOUND = 1e12
 
@@ -58,6 +59,7 @@ class LoopConfig(NamedTuple):
     block: int  # internal steps per scan step of the dead-time kernel
     aligned: bool  # every delay a whole number of internal steps
     common_steps: int | None  # that number, when the whole batch shares one (scalar) delay
+    slots: int  # blocks in that shared delay when it is a whole number of them, else 0
     has_filter: bool
     antiwindup: str
     with_trajectory: bool
@@ -234,7 +236,7 @@ def _result(sums, first_error, last_error, diverged, output, control, cfg, stabl
     if cfg.with_trajectory:
         bound = DIVERGENCE_BOUND
         output = jnp.clip(jnp.nan_to_num(output.T), -bound, bound)
-        control = jnp.nan_to_num(control.T, posinf=1e12, neginf=-1e12)
+        control = jnp.clip(jnp.nan_to_num(control.T), -STATE_BOUND, STATE_BOUND)
     else:
         output = control = None
     return LoopResult(sums, first_error, last_error, diverged, output, control, stable)
@@ -458,7 +460,7 @@ def _foh_discretisation(f_matrix, g_matrix, g_setpoint, h):
 
 class DeadTimeLoop(NamedTuple):
     """``xi' = F xi + G w(t-L) + g r``, ``y = cy xi + dy w(t-L)``,
-    ``w = H xi + J w(t-L) + jr r``; ``w[0]`` drives the plant input and, for an
+    ``w`` from :class:`DeadTimeController`; ``w[0]`` drives the plant input and, for an
     ideal derivative, ``w[1] = Kd (c r - y)`` enters through ``A B`` and ``C B``.
     """
 
@@ -467,12 +469,6 @@ class DeadTimeLoop(NamedTuple):
     g_setpoint: jnp.ndarray
     cy: jnp.ndarray
     dy: jnp.ndarray
-
-
-class DeadTimeController(NamedTuple):
-    h_matrix: jnp.ndarray
-    j_matrix: jnp.ndarray
-    jr: jnp.ndarray
 
 
 def dead_time_plant(plant, opts, has_filter: bool) -> DeadTimeLoop:
@@ -509,30 +505,46 @@ def dead_time_plant(plant, opts, has_filter: bool) -> DeadTimeLoop:
     return DeadTimeLoop(f_matrix, g_matrix, g_setpoint, cy, dy)
 
 
+class DeadTimeController(NamedTuple):
+    """The gain-dependent maps of the dead-time loop, in its stored signals.
+
+    The loop keeps a few gain-free signals ``sigma`` of every internal node:
+    the output ``y`` and the integrator, and with a filter its state. The
+    controller signal is ``w = mix sigma + constant r``; with an ideal
+    derivative ``y`` carries the echo of its own past,
+    ``y = (cy xi) + echo y(t-L) + echo_constant r(t-L)``.
+    """
+
+    mix: jnp.ndarray  # (m, p)
+    constant: jnp.ndarray  # (m,)
+    echo: jnp.ndarray
+    echo_constant: jnp.ndarray
+
+
 def dead_time_controller(gains, plant, opts, has_filter: bool) -> DeadTimeController:
-    """The gain-dependent output map ``w = H xi + J w(t-L) + jr r``."""
+    """The gain-dependent part of the dead-time loop, for one controller."""
     _, b_in, c_out = plant.state_space()
     dtype = c_out.dtype
     kp, ki, kd = gains[0], gains[1], gains[2]
     b, c = _options(opts, dtype)
+    zero = jnp.zeros((), dtype)
     if has_filter:
         tf = jnp.asarray(opts["filter_time"], dtype)
-        h_row = jnp.concatenate([-(kp + kd / tf) * c_out, jnp.stack([ki, -kd / tf])])
-        h_matrix = jnp.stack([h_row, jnp.zeros_like(h_row)])
-        j_matrix = jnp.zeros((2, 2), dtype)
-        jr = jnp.stack([kp * b + kd * c / tf, jnp.zeros((), dtype)])
-    else:
-        cb = c_out @ b_in
-        dy = jnp.stack([jnp.zeros((), dtype), cb])
-        h_matrix = jnp.block(
-            [
-                [-kp * c_out[None, :], jnp.reshape(ki, (1, 1))],
-                [-kd * c_out[None, :], jnp.zeros((1, 1), dtype)],
-            ]
-        )
-        j_matrix = jnp.stack([-kp * dy, -kd * dy])
-        jr = jnp.stack([kp * b, kd * c])
-    return DeadTimeController(h_matrix, j_matrix, jr)
+        mix = jnp.stack([jnp.stack([-(kp + kd / tf), ki, -kd / tf]), jnp.zeros(3, dtype)])
+        constant = jnp.stack([kp * b + kd * c / tf, zero])
+        return DeadTimeController(mix, constant, zero, zero)
+    cb = c_out @ b_in
+    mix = jnp.stack([jnp.stack([-kp, ki]), jnp.stack([-kd, zero])])
+    constant = jnp.stack([kp * b, kd * c])
+    return DeadTimeController(mix, constant, -cb * kd, cb * kd * c)
+
+
+def dead_time_signals(loop: DeadTimeLoop, has_filter: bool):
+    """``P`` (p, n): ``P xi`` are the stored signals before the output's echo,
+    the output, the integrator and with a filter its state."""
+    n = loop.cy.shape[0]
+    states = [n - 2, n - 1] if has_filter else [n - 1]
+    return jnp.stack([loop.cy] + [jnp.zeros(n, loop.cy.dtype).at[i].set(1.0) for i in states])
 
 
 def _column(v):
@@ -549,11 +561,14 @@ def _read(buffer, node):
 
 
 def _gather_rows(ring, rows):
-    """``ring[rows]`` along the first axis; ``rows`` (block,) shared or (block, batch), in range."""
-    if rows.ndim == 1:
-        return jnp.take(ring, rows, axis=0, mode="clip")
-    index = jnp.reshape(rows, (rows.shape[0],) + (1,) * (ring.ndim - 2) + rows.shape[1:])
-    return jnp.take_along_axis(ring, index, axis=0, mode="clip")
+    """``ring[rows]`` along the first axis; ``rows`` (block, 1) shared or (block, batch), in range."""
+    if rows.shape[1] == 1:
+        return jnp.take(ring, rows[:, 0], axis=0, mode="clip")
+    return jnp.take_along_axis(ring, rows, axis=0, mode="clip")
+
+
+def _compatible(block: int, substeps: int) -> bool:
+    return block % substeps == 0 or substeps % block == 0
 
 
 def dead_time_block(shortest_steps: int, substeps: int, cap: int) -> int:
@@ -565,7 +580,14 @@ def dead_time_block(shortest_steps: int, substeps: int, cap: int) -> int:
     same in every block that holds a sample.
     """
     limit = max(1, min(shortest_steps, cap))
-    return max(b for b in range(1, limit + 1) if b % substeps == 0 or substeps % b == 0)
+    return max(b for b in range(1, limit + 1) if _compatible(b, substeps))
+
+
+def delay_line_block(steps: int, substeps: int, cap: int) -> int:
+    """The longest block, at most ``cap``, that divides a shared delay of
+    ``steps`` internal steps (and suits ``substeps``): the delay line is then
+    a whole number of blocks, read and written a block at a time."""
+    return max(b for b in range(1, min(steps, cap) + 1) if steps % b == 0 and _compatible(b, substeps))
 
 
 def _lifted(a, dims):
@@ -594,19 +616,36 @@ def _block_transfer(phi, size):
     return jnp.concatenate(rows, axis=0)
 
 
+def _observed_transfer(transfer, observe, size):
+    """The block transfer rearranged for the kernel: its rows are ``observe``
+    (r, n, b) applied to every state of the block, signal by signal, then the
+    block's last state; its columns the first state, then the inputs
+    component by component. ((size + 1) r + n, (size + 1) n, b), so that
+    every signal and every input component is a contiguous run of rows."""
+    n = observe.shape[1]
+    states = jnp.reshape(transfer, (size + 1, n) + transfer.shape[1:])
+    seen = jnp.einsum("rib,kicb->rkcb", observe, states, precision=lax.Precision.HIGHEST)
+    rows = jnp.concatenate([jnp.reshape(seen, (-1,) + transfer.shape[1:]), transfer[size * n :]])
+    columns = list(range(n)) + [n + j * n + i for i in range(n) for j in range(size)]
+    return rows[:, jnp.array(columns)]
+
+
 class _BlockCarry(NamedTuple):
-    state: jnp.ndarray  # (n, batch) at the block's first internal node
-    # The controller signal w on past internal steps, as a ring: row j holds
-    # (w(t_j+), w(t_{j+1}-)), the one-sided limits at both ends of step j,
-    # shape (ring rows, 2, m, batch). A block writes its rows in place.
-    ring: jnp.ndarray
-    # The rows the block reads (one set for delays that are whole numbers of
-    # steps, two to interpolate between otherwise), gathered by the previous
-    # block after its write: reading only the updated ring lets XLA update it
-    # in place instead of copying it every step. (block, 2, m, batch) each.
+    # (n, batch) at the block's first internal node; for a delay of one block
+    # the previous block's whole map output, from which it is read.
+    state: jnp.ndarray
+    # The stored signals of past internal steps (see ``store``): rings of
+    # (slots, rows, batch) or (ring rows, batch), written in place; empty when
+    # the delay is one block, which ``fetched`` then holds whole.
+    line: tuple
+    # What the block reads (one set for delays that are whole numbers of
+    # steps, two to interpolate between otherwise), read by the previous
+    # block after its write: reading only the updated rings lets XLA update
+    # them in place instead of copying them every step.
     fetched: tuple
-    # Running ISE, IAE, ITAE and ITSE sums and the largest |y| so far (NaN
-    # once the response is), (5, batch).
+    # Running ISE, IAE, ITAE and ITSE sums and the count of outputs at or
+    # beyond the divergence bound, (5, batch): a sum, not a running maximum,
+    # so that a block adds to the carry in place.
     sums: jnp.ndarray
 
 
@@ -615,29 +654,58 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
 
     The scan advances ``cfg.block`` internal steps at a time, never more than
     the shortest delay spans: every delayed value a block needs was written by
-    earlier blocks, so they are all read at once, and the block's states
-    follow from its first one and those inputs by one linear map
+    earlier blocks, so they are all read at once, and the block's signals
+    follow from its first state and those inputs by one linear map
     (:func:`_block_transfer`), a matrix product when the batch shares the plant.
+
+    What is delayed is stored as the gain-free signals of
+    :class:`DeadTimeController`: the output at both ends of every internal
+    step (it jumps at the echoes of an ideal derivative), the continuous
+    signals at every node. A delay shared by the batch and a whole number of
+    blocks (``cfg.slots`` of them) is a ring of blocks, or for one block the
+    previous block itself; otherwise every member reads its own rows of a
+    ring of internal steps, where the continuous signals too are kept at both
+    ends of each step, so that one row holds all a step needs.
     """
     batch = gains.shape[0]
     h = cfg.dt / cfg.substeps
     size = cfg.block
 
+    trajectory_slope = cfg.with_trajectory and not cfg.has_filter
+
     def plant_setup(p, o):
         loop = dead_time_plant(p, o, cfg.has_filter)
-        return loop, _foh_discretisation(loop.f_matrix, loop.g_matrix, loop.g_setpoint, h)
+        observe = dead_time_signals(loop, cfg.has_filter)
+        if trajectory_slope:
+            # The output's slope at each node, for the control signal's regular part.
+            observe = jnp.concatenate([observe, (loop.cy @ loop.f_matrix)[None]])
+        slope_terms = (loop.cy @ loop.g_matrix, loop.cy @ loop.g_setpoint)
+        return loop, observe, slope_terms, _foh_discretisation(loop.f_matrix, loop.g_matrix, loop.g_setpoint, h)
 
     # The discretisation does not involve the delay, so a delay sweep of one
     # plant shares it.
     delay_free = plant._replace(delay=jnp.zeros((), plant.delay.dtype))
-    loop, (phi, gamma1, gamma2, gamma_r) = _map(plant_setup, delay_free, opts)
+    loop, observe, (cy_g, cy_r), (phi, gamma1, gamma2, gamma_r) = _map(plant_setup, delay_free, opts)
     shared_plant = phi.ndim == 2
-    transfer = _block_transfer(phi, size)
+    n_observed = observe.shape[0]
+    transfer = _observed_transfer(_block_transfer(phi, size), _lifted(observe, 2), size)
     gamma1, gamma2, gamma_r = _lifted(gamma1, 2), _lifted(gamma2, 2), _lifted(gamma_r, 1)
-    cy, dy = _lifted(loop.cy, 1), _lifted(loop.dy, 1)
     ctrl = _map(partial(dead_time_controller, has_filter=cfg.has_filter), gains, plant, opts)
-    dtype = ctrl.jr.dtype
+    dtype = ctrl.mix.dtype
     n, m = gamma1.shape[:2]
+    p = 3 if cfg.has_filter else 2
+    mix, constant = _lifted(ctrl.mix, 2), _lifted(ctrl.constant, 1)
+
+    def times_mix(gamma, vector=False):
+        """``gamma @ mix`` (n, p, batch), or ``gamma @ constant`` (n, batch)."""
+        if vector:
+            return sum(gamma[:, k] * constant[k] for k in range(m))
+        return sum(gamma[:, k, None] * mix[k][None] for k in range(m))
+
+    # The plant's drive over a step, from the delayed signals at its two ends:
+    # gamma1 w_start + gamma2 (w_end - w_start) + gamma_r, w = mix sigma + constant r.
+    from_start, from_end = times_mix(gamma1 - gamma2), times_mix(gamma2)
+    constant_start, constant_end = times_mix(gamma1 - gamma2, True), times_mix(gamma2, True)
 
     ratio = _fractional_delay(plant.delay, h, dtype)
     if cfg.aligned:
@@ -648,27 +716,43 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         whole_down = jnp.floor(ratio).astype(jnp.int32)
     theta_start = whole_up - ratio
     theta_end = 1.0 + whole_down - ratio
-    if not (size % cfg.substeps == 0 or cfg.substeps % size == 0):
+    if not _compatible(size, cfg.substeps):
         raise ValueError(f"block {size} must be a multiple or a divisor of substeps {cfg.substeps}")
     ring_blocks = -(-cfg.buffer_length // size)
     ring_rows = ring_blocks * size
     offsets = jnp.arange(size, dtype=jnp.int32)
-    # A shared delay of whole blocks reads one earlier block whole.
-    block_aligned = cfg.common_steps is not None and cfg.common_steps % size == 0
 
-    def fetch(ring, start):
-        """The delayed segments of the block from node ``start``."""
-        if block_aligned:
-            return (lax.dynamic_slice_in_dim(ring, (start - cfg.common_steps) % ring_rows, size, 0),)
-        nodes = start + offsets
-        if whole_up.ndim:
-            nodes = nodes[:, None]
+    def rows_of(start, whole):
+        """The ring rows of the steps ``whole`` steps before the block's, and
+        whether they are after the setpoint step (1) or before it (0)."""
+        earlier = (start + offsets)[:, None] - whole
+        return earlier % ring_rows, (earlier >= 0).astype(dtype)
+
+    def fetch(line, index):
+        """The stored signals the block ``index`` reads, from the updated line."""
+        if cfg.slots:
+            return (tuple(lax.dynamic_index_in_dim(r, index % cfg.slots, 0, keepdims=False) for r in line),)
+        rows, _ = rows_of(index * size, whole_up)
+        sets = [tuple(_gather_rows(r, rows) for r in line)]
+        if not cfg.aligned:
+            rows, _ = rows_of(index * size, whole_down)
+            sets.append(tuple(_gather_rows(r, rows) for r in line))
+        return tuple(sets)
+
+    def delayed(fetched, index, after):
+        """The signals ``L`` before both ends of each step of the block,
+        (block, batch) each, and whether those times follow the setpoint step
+        (given, for a delay of whole blocks, as ``after``)."""
+        if cfg.slots:
+            return [v[:size] for v in fetched[0]], [v[1:] for v in fetched[0]], after, after
+        _, after_start = rows_of(index * size, whole_up)
+        _, after_end = rows_of(index * size, whole_down)
         if cfg.aligned:
-            return (_gather_rows(ring, (nodes - whole_up) % ring_rows),)
-        return (
-            _gather_rows(ring, (nodes - whole_up) % ring_rows),
-            _gather_rows(ring, (nodes - whole_down) % ring_rows),
-        )
+            return fetched[0][:p], fetched[0][p:], after_start, after_end
+        first, second = fetched
+        starts = [a + theta_start * (b - a) for a, b in zip(first[:p], first[p:], strict=True)]
+        ends = [a + theta_end * (b - a) for a, b in zip(second[:p], second[p:], strict=True)]
+        return starts, ends, after_start, after_end
 
     if size % cfg.substeps == 0:
         sample_rows, blocks_per_sample = list(range(0, size, cfg.substeps)), 1
@@ -678,89 +762,151 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     full_blocks = last_node // size
     final_rows = sample_rows[: (last_node % size) // cfg.substeps + 1]
 
-    def mix(coefficients, rows):
-        """``sum_q coefficients[:, q] rows[:, q]``: (k, q, b) against (block, q, batch)."""
-        return sum(coefficients[None, :, q] * rows[:, None, q] for q in range(rows.shape[1]))
+    observed_rows = (size + 1) * n_observed
 
-    def block_step(carry: _BlockCarry, index, rows_used, rows_inside=size):
-        start = index * size
-        # w(t - L) at the start and the end of each step, (block, m, batch) each.
-        if cfg.aligned:
-            w_start, w_end = carry.fetched[0][:, 0], carry.fetched[0][:, 1]
+    def block_step(carry: _BlockCarry, index, rows_used, rows_inside=size, after=None):
+        if cfg.slots == 1:
+            # A delay of one block: the previous block's map output holds this
+            # block's first state and the delayed continuous signals.
+            previous, y_nodes = carry.state, carry.fetched[0][0]
+            state = jnp.clip(previous[observed_rows:], -STATE_BOUND, STATE_BOUND)
+            nodes = [
+                jnp.clip(previous[q * (size + 1) : (q + 1) * (size + 1)], -STATE_BOUND, STATE_BOUND)
+                for q in range(1, p)
+            ]
+            fetched = ((y_nodes, *nodes),)
         else:
-            first, second = carry.fetched
-            w_start = first[:, 0] + theta_start * (first[:, 1] - first[:, 0])
-            w_end = second[:, 0] + theta_end * (second[:, 1] - second[:, 0])
-        change = w_end - w_start
-        drive = mix(gamma1, w_start) + mix(gamma2, change) + gamma_r  # (block, n, batch)
-        inputs = jnp.concatenate([carry.state, jnp.reshape(drive, (size * n, batch))])
+            state, fetched = carry.state, carry.fetched
+        sig_start, sig_end, after_start, after_end = delayed(fetched, index, after)
+        drive = [
+            sum(from_start[i, q] * sig_start[q] + from_end[i, q] * sig_end[q] for q in range(p))
+            + constant_start[i] * after_start
+            + constant_end[i] * after_end
+            + gamma_r[i]
+            for i in range(n)
+        ]  # the plant's drive over each step, (block, batch) per state component
+        inputs = jnp.concatenate([state, *drive])
         if shared_plant:
-            states = jnp.dot(transfer[:, :, 0], inputs, precision=lax.Precision.HIGHEST)
+            out = jnp.dot(transfer[:, :, 0], inputs, precision=lax.Precision.HIGHEST)
         else:
-            states = sum(transfer[:, c] * inputs[c] for c in range(inputs.shape[0]))
-        states = jnp.reshape(states, (size + 1, n, batch))
-        # w at both ends of each step, (block, 2, m, batch).
-        segments = jnp.stack(
-            [
-                sum(ctrl.h_matrix[:, i] * states[end : end + size, None, i] for i in range(n))
-                + sum(ctrl.j_matrix[:, q] * w_delayed[:, None, q] for q in range(m))
-                + ctrl.jr
-                for end, w_delayed in enumerate((w_start, w_end))
-            ],
-            axis=1,
-        )
-        segments = jnp.clip(segments, -STATE_BOUND, STATE_BOUND)
-        ring = lax.dynamic_update_slice_in_dim(carry.ring, segments, (index % ring_blocks) * size, 0)
+            out = sum(transfer[:, c] * inputs[c] for c in range(inputs.shape[0]))
+        seen = jnp.reshape(out[:observed_rows], (n_observed, size + 1, batch))
+        # The output is held within the divergence bound (which it reaches only
+        # when the response diverges), the other signals within STATE_BOUND.
+        others = [jnp.clip(seen[q], -STATE_BOUND, STATE_BOUND) for q in range(1, p)]
+        if cfg.slots:
+            # With a delay of whole blocks the output jumps only at a block's
+            # first node, so it too is kept once per node: its right limits,
+            # and at the block's last node the left one (the next block's
+            # first node keeps the right one).
+            y_nodes = seen[0]
+            if not cfg.has_filter:
+                y_nodes = y_nodes + ctrl.echo * fetched[0][0] + ctrl.echo_constant * after_start
+            y_nodes = jnp.clip(y_nodes, -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
+            stored = [y_nodes] + others
+            y_start = y_nodes[:size]
+        else:
+            y_start, y_end = seen[0, :size], seen[0, 1:]
+            if not cfg.has_filter:
+                y_start = y_start + ctrl.echo * sig_start[0] + ctrl.echo_constant * after_start
+                y_end = y_end + ctrl.echo * sig_end[0] + ctrl.echo_constant * after_end
+            y_start, y_end = (jnp.clip(v, -DIVERGENCE_BOUND, DIVERGENCE_BOUND) for v in (y_start, y_end))
+            stored = [y_start] + [v[:size] for v in others] + [y_end] + [v[1:] for v in others]
+        signals_now = [y_start] + [v[:size] for v in others]
+        if cfg.slots == 1:
+            line, fetched = carry.line, ((stored[0],),)
+        elif cfg.slots:
+            slot = index % cfg.slots
+            line = tuple(
+                lax.dynamic_update_index_in_dim(r, s, slot, 0) for r, s in zip(carry.line, stored, strict=True)
+            )
+            fetched = fetch(line, index + 1)
+        else:
+            row = (index % ring_blocks) * size
+            line = tuple(lax.dynamic_update_slice_in_dim(r, s, row, 0) for r, s in zip(carry.line, stored, strict=True))
+            fetched = fetch(line, index + 1)
 
-        raw = sum(cy[i] * states[:size, i] for i in range(n)) + sum(dy[q] * w_start[:, q] for q in range(m))
-        # A NaN (only from absurd gains) stays NaN in the largest |y|, which
-        # marks the response diverged; the penalty then replaces its sums.
-        y = jnp.clip(raw, -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
+        # A response diverges when its output reaches the bound; a NaN (only
+        # from absurd gains) counts as beyond it. The penalty then replaces its sums.
+        y = stored[0]
+        beyond = sum(jnp.where(jnp.abs(y[j]) < DIVERGENCE_BOUND, 0.0, 1.0) for j in range(rows_inside))
         sample_time = (index // blocks_per_sample).astype(dtype) * (cfg.dt * size * blocks_per_sample / cfg.substeps)
         weight = 1.0 if blocks_per_sample == 1 else (index % blocks_per_sample == 0).astype(dtype)
         errors = [1.0 - y[j] for j in rows_used]
         times = [sample_time + j // cfg.substeps * cfg.dt for j in rows_used]
-        sums = carry.sums
-        largest = functools.reduce(jnp.maximum, [sums[4]] + [jnp.abs(raw[j]) for j in range(rows_inside)])
-        sums = jnp.stack(
+        sums = carry.sums + jnp.stack(
             [
-                sums[0] + weight * sum(e * e for e in errors),
-                sums[1] + weight * sum(jnp.abs(e) for e in errors),
-                sums[2] + weight * sum(t * jnp.abs(e) for t, e in zip(times, errors, strict=True)),
-                sums[3] + weight * sum(t * e * e for t, e in zip(times, errors, strict=True)),
-                largest,
+                weight * sum(e * e for e in errors),
+                weight * sum(jnp.abs(e) for e in errors),
+                weight * sum(t * jnp.abs(e) for t, e in zip(times, errors, strict=True)),
+                weight * sum(t * e * e for t, e in zip(times, errors, strict=True)),
+                beyond,
             ]
         )
         # Bounded instead of frozen: a state this large has long taken y past
         # the divergence bound, and a clip costs no pass over the block's outputs.
-        state = jnp.clip(states[size], -STATE_BOUND, STATE_BOUND)
-        carry = _BlockCarry(state, ring, fetch(ring, start + size), sums)
+        if cfg.slots == 1:
+            state = out
+        else:
+            state = jnp.clip(out[observed_rows:], -STATE_BOUND, STATE_BOUND)
+        carry = _BlockCarry(state, line, fetched, sums)
         if not cfg.with_trajectory:
             return carry, errors[-1]
-        if cfg.has_filter:
-            u = segments[:, 0, 0]
-        else:
+        # w = mix sigma + constant at the start of each step (t >= 0: r = 1).
+        u = sum(mix[0, q] * signals_now[q] for q in range(p)) + constant[0]
+        if trajectory_slope:
             # The regular part of the control signal: the impulses of an ideal
             # derivative at the jumps of the error are not representable.
-            f_matrix, g_matrix = _lifted(loop.f_matrix, 2), _lifted(loop.g_matrix, 2)
-            rate = mix(f_matrix, states[:size]) + mix(g_matrix, w_start) + _lifted(loop.g_setpoint, 1)
-            slope = sum(cy[i] * rate[:, i] for i in range(n)) + sum(dy[q] * change[:, q] for q in range(m)) / h
-            u = segments[:, 0, 0] - gains[:, 2] * slope
+            def delayed_w(k, signals, after):
+                return sum(mix[k, q] * signals[q] for q in range(p)) + constant[k] * after
+
+            w_start = [delayed_w(k, sig_start, after_start) for k in range(m)]
+            w_end = [delayed_w(k, sig_end, after_end) for k in range(m)]
+            dy, slope_g = _lifted(loop.dy, 1), _lifted(cy_g, 1)
+            slope = (
+                seen[p, :size]
+                + sum(slope_g[k] * w_start[k] for k in range(m))
+                + cy_r
+                + sum(dy[k] * (w_end[k] - w_start[k]) for k in range(m)) / h
+            )
+            u = u - gains[:, 2] * slope
         return carry, (jnp.stack([y[j] for j in rows_used]), jnp.stack([u[j] for j in rows_used]))
 
-    ring = jnp.zeros((ring_rows, 2, m, batch), dtype)
-    init = _BlockCarry(jnp.zeros((n, batch), dtype), ring, fetch(ring, 0), jnp.zeros((5, batch), dtype))
-
-    if cfg.with_trajectory:
-
-        def scanned(carry, index):
-            return block_step(carry, index, sample_rows)
-
-        carry, outputs = lax.scan(scanned, init, jnp.arange(full_blocks, dtype=jnp.int32))
+    state = jnp.zeros((n, batch), dtype)
+    if cfg.slots == 1:
+        state = jnp.zeros((observed_rows + n, batch), dtype)
+        line, fetched = (), ((jnp.zeros((size + 1, batch), dtype),),)
+    elif cfg.slots:
+        line = tuple(jnp.zeros((cfg.slots, size + 1, batch), dtype) for _ in range(p))
+        fetched = (tuple(v[0] for v in line),)
     else:
-        # The loop's own counter as the block index: no per-step slice of an index array.
-        carry = lax.fori_loop(0, full_blocks, lambda index, c: block_step(c, index, sample_rows)[0], init)
-    carry, last = block_step(carry, jnp.asarray(full_blocks, jnp.int32), final_rows, last_node % size + 1)
+        line = tuple(jnp.zeros((ring_rows, batch), dtype) for _ in range(2 * p))
+        fetched = fetch(line, 0)
+    init = _BlockCarry(state, line, fetched, jnp.zeros((5, batch), dtype))
+
+    # A delay of whole blocks reads from before the setpoint step in its first
+    # ``slots`` blocks only: two loops, each knowing which it is.
+    split = min(cfg.slots, full_blocks) if cfg.slots else full_blocks
+    spans = [(0, split, 0.0 if cfg.slots else None)] + ([(split, full_blocks, 1.0)] if cfg.slots else [])
+    spans = [span for span in spans if span[1] > span[0]]
+    if cfg.with_trajectory:
+        pieces = []
+        for first, stop, after in spans:
+
+            def scanned(carry, index, after=after):
+                return block_step(carry, index, sample_rows, after=after)
+
+            init, piece = lax.scan(scanned, init, jnp.arange(first, stop, dtype=jnp.int32))
+            pieces.append(piece)
+        outputs = [jnp.concatenate([piece[k] for piece in pieces]) for k in range(2)]
+    else:
+        for first, stop, after in spans:
+            # The loop's own counter as the block index: no per-step slice of an index array.
+            init = lax.fori_loop(
+                first, stop, lambda index, c, after=after: block_step(c, index, sample_rows, after=after)[0], init
+            )
+    final_after = None if not cfg.slots else float(full_blocks >= cfg.slots)
+    carry, last = block_step(init, jnp.asarray(full_blocks, jnp.int32), final_rows, last_node % size + 1, final_after)
     if cfg.with_trajectory:
 
         def samples(full, tail):
@@ -775,7 +921,7 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     # delay of at least one internal step keeps y(0+) = 0.
     first_error = jnp.ones((batch,), dtype)
     sums = Sums(*carry.sums[:4])
-    diverged = ~(carry.sums[4] <= DIVERGENCE_BOUND)
+    diverged = carry.sums[4] > 0
     return _result(sums, first_error, last_error, diverged, output, control, cfg)
 
 

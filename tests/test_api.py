@@ -150,6 +150,22 @@ def test_threads_match_one_thread(monkeypatch):
     assert (_api._evaluate_flat._cache_size(), _api._grouped._cache_size()) == sizes
 
 
+def _same_responses_when_patched(monkeypatch, plant, options, name, value):
+    """Three controllers' responses and indices, before and after setting
+    ``_api.<name>`` to ``value``, agree to round-off."""
+    gains = np.array([[1.2, 1.5, 0.1], [2.0, 3.0, 0.2], [0.8, 0.6, 0.0]])[:, None, :]
+    if isinstance(plant, pidjax.IPDT):
+        gains = gains * 0.2
+    before = pidjax.simulate(gains, plant, options=options), pidjax.evaluate(gains, plant, options=options)
+    monkeypatch.setattr(_api, name, value)
+    after = pidjax.simulate(gains, plant, options=options), pidjax.evaluate(gains, plant, options=options)
+    np.testing.assert_allclose(before[0].output, after[0].output, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(before[0].control, after[0].control, rtol=1e-10, atol=1e-10)
+    for index in pidjax.INDEX_NAMES:
+        np.testing.assert_allclose(getattr(before[1], index), getattr(after[1], index), rtol=1e-10)
+    return gains
+
+
 @pytest.mark.parametrize(
     "plant,options",
     [
@@ -164,18 +180,28 @@ def test_threads_match_one_thread(monkeypatch):
 def test_block_scheme_matches_single_steps(monkeypatch, plant, options):
     """The dead-time kernel's blocks of internal steps (one linear map per block)
     give the responses of stepping one internal step at a time, to round-off."""
-    gains = np.array([[1.2, 1.5, 0.1], [2.0, 3.0, 0.2], [0.8, 0.6, 0.0]])[:, None, :]
-    if isinstance(plant, pidjax.IPDT):
-        gains = gains * 0.2
-    blocked = pidjax.simulate(gains, plant, options=options)
-    blocked_indices = pidjax.evaluate(gains, plant, options=options)
-    monkeypatch.setattr(_api, "MAX_BLOCK", 1)
-    single = pidjax.simulate(gains, plant, options=options)
-    single_indices = pidjax.evaluate(gains, plant, options=options)
-    np.testing.assert_allclose(blocked.output, single.output, rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(blocked.control, single.control, rtol=1e-10, atol=1e-10)
-    for name in pidjax.INDEX_NAMES:
-        np.testing.assert_allclose(getattr(blocked_indices, name), getattr(single_indices, name), rtol=1e-10)
+    _same_responses_when_patched(monkeypatch, plant, options, "MAX_BLOCK", 1)
+
+
+@pytest.mark.parametrize(
+    "plant,options",
+    [
+        (pidjax.FOPDT(1.0, 1.0, 0.1), None),
+        (pidjax.FOPDT(1.0, 1.0, 0.3), None),
+        (pidjax.FOPDT(1.0, np.array([0.5, 2.0]), 0.2), pidjax.PIDOptions(derivative_setpoint_weight=0.5)),
+        (pidjax.SOPDT(1.0, 1.0, 0.4, 0.2), pidjax.PIDOptions(filter_time=0.05, setpoint_weight=0.7)),
+        (pidjax.IPDT(1.0, 0.2), None),
+    ],
+)
+def test_delay_line_of_blocks_matches_per_member_rows(monkeypatch, plant, options):
+    """A delay shared by the batch and a whole number of blocks is read a block
+    at a time (one block, or a ring of them); reading it as every member's own
+    rows of a ring of internal steps gives the same responses, to round-off."""
+    gains = _same_responses_when_patched(monkeypatch, plant, options, "delay_line_block", lambda *args: 0)
+    monkeypatch.undo()
+    *_, p, o, _ = _api._common(gains, plant, "exact", 4, options)
+    cfg, _ = _api._loop_config(p, options or pidjax.PIDOptions(), "exact", 4, 0.01, 1501, None, None, False)
+    assert cfg.slots >= 1
 
 
 def test_threads_follow_the_callers_precision(monkeypatch):

@@ -1,11 +1,13 @@
 """The rational stability verdict against the roots of the closed-loop polynomial."""
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from loops import closed_loop, delay_polynomials, exact_loop, plant_of, plant_polynomials
 from test_rational import scipy_step
 
 import pidjax
+from pidjax._frequency import sincos
 
 # Loops whose rightmost root lies this close to the imaginary axis are left
 # out: there the verdict's documented resolution, not its correctness, decides.
@@ -102,3 +104,14 @@ def test_exact_verdict_matches_dense_winding(delay):
     assert 0.1 < expected[clear].mean() < 0.9
     np.testing.assert_array_equal(verdict[clear], expected[clear])
     np.testing.assert_array_equal(simulated[clear], expected[clear])
+
+
+@pytest.mark.parametrize("top", [1.0, 1e2, 1e4, 1.6e6])
+def test_sincos_matches_numpy(top):
+    """The verdict's shared-reduction cosine and sine agree with numpy's to a
+    few units of the last place (1e-15 absolute), over the delay phases the
+    Nyquist grid reaches (below 6e5 rad) and beyond."""
+    x = np.random.default_rng(7).uniform(-top, top, 100_000)
+    cos, sin = sincos(jnp.asarray(x))
+    np.testing.assert_allclose(np.asarray(cos), np.cos(x), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(np.asarray(sin), np.sin(x), rtol=0, atol=1e-15)
