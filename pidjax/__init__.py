@@ -5,6 +5,7 @@ from ._api import Trajectory, available_cores, evaluate, is_stable, margins, sim
 from ._controller import PIDOptions
 from ._delay import DELAY_MODELS
 from ._frequency import Margins
+from ._ga import GAConfig, GAParams, GAState, GATrace, evolve
 from ._loop import DIVERGENCE_BOUND
 from ._measures import CONVENTIONS, INDEX_NAMES, UNSTABLE_PENALTY, Indices, StepMetrics, step_metrics_from_response
 from ._plants import FOPDT, IPDT, SOPDT
@@ -16,6 +17,10 @@ __all__ = [
     "DELAY_MODELS",
     "DIVERGENCE_BOUND",
     "FOPDT",
+    "GAConfig",
+    "GAParams",
+    "GAState",
+    "GATrace",
     "INDEX_NAMES",
     "IPDT",
     "Indices",
@@ -27,6 +32,7 @@ __all__ = [
     "UNSTABLE_PENALTY",
     "available_cores",
     "evaluate",
+    "evolve",
     "is_stable",
     "margins",
     "paper",
