@@ -106,10 +106,16 @@ def _expm_backward(a, cotangent):
     n = a.shape[0]
     a_t = jnp.swapaxes(a, 0, 1)
     zeros = jnp.zeros_like(a)
-    blocks = jnp.concatenate([jnp.concatenate([a_t, cotangent], axis=1), jnp.concatenate([zeros, a_t], axis=1)], axis=0)
+    # The derivative is linear in G: scaled to unit size, G leaves the block
+    # matrix's norm (and so its squarings) to A. A large G (an index summed
+    # without dt, say) would otherwise exceed jax's squaring limit: NaN.
+    scale = jnp.max(jnp.abs(cotangent), axis=(0, 1), keepdims=True)
+    scale = jnp.where((scale > 0) & jnp.isfinite(scale), scale, 1.0)
+    unit = cotangent / scale
+    blocks = jnp.concatenate([jnp.concatenate([a_t, unit], axis=1), jnp.concatenate([zeros, a_t], axis=1)], axis=0)
     flat = jnp.reshape(blocks, (2 * n, 2 * n, -1))
     exponentials = jax.vmap(dense_expm, in_axes=2, out_axes=2)(flat)
-    return (jnp.reshape(exponentials[:n, n:], a.shape),)
+    return (jnp.reshape(exponentials[:n, n:], a.shape) * scale,)
 
 
 expm.defvjp(_expm_forward, _expm_backward)
