@@ -289,16 +289,11 @@ def _trace(state: GAState) -> GATrace:
 
 
 def _check(config: GAConfig, lower, upper, selection_pressure, non_uniform_shape):
-    for name in ("population", "generations"):
-        value = getattr(config, name)
-        least = 2 if name == "population" else 1
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
-            raise ValueError(f"{name} must be an integer >= {least}; got {value!r}")
-    for name in _CROSSOVERS + _MUTATIONS + ("heuristic_retries",):
-        value = getattr(config, name)
-        least = 1 if name == "heuristic_retries" else 0
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
-            raise ValueError(f"{name} must be an integer >= {least}; got {value!r}")
+    least = {"population": 2, "generations": 1, "heuristic_retries": 1}
+    for name in GAConfig._fields:
+        value, smallest = getattr(config, name), least.get(name, 0)
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < smallest:
+            raise ValueError(f"{name} must be an integer >= {smallest}; got {value!r}")
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
     if lower.shape != upper.shape or lower.ndim not in (1, 2) or lower.shape[-1] < 1:
         raise ValueError(

@@ -634,7 +634,7 @@ class _BlockCarry(NamedTuple):
     # (n, batch) at the block's first internal node; for a delay of one block
     # the previous block's whole map output, from which it is read.
     state: jnp.ndarray
-    # The stored signals of past internal steps (see ``store``): rings of
+    # The stored signals of past internal steps (``stored`` in the block): rings of
     # (slots, rows, batch) or (ring rows, batch), written in place; empty when
     # the delay is one block, which ``fetched`` then holds whole.
     line: tuple
@@ -872,14 +872,15 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
             u = u - gains[:, 2] * slope
         return carry, (jnp.stack([y[j] for j in rows_used]), jnp.stack([u[j] for j in rows_used]))
 
-    state = jnp.zeros((n, batch), dtype)
     if cfg.slots == 1:
         state = jnp.zeros((observed_rows + n, batch), dtype)
         line, fetched = (), ((jnp.zeros((size + 1, batch), dtype),),)
     elif cfg.slots:
+        state = jnp.zeros((n, batch), dtype)
         line = tuple(jnp.zeros((cfg.slots, size + 1, batch), dtype) for _ in range(p))
         fetched = (tuple(v[0] for v in line),)
     else:
+        state = jnp.zeros((n, batch), dtype)
         line = tuple(jnp.zeros((ring_rows, batch), dtype) for _ in range(2 * p))
         fetched = fetch(line, 0)
     init = _BlockCarry(state, line, fetched, jnp.zeros((5, batch), dtype))
