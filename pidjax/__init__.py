@@ -2,19 +2,24 @@
 
 from . import paper, rules
 from ._api import Trajectory, available_cores, evaluate, is_stable, margins, simulate, step_metrics, ultimate
+from ._constraints import CONSTRAINT_PENALTY, CONSTRAINTS
 from ._controller import PIDOptions
 from ._delay import DELAY_MODELS
 from ._frequency import Margins
 from ._ga import GAConfig, GAParams, GAState, GATrace, evolve
 from ._loop import DIVERGENCE_BOUND
 from ._measures import CONVENTIONS, INDEX_NAMES, UNSTABLE_PENALTY, Indices, StepMetrics, step_metrics_from_response
+from ._pareto import ParetoFront, pareto
 from ._plants import FOPDT, IPDT, SOPDT
 from ._refine import Refinement, refine
+from ._retune import Retuner
 from ._tune import ENCODINGS, SweepTable, Tuning, sweep, tune, warm_start
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "CONSTRAINTS",
+    "CONSTRAINT_PENALTY",
     "CONVENTIONS",
     "DELAY_MODELS",
     "DIVERGENCE_BOUND",
@@ -29,7 +34,9 @@ __all__ = [
     "Indices",
     "Margins",
     "PIDOptions",
+    "ParetoFront",
     "Refinement",
+    "Retuner",
     "SOPDT",
     "StepMetrics",
     "SweepTable",
@@ -42,6 +49,7 @@ __all__ = [
     "is_stable",
     "margins",
     "paper",
+    "pareto",
     "refine",
     "rules",
     "simulate",

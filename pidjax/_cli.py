@@ -158,7 +158,18 @@ def _ga_settings(args):
     }
     if args.bounds is not None:
         settings["bounds"] = [args.bounds[:3], args.bounds[3:]]
+    if args.constraint:
+        settings["constraints"] = dict(args.constraint)
     return settings
+
+
+def _constraint(text):
+    """``NAME=BOUND`` of ``--constraint``."""
+    name, _, bound = text.partition("=")
+    try:
+        return name.strip(), float(bound)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected NAME=BOUND such as ms=1.4; got {text!r}") from None
 
 
 def _tune(args):
@@ -184,6 +195,9 @@ def _tune(args):
     names = ("Kp", "Ki", "Kd") if result.encoding == "gains" else ("Kp", "Ti", "Td")
     box = ", ".join(f"{n} in [{lo:.4g}, {hi:.4g}]" for n, lo, hi in zip(names, result.lower, result.upper, strict=True))
     print(f"box ({result.encoding}): {box}")
+    for name, check in (result.constraints or {}).items():
+        verdict = "met" if check["met"] else "NOT met"
+        print(f"constraint {name}: {check['value']:.4g} against {check['bound']:.4g}, {verdict}")
     print(_table([row]))
 
 
@@ -225,7 +239,8 @@ def _paper(args):
 
     bar = _progress(args)
     settings = {"seeds": args.seeds, "generations": 30 if args.quick else 300, "progress": bar}
-    summary = run_paper_study(args.out, figures=not args.no_figures, **settings)
+    extra = {"true_delay": args.true_delay, "bounds_study": args.bounds_study}
+    summary = run_paper_study(args.out, figures=not args.no_figures, **extra, **settings)
     if args.json:
         print(json.dumps({k: summary[k] for k in ("setting", "table1", "iterative_method_fit_residual", "seconds")}))
         return
@@ -239,6 +254,18 @@ def _paper(args):
     residual = summary["iterative_method_fit_residual"]
     low, high = min(residual), max(residual)
     print(f"Iterative Method, reconstructed from its Table 2 indices: log residual {low:.3g} to {high:.3g}")
+    found = summary["true_delay"]["findings"]
+    lost = found["unstable_on_true_delay"]
+    print("On the true dead time instead of the DFR approximant:")
+    print(f"  unstable: {', '.join(lost) if lost else 'none'}")
+    print(f"  the DFR's jump y(0+) of the GA controllers: up to {found['largest_y0_dfr']:.3g} (a dead time has none)")
+    changed, cells = found["cells_whose_best_method_changes"], found["cells"]
+    print(f"  best method changes in {changed} of {cells} (delay, index) cells")
+    for row in summary.get("bounds_study", {}).get("totals", []):
+        print(
+            f"  {row['arm']}: {row['reach_best_percent']:.0f} % of {row['runs']} runs reach the best found, "
+            f"{row['cells_never_reaching_best']} cells never"
+        )
 
 
 def _sweep(args):
@@ -302,6 +329,13 @@ def _parser():
             metavar="X",
             help="lower then upper box in the encoding's units (default: auto, from Ku and Tu)",
         )
+        p.add_argument(
+            "--constraint",
+            type=_constraint,
+            action="append",
+            metavar="NAME=BOUND",
+            help="ms=1.4, gain_margin=2, phase_margin=45 or overshoot=5; repeatable",
+        )
         p.add_argument("--no-warm-start", action="store_true", help="uniform initial population only")
         p.add_argument("--no-refine", action="store_true", help="skip the gradient refinement")
         p.add_argument("--refine-steps", type=int, default=200)
@@ -343,6 +377,14 @@ def _parser():
     pa.add_argument("--seeds", type=int, default=1, help="GA runs per cell; the best is reported")
     pa.add_argument("--quick", action="store_true", help="30 GA generations, for a smoke run")
     pa.add_argument("--no-figures", action="store_true")
+    pa.add_argument(
+        "--true-delay", action="store_true", help="also re-run the GA study on the true dead time (about 80 s more)"
+    )
+    pa.add_argument(
+        "--bounds-study",
+        action="store_true",
+        help="also run the GA in paper-style boxes and automatic ones, --seeds runs per cell (use --seeds 20)",
+    )
     pa.add_argument("--json", action="store_true", help="print the summary's tables as JSON")
     pa.add_argument(
         "--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bar (default: on a tty)"

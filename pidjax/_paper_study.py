@@ -8,12 +8,14 @@ import json
 import os
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
+from . import _paper_beyond as beyond
 from . import paper, rules
 from ._api import _check_integer, evaluate, simulate
 from ._measures import INDEX_NAMES
@@ -115,6 +117,8 @@ def run_paper_study(
     generations: int = 300,
     im_steps: int = IM_STEPS,
     figures: bool = True,
+    true_delay: bool = False,
+    bounds_study: bool = False,
     progress: Callable | None = None,
 ) -> dict:
     """Run the paper's study and write its tables, figures and summary to ``out``.
@@ -128,6 +132,15 @@ def run_paper_study(
     run against the paper's GA value, and how many runs reach it),
     ``summary.json`` and, with ``figures``, PNGs.
 
+    What the paper could not see: ``true_delay_measures``,
+    ``true_delay_indices`` and ``true_delay_ranking`` (.md/.csv) put the
+    seven controllers on the true dead time (see
+    :func:`~pidjax._paper_beyond.true_delay_check`); with ``true_delay`` the
+    GA study is re-run there (``true_delay_ga``); with ``bounds_study`` the
+    GA runs ``seeds`` times per cell in paper-style boxes and in automatic
+    ones (``bounds_study``, ``bounds_study_totals``; 20 seeds is the
+    study's intended size).
+
     Returns:
         the summary (also in ``summary.json``).
     """
@@ -138,10 +151,20 @@ def run_paper_study(
     delays = np.asarray(paper.DELAYS)
     plant = FOPDT(1.0, 1.0, delays)
     gains = {"ziegler_nichols": np.asarray(rules.ziegler_nichols_closed_loop(plant, delay_model="dfr2"))}
+    x64 = bool(jax.config.jax_enable_x64)
+
+    def fit():
+        with jax.enable_x64(x64):
+            return reconstruct_iterative_method(im_steps)
+
+    # The fit and the GA are independent and each compiled loop runs on one
+    # core: the fit runs beside the GA.
     report("Iterative Method fit", 0, 1)
-    gains["iterative_method"], residual = reconstruct_iterative_method(im_steps)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        fitting = pool.submit(fit)
+        best, per_cell = _ga_controllers(seeds, generations, progress)
+        gains["iterative_method"], residual = fitting.result()
     report("Iterative Method fit", 1, 1)
-    best, per_cell = _ga_controllers(seeds, generations, progress)
     for name in INDEX_NAMES:
         gains[f"ga_{name.upper()}"] = np.array([best[(d, name.upper())].gains for d in delays])
     report("measures", 0, 1)
@@ -177,10 +200,31 @@ def run_paper_study(
         "table2": table2,
         "convergence": convergence,
     }
+    report("true dead time", 0, 1)
+    check = beyond.true_delay_check(gains, LABELS)
+    for name in ("measures", "indices", "ranking"):
+        _write_table(out, f"true_delay_{name}", check[name])
+    summary["true_delay"] = {k: check[k] for k in ("findings", "measures", "indices", "ranking")}
+    report("true dead time", 1, 1)
+    reoptimised = None
+    if true_delay:
+        reoptimised = beyond.true_delay_reoptimised(check, seeds, generations, progress)
+        _write_table(out, "true_delay_ga", reoptimised["rows"])
+        summary["true_delay"]["reoptimised"] = reoptimised["rows"]
+    study = None
+    if bounds_study:
+        box = beyond.paper_style_bounds(gains["ziegler_nichols"], gains["iterative_method"])
+        study = beyond.bounds_study(per_cell, box, seeds, generations, progress)
+        _write_table(out, "bounds_study", study["rows"])
+        _write_table(out, "bounds_study_totals", study["totals"])
+        summary["bounds_study"] = {"paper_box": box.tolist(), "rows": study["rows"], "totals": study["totals"]}
     if figures:
         report("figures", 0, 1)
         trajectory = simulate(stacked, plant, delay_model="dfr2", dt=paper.DT, horizon=paper.HORIZON)
         summary["figures"] = _figures(out, ours, trajectory, per_cell)
+        summary["figures"] += beyond.true_delay_figures(out, check, LABELS, reoptimised)
+        if study is not None:
+            summary["figures"].append(beyond.bounds_figure(out, study))
         report("figures", 1, 1)
     summary["seconds"] = time.perf_counter() - clock
     with open(os.path.join(out, "summary.json"), "w", encoding="utf-8") as handle:

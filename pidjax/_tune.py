@@ -28,6 +28,8 @@ from ._api import (
     step_metrics,
 )
 from ._api import ultimate as _ultimate
+from ._constraints import check_constraints, penalised
+from ._constraints import report as _constraint_report
 from ._delay import DELAY_MODELS
 from ._ga import GAConfig, GAParams, GATrace, _check, _check_config, _evolve
 from ._measures import CONVENTIONS, INDEX_NAMES, UNSTABLE_PENALTY
@@ -71,7 +73,12 @@ class Tuning:
         trace: the GA's :class:`GATrace`, arrays of ``(generations,)``.
         lower, upper: the search box in the encoding's units (Kp, Ki, Kd for
             ``"gains"``; Kp, Ti, Td for ``"log-time"``).
-        delay, seed, encoding, status: the run's settings and outcome.
+        delay, seed, encoding, status: the run's settings and outcome
+            (``"ok"``, ``"constraints not met"`` or ``"no stable candidate"``).
+        constraints: per constraint of the tuning, its ``bound``, the
+            ``value`` the gains reach and whether it is ``met``; None without
+            constraints. When one is not met, ``value`` and ``ga_value`` are
+            the penalised objective (see :data:`pidjax.CONSTRAINT_PENALTY`).
     """
 
     gains: tuple | None
@@ -89,6 +96,7 @@ class Tuning:
     seed: int = 0
     encoding: str = "log-time"
     status: str = "ok"
+    constraints: dict | None = None
 
     def row(self) -> dict:
         """The flat record a :class:`SweepTable` holds."""
@@ -97,6 +105,8 @@ class Tuning:
         row.update(ga_value=self.ga_value, value=self.value, improvement_percent=100 * self.improvement)
         for group in (self.indices, self.step, self.margins):
             row.update(group or {})
+        if self.constraints is not None:
+            row["constraints_met"] = all(c["met"] for c in self.constraints.values())
         return row
 
 
@@ -107,7 +117,7 @@ COLUMNS = (
     + INDEX_NAMES
     + _STEP_COLUMNS
     + _MARGIN_COLUMNS
-    + ("stable",)
+    + ("stable", "constraints_met")
 )
 
 
@@ -226,19 +236,43 @@ def _box(bounds, encoding, plant, delay_model, pade_order):
             box = np.asarray(bounds, float)
         except (TypeError, ValueError):
             raise ValueError(f"bounds must be 'auto' or a (2, 3) array (lower; upper); got {bounds!r}") from None
-        if box.shape != (2, 3):
+        runs = np.shape(plant.delay)[0]
+        # sweep passes one box per run (runs, 2, 3), expanded from one per delay.
+        if box.shape != (2, 3) and box.shape != (runs, 2, 3):
             raise ValueError(f"bounds must be 'auto' or a (2, 3) array (lower; upper); got shape {box.shape}")
         if not np.all(np.isfinite(box)):
             raise ValueError("bounds must be finite")
-        if np.any(box[0] > box[1]):
-            raise ValueError(f"bounds must have lower <= upper in every gene; got lower {box[0]}, upper {box[1]}")
-        if encoding == "log-time" and np.any(box[0] <= 0):
-            raise ValueError("bounds of encoding 'log-time' are (Kp, Ti, Td) and must be > 0; got lower {box[0]}")
-        runs = np.shape(plant.delay)[0]
-        lower, upper = np.broadcast_to(box[0], (runs, 3)), np.broadcast_to(box[1], (runs, 3))
+        lower, upper = np.broadcast_to(box[..., 0, :], (runs, 3)), np.broadcast_to(box[..., 1, :], (runs, 3))
+        if np.any(lower > upper):
+            bad = np.flatnonzero(np.any(lower > upper, axis=1))[0]
+            raise ValueError(
+                f"bounds must have lower <= upper in every gene; got lower {lower[bad]}, upper {upper[bad]}"
+            )
+        if encoding == "log-time" and np.any(lower <= 0):
+            low = lower.min(axis=0)
+            raise ValueError(f"bounds of encoding 'log-time' are (Kp, Ti, Td) and must be > 0; got lower {low}")
     if encoding == "gains":
         return lower, upper, lower, upper
     return np.log(lower), np.log(upper), lower, upper
+
+
+def _per_delay_box(bounds, n_delays, runs_per_delay):
+    """A sweep's ``bounds``: one ``(2, 3)`` box for all, or ``(delays, 2, 3)``
+    one per delay, as one box per run (delay-major, like the grid)."""
+    try:
+        box = np.asarray(bounds, float)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"bounds must be 'auto', a (2, 3) array (lower; upper) or ({n_delays}, 2, 3), one per delay; got {bounds!r}"
+        ) from None
+    if box.shape == (2, 3):
+        return box
+    if box.shape != (n_delays, 2, 3):
+        raise ValueError(
+            f"bounds must be 'auto', a (2, 3) array (lower; upper) or ({n_delays}, 2, 3), one per delay; "
+            f"got shape {box.shape}"
+        )
+    return np.repeat(box, runs_per_delay, axis=0)
 
 
 def warm_start(plant, delay_model: str = "exact", pade_order: int = 4):
@@ -277,20 +311,25 @@ def _tick(stage: int, done, total: int):
 # ---------------------------------------------------------------- the study
 
 
-def _fitness_fn(plant, picks, settings, encoding):
+def _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds):
     def fitness(genes):  # (runs, members, 3) -> (runs, members)
         gains = decode(genes, encoding)
         # numpy for a closed-over plant, which must stay concrete (see _compiled).
         members = type(plant)(*(v[:, None] for v in plant))
         values = evaluate(gains, members, **settings)
         stacked = jnp.stack([getattr(values, name) for name in INDEX_NAMES], axis=-1)
-        return jnp.take_along_axis(stacked, picks[:, None, None], axis=-1)[..., 0]
+        objective = jnp.take_along_axis(stacked, picks[:, None, None], axis=-1)[..., 0]
+        if not constraint_names:
+            return objective
+        sampling = {k: settings[k] for k in ("delay_model", "pade_order", "dt", "horizon")}
+        per_run = [bounds[:, None, i] for i in range(len(constraint_names))]
+        return penalised(objective, gains, members, constraint_names, per_run, **sampling)
 
     return fitness
 
 
 @functools.lru_cache(maxsize=32)
-def _compiled(settings_items, config, encoding, steps, optimizer, plant_key):
+def _compiled(settings_items, config, encoding, steps, optimizer, plant_key, constraint_names):
     """The jitted GA and refinement for one static setting.
 
     The exact delay model aligns its internal step to the delays, so those
@@ -301,18 +340,18 @@ def _compiled(settings_items, config, encoding, steps, optimizer, plant_key):
     fixed = None if plant_key is None else plant_key[0](*(np.asarray(v) for v in plant_key[1]))
 
     @jax.jit
-    def study(keys, plant, picks, params, initial):
+    def study(keys, plant, picks, params, initial, bounds):
         plant = fixed if fixed is not None else plant
-        fitness = _fitness_fn(plant, picks, settings, encoding)
+        fitness = _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds)
         state, trace = _evolve(
             keys, params, fitness, config, initial, on_generation=lambda g: _tick(0, g, config.generations)
         )
         return state.best, state.best_fitness, trace
 
     @jax.jit
-    def polish(start, plant, picks, lower, upper):
+    def polish(start, plant, picks, lower, upper, bounds):
         plant = fixed if fixed is not None else plant
-        fitness = _fitness_fn(plant, picks, settings, encoding)
+        fitness = _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds)
         return _refine(
             lambda genes: fitness(genes[:, None, :])[:, 0],
             start,
@@ -352,6 +391,7 @@ _SHARED = (
     "non_uniform_shape",
     "dt",
     "horizon",
+    "constraints",
     "progress",
 )
 
@@ -382,6 +422,7 @@ def _run(
     non_uniform_shape,
     dt,
     horizon,
+    constraints,
     progress,
 ):
     """Every run of the flat batch: ``plant`` fields, ``names`` and ``seeds`` ``(runs,)``."""
@@ -400,6 +441,7 @@ def _run(
         if not isinstance(value, (bool, np.bool_)):
             raise ValueError(f"{flag} must be True or False; got {value!r}")
     optimizer, refine_steps = check_settings(optimizer, refine_steps, "refine_steps")
+    constraint_names, constraint_bounds = check_constraints(constraints, len(names))
     if progress is not None and not callable(progress):
         raise ValueError("progress must be None or a callable (stage, done, total)")
 
@@ -431,16 +473,18 @@ def _run(
     plant_key = None
     if delay_model == "exact":
         plant_key = (type(plant), tuple(tuple(np.asarray(v, float).tolist()) for v in plant))
-    study, polish = _compiled(settings, config, encoding, refine_steps if refine else 0, optimizer, plant_key)
+    steps = refine_steps if refine else 0
+    study, polish = _compiled(settings, config, encoding, steps, optimizer, plant_key, constraint_names)
+    constraint_array = jnp.asarray(constraint_bounds, dtype)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     picks = jnp.asarray([INDEX_NAMES.index(n) for n in names])
     traced_plant = type(plant)(*fields)
     _PROGRESS[0] = progress
     try:
-        best, ga_value, trace = study(keys, traced_plant, picks, params, initial)
+        best, ga_value, trace = study(keys, traced_plant, picks, params, initial, constraint_array)
         value = ga_value
         if refine:
-            refined = polish(best, traced_plant, picks, params.lower, params.upper)
+            refined = polish(best, traced_plant, picks, params.lower, params.upper, constraint_array)
             best, value = refined.gains, refined.value
     finally:
         _PROGRESS[0] = None
@@ -459,6 +503,12 @@ def _run(
 
     for i in range(runs):
         ok = bool(found[i])
+        step = floats(steps, i, _STEP_COLUMNS) if ok else None
+        margin_values = floats(margin, i, _MARGIN_COLUMNS) if ok else None
+        met = _constraint_report(constraint_names, constraint_bounds[i], step, margin_values)
+        status = "ok" if ok else "no stable candidate"
+        if met is not None and not all(c["met"] for c in met.values()):
+            status = "constraints not met"
         results.append(
             Tuning(
                 gains=tuple(float(g) for g in gains[i]) if ok else None,
@@ -467,15 +517,16 @@ def _run(
                 ga_value=float(ga_value[i]),
                 improvement=float(1 - value[i] / ga_value[i]) if ok and ga_value[i] != 0 else 0.0,
                 indices=floats(indices, i, INDEX_NAMES + ("stable",)) if ok else None,
-                step=floats(steps, i, _STEP_COLUMNS) if ok else None,
-                margins=floats(margin, i, _MARGIN_COLUMNS) if ok else None,
+                step=step,
+                margins=margin_values,
                 trace=GATrace(*(t[i] for t in trace)),
                 lower=tuple(float(v) for v in box_lower[i]),
                 upper=tuple(float(v) for v in box_upper[i]),
                 delay=float(delays[i]),
                 seed=int(seeds[i]),
                 encoding=encoding,
-                status="ok" if ok else "no stable candidate",
+                status=status,
+                constraints=met,
             )
         )
     return results
@@ -514,6 +565,16 @@ def _scalar(value):
     return bool(value) if value.dtype == bool else float(value)
 
 
+def seed_list(seeds) -> list[int]:
+    """A count ``N`` (seeds 0 to N - 1) or a sequence of seeds, as a list."""
+    if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
+        return list(range(_check_integer("seeds", seeds, 1)))
+    seeds = [_check_integer("seeds", s, 0) for s in seeds]
+    if not seeds:
+        raise ValueError("seeds must be a count >= 1 or a non-empty list of seeds")
+    return seeds
+
+
 def _single(plant):
     _check_plant(plant)
     values = [np.asarray(v, float) for v in plant]
@@ -543,6 +604,7 @@ def tune(
     pade_order: int = 4,
     dt: float = 0.01,
     horizon: float = 15.0,
+    constraints: dict | None = None,
     progress: Callable | None = None,
 ) -> Tuning:
     """Tune an ideal PID for one plant: the GA, then (by default) the gradient refinement.
@@ -570,6 +632,12 @@ def tune(
         operators: GAOT operator counts by :class:`GAConfig` field name.
         selection_pressure, non_uniform_shape: q of the selection and b of
             the non-uniform mutations.
+        constraints: bounds the controller must meet, by name (see
+            :data:`pidjax.CONSTRAINTS`), e.g. ``{"ms": 1.4, "overshoot": 5}``.
+            The GA and the refinement minimise the index among controllers
+            that meet them all, ranking the others below by their summed
+            relative violation (:data:`pidjax.CONSTRAINT_PENALTY`); the
+            result reports each constraint's value.
         progress: ``callable(stage, done, total)`` called as generations
             (stage ``"GA"``) and refinement steps (``"refinement"``) finish.
 
@@ -606,6 +674,7 @@ def sweep(
     pade_order: int = 4,
     dt: float = 0.01,
     horizon: float = 15.0,
+    constraints: dict | None = None,
     progress: Callable | None = None,
 ) -> SweepTable:
     """Tune every delay x index x seed; all runs advance together in one compiled GA.
@@ -616,6 +685,8 @@ def sweep(
         seeds: a count ``N`` (seeds 0 to N - 1) or a sequence of seeds.
         plant: the plant whose delay is replaced by each of ``delays``
             (``FOPDT(1, 1)``, the paper's, by default).
+        bounds: as in :func:`tune`, or a ``(len(delays), 2, 3)`` array, one
+            box per delay (as the paper chose its boxes).
         The rest: as in :func:`tune`, shared by every run.
 
     Returns:
@@ -634,13 +705,10 @@ def sweep(
     names = _indices_of([indices] if isinstance(indices, str) else list(indices))
     if not names:
         raise ValueError("indices must name at least one index")
-    if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
-        seeds = list(range(_check_integer("seeds", seeds, 1)))
-    else:
-        seeds = [_check_integer("seeds", s, 0) for s in seeds]
-        if not seeds:
-            raise ValueError("seeds must be a count >= 1 or a non-empty list of seeds")
+    seeds = seed_list(seeds)
     grid = [(d, n, s) for d in delays for n in names for s in seeds]
+    if not isinstance(bounds, str):
+        bounds = _per_delay_box(bounds, delays.size, len(grid) // delays.size)
     delay_column = np.array([g[0] for g in grid])
     replaced = template._fields.index("delay")
     batch = type(template)(*(delay_column if i == replaced else np.full(len(grid), v) for i, v in enumerate(fields)))

@@ -93,3 +93,10 @@ def test_rules_report_a_rule_outside_its_domain(capsys):
     assert main(["rules", "--delay", "0", "--delay-model", "dfr2"]) == 0
     out = capsys.readouterr().out
     assert "cohen_coon: needs a delay L > 0" in out
+
+
+def test_constraint_arguments_are_checked_before_compiling(capsys):
+    with pytest.raises(SystemExit):
+        main(["tune", "--delay", "0.25", "--constraint", "ms"])
+    assert main(["tune", "--delay", "0.25", "--constraint", "margin=2", *GA_ARGS]) == 2
+    assert "unknown constraint 'margin'" in capsys.readouterr().err

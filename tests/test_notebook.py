@@ -1,5 +1,6 @@
-"""notebooks/explore.ipynb runs top to bottom (its code cells, in order, at a
-small GA size) and its tuned controller beats every classical rule on its index."""
+"""The notebooks run top to bottom (their code cells, in order, at a small GA
+size): explore.ipynb's tuned controller beats every classical rule on its
+index; robust.ipynb's constrained controller meets its bounds."""
 
 import json
 import pathlib
@@ -10,15 +11,25 @@ import numpy as np
 NOTEBOOK = pathlib.Path(__file__).resolve().parents[1] / "notebooks" / "explore.ipynb"
 
 
-def test_explore_notebook_runs(monkeypatch):
+def _run(name, replacements):
+    """Execute the notebook's code cells in order, its first cell with
+    ``replacements`` (text -> text, each of which must occur)."""
     matplotlib.use("Agg")
-    cells = [c for c in json.loads(NOTEBOOK.read_text())["cells"] if c["cell_type"] == "code"]
+    path = NOTEBOOK.with_name(name)
+    cells = [c for c in json.loads(path.read_text())["cells"] if c["cell_type"] == "code"]
     namespace = {}
     for number, cell in enumerate(cells):
         source = "".join(cell["source"])
         if number == 0:
-            source = source.replace("POPULATION, GENERATIONS = 100, 300", "POPULATION, GENERATIONS = 12, 6")
-        exec(compile(source, f"explore.ipynb cell {number}", "exec"), namespace)
+            for old, new in replacements.items():
+                assert old in source
+                source = source.replace(old, new)
+        exec(compile(source, f"{name} cell {number}", "exec"), namespace)
+    return namespace
+
+
+def test_explore_notebook_runs():
+    namespace = _run("explore.ipynb", {"POPULATION, GENERATIONS = 100, 300": "POPULATION, GENERATIONS = 12, 6"})
     assert namespace["GENERATIONS"] == 6
     result = namespace["result"]
     assert result.status == "ok" and result.value <= result.ga_value
@@ -26,3 +37,16 @@ def test_explore_notebook_runs(monkeypatch):
     # The GA starts from the Ziegler-Nichols and IMC controllers.
     names = namespace["names"]
     assert values[-1] <= min(values[names.index("ziegler_nichols_closed_loop")], values[names.index("imc")])
+
+
+def test_robust_notebook_runs():
+    small = {
+        '{"population": 100, "generations": 300}': '{"population": 12, "generations": 6, "refine": False}',
+        '"first_generations": 300': '"first_generations": 6',
+        '"generations": 20,': '"generations": 3,',
+        "STEPS = 30": "STEPS = 4",
+    }
+    namespace = _run("robust.ipynb", small)
+    robust = namespace["robust"]
+    assert robust.status == "ok" and robust.constraints["ms"]["value"] <= 1.4
+    assert len(namespace["front"].rows) == 6 and len(namespace["history"]) == 4

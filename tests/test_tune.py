@@ -172,6 +172,8 @@ def test_bad_plants_and_sweep_arguments():
         pidjax.sweep([0.1], seeds=0, **SMALL)
     with pytest.raises(ValueError, match="index"):
         pidjax.sweep([0.1], ["ISE", "XYZ"], **SMALL)
+    with pytest.raises(ValueError, match=r"\(2, 2, 3\), one per delay"):
+        pidjax.sweep([0.1, 0.25], bounds=np.ones((3, 2, 3)), encoding="gains", **SMALL)
 
 
 def test_tune_with_the_exact_dead_time():

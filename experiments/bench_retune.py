@@ -1,0 +1,69 @@
+"""Retuning latency and quality on a drifting plant.
+
+The delay of ``exp(-L s) / (s + 1)`` drifts from 0.20 s to 0.30 s over
+``--steps`` updates. Each update of a ``pidjax.Retuner`` is timed after the
+first two (which compile), and its index is compared with a fully converged
+one for the same plant (``pidjax.sweep`` at population 100 x 300
+generations plus 200 refinement steps, best of two seeds), in the same run.
+
+    python experiments/bench_retune.py [--delay-model exact|pade|dfr2] [--steps 40] [--generations 20] [--population 40]
+
+Reports the median and 90th percentile latency, and how many updates are
+within 1 % of the converged index.
+"""
+
+import argparse
+import time
+
+import jax
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+
+import pidjax  # noqa: E402
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--steps", type=int, default=40)
+    parser.add_argument("--generations", type=int, default=20)
+    parser.add_argument("--population", type=int, default=40)
+    parser.add_argument("--index", default="ITAE")
+    parser.add_argument("--delay-model", default="exact")
+    args = parser.parse_args()
+
+    delays = np.linspace(0.20, 0.30, args.steps)
+    plants = [pidjax.FOPDT(1.0, 1.0, float(d)) for d in delays]
+    model = {"delay_model": args.delay_model}
+
+    retuner = pidjax.Retuner(plants[0], args.index, population=args.population, generations=args.generations, **model)
+    latencies, values = [], []
+    for k, plant in enumerate(plants):
+        start = time.perf_counter()
+        result = retuner.update(plant)
+        elapsed = time.perf_counter() - start
+        if k >= 2:
+            latencies.append(elapsed)
+        values.append(result["value"])
+
+    converged = pidjax.sweep(delays, [args.index], 2, **model)
+    reference = [min(r.value for r in converged.results if r.delay == d) for d in delays]
+    ratio = np.array(values) / np.array(reference)
+    later = ratio[2:]
+    latencies = np.array(latencies) * 1e3
+    print(
+        f"{args.delay_model} model, {args.index}, population {args.population}, {args.generations} generations/update"
+    )
+    print(
+        f"latency after the first two updates: median {np.median(latencies):.1f} ms, "
+        f"p90 {np.percentile(latencies, 90):.1f} ms, max {latencies.max():.1f} ms ({latencies.size} updates)"
+    )
+    print(
+        f"index / converged: median {np.median(later):.5f}, max {later.max():.5f}; "
+        f"within 1 %: {np.sum(later <= 1.01)} of {later.size}"
+    )
+    print(f"first update (300 generations, compile included): ratio {ratio[0]:.5f}")
+
+
+if __name__ == "__main__":
+    main()

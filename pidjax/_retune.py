@@ -1,0 +1,173 @@
+"""Retuning as the plant drifts: each update continues the GA from the last
+population on the new plant, in one compiled call of fixed shape."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._api import (
+    UNALIGNED_REFINEMENT,
+    _check_choice,
+    _check_integer,
+    _check_pade_order,
+    _check_sampling,
+    _exact_substeps,
+    evaluate,
+)
+from ._api import ultimate as _ultimate
+from ._delay import DELAY_MODELS
+from ._ga import GAConfig, GAParams, _check_config, _evolve
+from ._measures import CONVENTIONS, UNSTABLE_PENALTY
+from ._tune import AUTO_LOG_TIME, _encode, _indices_of, _single, decode, warm_start
+
+
+@functools.partial(jax.jit, static_argnames=("config", "settings", "pick"))
+def _generations(key, population, plant, lower, upper, config, settings, pick):
+    """``config.generations`` GA generations from ``population`` on ``plant``."""
+    settings = dict(settings)
+
+    def fitness(genes):  # (1, members, 3) -> (1, members)
+        members = type(plant)(*(jnp.asarray(v)[None, None] for v in plant))
+        return getattr(evaluate(decode(genes, "log-time"), members, **settings), pick)
+
+    params = GAParams(lower[None], upper[None], jnp.full((1,), 0.08), jnp.full((1,), 3.0))
+    state, _ = _evolve(key[None], params, fitness, config, population[None])
+    return state.population[0], state.fitness[0], state.best[0], state.best_fitness[0]
+
+
+class Retuner:
+    """An index-optimal PID kept up to date as the plant drifts.
+
+    The first :meth:`update` runs ``first_generations`` of the GA from a warm
+    start (as :func:`pidjax.tune`, in its automatic log-time box); every later
+    one continues from the last population, clipped to the new plant's box,
+    for ``generations`` more on the new plant. Shapes never change, so after the first two
+    updates (one compilation each) an update compiles nothing, for any
+    plant of the same kind.
+
+    With the exact delay model the dead time is traced, which needs a fixed
+    internal step and delay buffer: ``substeps`` (default: what the
+    evaluator takes for a delay of half the first one that is not a whole
+    number of steps) and ``max_delay`` (default: twice the first delay); a
+    delay beyond ``max_delay`` raises ValueError.
+
+    Args:
+        plant: the first plant (``FOPDT``, ``SOPDT`` or ``IPDT``, scalar fields).
+        index: the index to minimise.
+        population, generations, first_generations: the GA's size.
+        delay_model, convention, pade_order, dt, horizon: as in :func:`pidjax.evaluate`.
+        seed: fixes every update's result, given the sequence of plants.
+    """
+
+    def __init__(
+        self,
+        plant,
+        index: str = "ITAE",
+        *,
+        population: int = 40,
+        generations: int = 20,
+        first_generations: int = 300,
+        delay_model: str = "exact",
+        convention: str = "integral",
+        pade_order: int = 4,
+        dt: float = 0.01,
+        horizon: float = 15.0,
+        substeps: int | None = None,
+        max_delay: float | None = None,
+        seed: int = 0,
+    ):
+        _single(plant)
+        (self.index,) = _indices_of([index])
+        _check_choice("delay_model", delay_model, DELAY_MODELS)
+        _check_choice("convention", convention, CONVENTIONS)
+        pade_order = _check_pade_order(pade_order)
+        dt, horizon, _ = _check_sampling(dt, horizon)
+        self._kind = type(plant)
+        self._key = jax.random.PRNGKey(_check_integer("seed", seed, 0))
+        self._configs = []
+        for size in (first_generations, generations):
+            config = GAConfig(population=population, generations=size)
+            _check_config(config)
+            self._configs.append(config)
+        settings = {"delay_model": delay_model, "convention": convention, "pade_order": pade_order}
+        settings.update(dt=dt, horizon=horizon)
+        if delay_model == "exact":
+            delay = float(plant.delay)
+            if delay <= 0:
+                raise ValueError("Retuner with delay_model 'exact' needs a first plant with a positive delay")
+            self.max_delay = 2.0 * delay if max_delay is None else float(max_delay)
+            if substeps is None:
+                # A drifting delay is rarely a whole number of internal
+                # steps: the evaluator's refinement for unaligned delays.
+                substeps = UNALIGNED_REFINEMENT * _exact_substeps(np.array([delay / 2]), dt)
+            settings.update(substeps=_check_integer("substeps", substeps, 1), max_delay=self.max_delay)
+        else:
+            self.max_delay = None
+        self._settings = tuple(sorted(settings.items()))
+        self._delay_model, self._pade_order = delay_model, pade_order
+        self._population = self._fitness = None
+        self._bests = []
+        self.updates = 0
+
+    def _predicted(self, fields):
+        """The last population, its worst members replaced by the best
+        carried along the drift: the optimum moves smoothly with the plant,
+        so the last two bests extrapolate to the new plant (the full step
+        and half of it)."""
+        population = self._population.copy()
+        if len(self._bests) == 2:
+            (older, older_best), (last, last_best) = self._bests
+            before, now = np.linalg.norm(last - older), np.linalg.norm(fields - last)
+            if before > 0:
+                step = (last_best - older_best) * (now / before)
+                worst = np.argsort(self._fitness)[-2:]
+                population[worst] = [last_best + step, last_best + 0.5 * step]
+        return population
+
+    def _scale(self, plant):
+        """log (Ku, Tu, Tu), the scale of the automatic log-time box."""
+        ku, tu = (float(v) for v in _ultimate(plant, delay_model=self._delay_model, pade_order=self._pade_order))
+        return np.log([ku, tu, tu])
+
+    def update(self, plant) -> dict:
+        """Retune for ``plant``; returns ``{"gains", "value", "index", "updates"}``
+        (``gains`` None when no stable controller was met)."""
+        if not isinstance(plant, self._kind):
+            raise ValueError(f"plant must be a {self._kind.__name__}, as the first; got {type(plant).__name__}")
+        fields = _single(plant)
+        if self.max_delay is not None and not 0 < float(plant.delay) <= self.max_delay:
+            raise ValueError(f"plant.delay must be in (0, max_delay = {self.max_delay:g}]; got {float(plant.delay)}")
+        scale = self._scale(plant)
+        lower = scale + np.log([f[0] for f in AUTO_LOG_TIME])
+        upper = scale + np.log([f[1] for f in AUTO_LOG_TIME])
+        first = self._population is None
+        config = self._configs[0] if first else self._configs[1]
+        if first:
+            starts = warm_start(type(plant)(*(v[None] for v in fields)), self._delay_model, self._pade_order)[0]
+            usable = starts[np.all(np.isfinite(starts) & (starts > 0), axis=1)][: config.population]
+            # The GA draws the uniform members itself; these replace the first ones.
+            population = _encode(usable, "log-time")
+        else:
+            population = self._predicted(np.asarray(fields, float))
+        self._key, key = jax.random.split(self._key)
+        traced = type(plant)(*(jnp.asarray(v, float) for v in fields))
+        population, fitness, best, value = _generations(
+            key,
+            jnp.asarray(population),
+            traced,
+            jnp.asarray(lower),
+            jnp.asarray(upper),
+            config,
+            self._settings,
+            self.index,
+        )
+        self._population, self._fitness = np.asarray(population), np.asarray(fitness)
+        self._bests = [*self._bests[-1:], (np.asarray(fields, float), np.asarray(best))]
+        self.updates += 1
+        value = float(value)
+        gains = tuple(float(g) for g in np.asarray(decode(best, "log-time"))) if value < UNSTABLE_PENALTY else None
+        return {"gains": gains, "value": value, "index": self.index.upper(), "updates": self.updates}

@@ -1,0 +1,47 @@
+"""pidjax.Retuner: continuing the GA on a drifting plant."""
+
+import jax
+import numpy as np
+import pytest
+
+import pidjax
+
+COMPILES = []
+jax.monitoring.register_event_duration_secs_listener(
+    lambda name, *_, **__: COMPILES.append(name) if name.endswith("backend_compile_duration") else None
+)
+SMALL = {"population": 16, "generations": 4, "first_generations": 12, "delay_model": "pade"}
+
+
+def test_retuner_follows_a_drifting_delay_without_recompiling():
+    """Each update's value is the evaluator's index of its gains (1e-9
+    relative); after the first two updates a new delay compiles nothing; the
+    same sequence with the same seed repeats bit for bit."""
+    delays = [0.2, 0.22, 0.24, 0.26]
+
+    def run():
+        retuner = pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, delays[0]), "ITAE", **SMALL)
+        out = []
+        for k, delay in enumerate(delays):
+            if k == 2:
+                COMPILES.clear()
+            out.append(retuner.update(pidjax.FOPDT(1.0, 1.0, delay)))
+        return out
+
+    first = run()
+    assert not COMPILES
+    for delay, result in zip(delays, first, strict=True):
+        value = pidjax.evaluate(result["gains"], pidjax.FOPDT(1.0, 1.0, delay), delay_model="pade").itae
+        np.testing.assert_allclose(result["value"], float(value), rtol=1e-9)
+    assert [r["value"] for r in run()] == [r["value"] for r in first]
+
+
+def test_retuner_rejects_bad_plants():
+    retuner = pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), "ITAE", **SMALL)
+    with pytest.raises(ValueError, match="plant must be a FOPDT"):
+        retuner.update(pidjax.SOPDT(1.0, 1.0, 0.5, 0.2))
+    exact = pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), "ITAE", population=16, generations=4, first_generations=12)
+    with pytest.raises(ValueError, match="max_delay"):
+        exact.update(pidjax.FOPDT(1.0, 1.0, 0.5))
+    with pytest.raises(ValueError, match="index"):
+        pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), "XYZ")
