@@ -10,12 +10,13 @@ from ._api import margins, step_metrics
 from ._measures import UNSTABLE_PENALTY
 
 # name: (the measure it bounds, "max" for measure <= bound or "min" for
-# measure >= bound, where the measure comes from, its smallest sensible bound)
+# measure >= bound, where the measure comes from, the bound it must exceed,
+# or equal where the last is True)
 CONSTRAINTS = {
-    "ms": ("ms", "max", "margins", 1.0),
-    "gain_margin": ("gain_margin", "min", "margins", 1.0),
-    "phase_margin": ("phase_margin", "min", "margins", 0.0),
-    "overshoot": ("overshoot_percent", "max", "step", 0.0),
+    "ms": ("ms", "max", "margins", 1.0, False),
+    "gain_margin": ("gain_margin", "min", "margins", 1.0, False),
+    "phase_margin": ("phase_margin", "min", "margins", 0.0, False),
+    "overshoot": ("overshoot_percent", "max", "step", 0.0, True),
 }
 """Constraints ``tune`` and ``sweep`` accept, by name: ``ms`` (maximum
 sensitivity, at most), ``gain_margin`` (multiplicative, at least),
@@ -24,7 +25,8 @@ each is measured as :func:`pidjax.margins` and :func:`pidjax.step_metrics`
 measure it, with the tuning's delay model."""
 
 # An infeasible controller's objective: CONSTRAINT_PENALTY * (1 + v), v its
-# summed relative violation capped at MAX_VIOLATION, so that it ranks below
+# summed violation, each relative to max(bound, 1) (so that overshoot <= 0
+# can be asked for), capped at MAX_VIOLATION, so that it ranks below
 # every feasible one (whose index is below CONSTRAINT_PENALTY) and above every
 # unstable one (UNSTABLE_PENALTY), and among the infeasible the less violating
 # ranks first: the GA's rank selection then is a feasibility ranking.
@@ -33,11 +35,15 @@ MAX_VIOLATION = 8.0
 assert CONSTRAINT_PENALTY * (1 + MAX_VIOLATION) < UNSTABLE_PENALTY
 
 
+class PerRun(tuple):
+    """Bounds one per run, as :func:`pidjax.pareto` passes its Ms levels;
+    the public ``constraints`` take one number per constraint."""
+
+
 def check_constraints(constraints, runs: int = 1):
     """``constraints`` (a dict name -> bound, or None) as the sorted names and
-    their bounds ``(runs, k)``; a bound may also be one per run ``(runs,)``
-    (as :func:`pidjax.pareto` passes them). ValueError for an unknown name
-    or a bound outside its range."""
+    their bounds ``(runs, k)``. ValueError for an unknown name or a bound
+    outside its range."""
     if constraints is None:
         return (), np.zeros((runs, 0))
     if not isinstance(constraints, dict):
@@ -46,13 +52,18 @@ def check_constraints(constraints, runs: int = 1):
     for name, bound in sorted(constraints.items()):
         if name not in CONSTRAINTS:
             raise ValueError(f"constraints: unknown constraint {name!r}; known: {', '.join(CONSTRAINTS)}")
-        smallest = CONSTRAINTS[name][3]
-        numeric = not isinstance(bound, (bool, str, np.bool_)) and np.asarray(bound).dtype.kind in "iuf"
-        values = np.broadcast_to(np.asarray(bound, float), (runs,)) if numeric and np.size(bound) in (1, runs) else None
-        if values is None or not np.all(np.isfinite(values)):
+        smallest, inclusive = CONSTRAINTS[name][3:]
+        if isinstance(bound, PerRun) and len(bound) == runs:
+            values = np.asarray(bound, float)
+        elif isinstance(bound, (int, float, np.integer, np.floating)) and not isinstance(bound, (bool, np.bool_)):
+            values = np.full(runs, float(bound))
+        else:
             raise ValueError(f"constraints[{name!r}] must be a finite number; got {bound!r}")
-        if np.any(values <= smallest):
-            raise ValueError(f"constraints[{name!r}] must be > {smallest:g}; got {bound!r}")
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"constraints[{name!r}] must be a finite number; got {bound!r}")
+        if np.any(values < smallest) or (not inclusive and np.any(values == smallest)):
+            relation = ">=" if inclusive else ">"
+            raise ValueError(f"constraints[{name!r}] must be {relation} {smallest:g}; got {bound!r}")
         names.append(name)
         columns.append(values)
     return tuple(names), np.stack(columns, axis=-1) if columns else np.zeros((runs, 0))
@@ -62,9 +73,9 @@ def _violations(measured, names, bounds):
     """Relative violation of each constraint, 0 where it holds."""
     out = []
     for name, bound in zip(names, bounds, strict=True):
-        field, sense, _, _ = CONSTRAINTS[name]
+        field, sense = CONSTRAINTS[name][:2]
         value = measured[field]
-        excess = value / bound - 1.0 if sense == "max" else 1.0 - value / bound
+        excess = (value - bound if sense == "max" else bound - value) / jnp.maximum(bound, 1.0)
         # A margin of inf (no crossover) holds; a NaN counts as the worst.
         out.append(jnp.where(jnp.isnan(excess), MAX_VIOLATION, jnp.clip(excess, 0.0, MAX_VIOLATION)))
     return out
@@ -90,13 +101,15 @@ def penalised(objective, gains, plant, names, bounds, *, delay_model, pade_order
 
 
 def report(names, bounds, step: dict | None, margin: dict | None) -> dict | None:
-    """Each constraint's bound, measured value and whether it holds."""
-    if not names or step is None:
+    """Each constraint's bound, measured value and whether it holds (value
+    None and not met without a stable controller); None without constraints."""
+    if not names:
         return None
-    measured = {**step, **margin}
+    measured = {**step, **margin} if step is not None else {}
     out = {}
     for name, bound in zip(names, map(float, bounds), strict=True):
-        field, sense, _, _ = CONSTRAINTS[name]
-        value = measured[field]
-        out[name] = {"bound": bound, "value": value, "met": value <= bound if sense == "max" else value >= bound}
+        field, sense = CONSTRAINTS[name][:2]
+        value = measured.get(field)
+        met = value is not None and (value <= bound if sense == "max" else value >= bound)
+        out[name] = {"bound": bound, "value": value, "met": bool(met)}
     return out

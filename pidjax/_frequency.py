@@ -292,7 +292,8 @@ def margins(gains, plant, opts, *, delay_model, pade_order, has_filter, n_points
     echo = neutral_gain(gains, plant, has_filter) if delay_model == "exact" else jnp.zeros((), omega.dtype)
     # The echoes of an ideal derivative behind a true delay cross -180 degrees
     # at ever higher frequencies with |L| -> Kd C B.
-    gm_echo = jnp.where(echo > 0, 1.0 / jnp.maximum(echo, 1e-300), inf)
+    # The double where keeps the gradient finite at Kd = 0, where 1 / echo is not.
+    gm_echo = jnp.where(echo > 0, 1.0 / jnp.where(echo > 0, echo, 1.0), inf)
     use_echo = jnp.abs(jnp.log(gm_echo)) < jnp.abs(jnp.log(gain_margin))
     gain_margin = jnp.where(use_echo, gm_echo, gain_margin)
     phase_crossover = jnp.where(use_echo, omega[-1], phase_crossover)

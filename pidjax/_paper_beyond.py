@@ -14,10 +14,11 @@ from ._measures import INDEX_NAMES, UNSTABLE_PENALTY, indices_from_sums, step_me
 from ._plants import FOPDT
 from ._tune import measure, sweep
 
-# The same loop with a true dead time, and the DFR loop, both as textbook
-# integrals so that the two models' values compare directly.
+# The same loop with a true dead time (indices as textbook integrals), and
+# the paper's DFR loop; the check computes both models' indices as
+# integrals, so that they compare directly.
 TRUE_MODE = {"delay_model": "exact", "convention": "integral", "dt": paper.DT, "horizon": paper.HORIZON}
-DFR_MODE = {**paper.PAPER_MODE, "convention": "integral"}
+DFR_MODE = {"delay_model": "dfr2", "dt": paper.DT, "horizon": paper.HORIZON}
 # A run "reaches" a value when it is at most 0.1 % above it.
 REACHED = 1.001
 # Paper-style boxes: per delay and gain, the range the Ziegler-Nichols and
@@ -28,12 +29,7 @@ ARMS = (
     ("auto box, gains", "bounds='auto', encoding='gains', warm_start=False"),
     ("pidjax default", "bounds='auto', encoding='log-time', warm_start=True"),
 )
-_STEP_FIELDS = (
-    ("overshoot_percent", "overshoot_percent"),
-    ("settling_time", "settling_time"),
-    ("rise_time", "rise_time"),
-    ("peak_time", "peak_time"),
-)
+_STEP_FIELDS = ("overshoot_percent", "settling_time", "rise_time", "peak_time")
 
 
 def _integral_indices(response):
@@ -114,9 +110,9 @@ def true_delay_check(gains: dict, labels: dict) -> dict:
             row.update(dict(zip(("kp", "ki", "kd"), map(float, stacked[k, j]), strict=True)))
             row.update(y0_dfr=float(jump[k, j]), stable_dfr=bool(stable["dfr"][k, j]))
             row["stable_true"] = bool(stable["true"][k, j])
-            for name, field in _STEP_FIELDS:
+            for name in _STEP_FIELDS:
                 for model in ("dfr", "true"):
-                    row[f"{name}_{model}"] = _value(reports[model][1][field][k, j], stable[model][k, j])
+                    row[f"{name}_{model}"] = _value(reports[model][1][name][k, j], stable[model][k, j])
             for name in ("ms", "stability_margin"):
                 for model in ("dfr", "true"):
                     row[f"{name}_{model}"] = _value(reports[model][2][name][k, j], stable[model][k, j])
@@ -211,8 +207,8 @@ def true_delay_reoptimised(check: dict, seeds: int, generations: int, progress=N
             theirs = on_true[(delay, label, name.upper())]
             row.update(dfr_optimum_on_true=theirs, true_optimum=mine)
             row["dfr_optimum_excess_percent"] = None if mine is None or theirs is None else 100 * (theirs / mine - 1)
-            for key, field in _STEP_FIELDS:
-                row[f"{key}_true"] = None if found is None else found.step[field]
+            for step_name in _STEP_FIELDS:
+                row[f"{step_name}_true"] = None if found is None else found.step[step_name]
             row["ms_true"] = None if found is None else found.margins["ms"]
             rows.append(row)
     return {"rows": rows, "results": table.results}

@@ -151,6 +151,7 @@ def run_paper_study(
     delays = np.asarray(paper.DELAYS)
     plant = FOPDT(1.0, 1.0, delays)
     gains = {"ziegler_nichols": np.asarray(rules.ziegler_nichols_closed_loop(plant, delay_model="dfr2"))}
+    # JAX keeps a float64 setting per thread: the fit's thread takes the caller's.
     x64 = bool(jax.config.jax_enable_x64)
 
     def fit():
@@ -160,10 +161,14 @@ def run_paper_study(
     # The fit and the GA are independent and each compiled loop runs on one
     # core: the fit runs beside the GA.
     report("Iterative Method fit", 0, 1)
-    with ThreadPoolExecutor(max_workers=1) as pool:
+    pool = ThreadPoolExecutor(max_workers=1)
+    try:
         fitting = pool.submit(fit)
         best, per_cell = _ga_controllers(seeds, generations, progress)
         gains["iterative_method"], residual = fitting.result()
+    finally:
+        # An error in the GA is raised at once, not after the fit.
+        pool.shutdown(wait=False, cancel_futures=True)
     report("Iterative Method fit", 1, 1)
     for name in INDEX_NAMES:
         gains[f"ga_{name.upper()}"] = np.array([best[(d, name.upper())].gains for d in delays])

@@ -8,6 +8,7 @@ from collections.abc import Callable
 import numpy as np
 import optax
 
+from ._constraints import PerRun
 from ._tune import _indices_of, _run, _shared, _single, _written, csv_text, markdown_text, seed_list
 
 PARETO_COLUMNS = ("ms_bound", "ms", "value", "index", "kp", "ki", "kd", "status", "on_front")
@@ -134,7 +135,7 @@ def pareto(
     grid = [(m, s) for m in levels for s in seeds]
     per_run = np.array([m for m, _ in grid])
     batch = type(plant)(*(np.full(len(grid), v) for v in fields))
-    constraints = {**(constraints or {}), "ms": per_run}
+    constraints = {**(constraints or {}), "ms": PerRun(per_run)}
     settings = _shared(locals())
     results = _run(batch, [name] * len(grid), [s for _, s in grid], **settings)
     return ParetoFront(name.upper(), [m for m, _ in grid], results)

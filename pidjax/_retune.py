@@ -4,18 +4,19 @@ population on the new plant, in one compiled call of fixed shape."""
 from __future__ import annotations
 
 import functools
+import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ._api import (
+    POINTS_PER_DELAY,
     UNALIGNED_REFINEMENT,
     _check_choice,
     _check_integer,
     _check_pade_order,
     _check_sampling,
-    _exact_substeps,
     evaluate,
 )
 from ._api import ultimate as _ultimate
@@ -34,6 +35,7 @@ def _generations(key, population, plant, lower, upper, config, settings, pick):
         members = type(plant)(*(jnp.asarray(v)[None, None] for v in plant))
         return getattr(evaluate(decode(genes, "log-time"), members, **settings), pick)
 
+    # GAOT's selection pressure q and non-uniform shape b, tune's defaults.
     params = GAParams(lower[None], upper[None], jnp.full((1,), 0.08), jnp.full((1,), 3.0))
     state, _ = _evolve(key[None], params, fitness, config, population[None])
     return state.population[0], state.fitness[0], state.best[0], state.best_fitness[0]
@@ -50,10 +52,11 @@ class Retuner:
     plant of the same kind.
 
     With the exact delay model the dead time is traced, which needs a fixed
-    internal step and delay buffer: ``substeps`` (default: what the
-    evaluator takes for a delay of half the first one that is not a whole
-    number of steps) and ``max_delay`` (default: twice the first delay); a
-    delay beyond ``max_delay`` raises ValueError.
+    internal step and delay buffer: ``substeps`` (default: 10 internal
+    steps per half the first delay, times 4, the evaluator's refinement for
+    a delay that is not a whole number of steps) and ``max_delay``
+    (default: twice the first delay); a delay beyond ``max_delay`` raises
+    ValueError.
 
     Args:
         plant: the first plant (``FOPDT``, ``SOPDT`` or ``IPDT``, scalar fields).
@@ -100,10 +103,13 @@ class Retuner:
             if delay <= 0:
                 raise ValueError("Retuner with delay_model 'exact' needs a first plant with a positive delay")
             self.max_delay = 2.0 * delay if max_delay is None else float(max_delay)
+            if not (np.isfinite(self.max_delay) and self.max_delay >= delay):
+                raise ValueError(f"max_delay must be finite and at least the first delay {delay:g}; got {max_delay!r}")
             if substeps is None:
-                # A drifting delay is rarely a whole number of internal
-                # steps: the evaluator's refinement for unaligned delays.
-                substeps = UNALIGNED_REFINEMENT * _exact_substeps(np.array([delay / 2]), dt)
+                # Enough internal steps for a delay that drifts down to half
+                # the first, refined as the evaluator refines a delay that is
+                # not a whole number of steps: a drifting one rarely is.
+                substeps = UNALIGNED_REFINEMENT * math.ceil(POINTS_PER_DELAY * dt / (delay / 2))
             settings.update(substeps=_check_integer("substeps", substeps, 1), max_delay=self.max_delay)
         else:
             self.max_delay = None
@@ -166,7 +172,8 @@ class Retuner:
             self.index,
         )
         self._population, self._fitness = np.asarray(population), np.asarray(fitness)
-        self._bests = [*self._bests[-1:], (np.asarray(fields, float), np.asarray(best))]
+        if float(value) < UNSTABLE_PENALTY:
+            self._bests = [*self._bests[-1:], (np.asarray(fields, float), np.asarray(best))]
         self.updates += 1
         value = float(value)
         gains = tuple(float(g) for g in np.asarray(decode(best, "log-time"))) if value < UNSTABLE_PENALTY else None

@@ -76,9 +76,11 @@ class Tuning:
         delay, seed, encoding, status: the run's settings and outcome
             (``"ok"``, ``"constraints not met"`` or ``"no stable candidate"``).
         constraints: per constraint of the tuning, its ``bound``, the
-            ``value`` the gains reach and whether it is ``met``; None without
-            constraints. When one is not met, ``value`` and ``ga_value`` are
-            the penalised objective (see :data:`pidjax.CONSTRAINT_PENALTY`).
+            ``value`` the gains reach and whether it is ``met`` (value None,
+            not met, without gains); None without constraints. When one is
+            not met, ``value`` and ``ga_value`` (and so ``improvement``) are
+            those of the penalised objective (see
+            :data:`pidjax.CONSTRAINT_PENALTY`).
     """
 
     gains: tuple | None
@@ -507,7 +509,7 @@ def _run(
         margin_values = floats(margin, i, _MARGIN_COLUMNS) if ok else None
         met = _constraint_report(constraint_names, constraint_bounds[i], step, margin_values)
         status = "ok" if ok else "no stable candidate"
-        if met is not None and not all(c["met"] for c in met.values()):
+        if ok and met is not None and not all(c["met"] for c in met.values()):
             status = "constraints not met"
         results.append(
             Tuning(

@@ -73,6 +73,8 @@ BAD = [
     ({"margin": 2.0}, "unknown constraint"),
     ({"ms": 0.9}, "must be > 1"),
     ({"phase_margin": -5.0}, "must be > 0"),
+    ({"overshoot": -1.0}, "must be >= 0"),
+    ({"ms": [1.3, 1.4]}, "finite number"),
     ({"overshoot": float("nan")}, "finite"),
     ({"ms": "1.4"}, "finite number"),
     ([("ms", 1.4)], "dict"),
@@ -88,7 +90,7 @@ def test_bad_constraints_raise_before_compiling(constraints, message):
 
 
 def test_pareto_front_under_every_constraint():
-    """IAE against Ms at three bounds in one call, under GM >= 2.5, PM >= 50
+    """IAE against Ms at two bounds in one call, under GM >= 2.5, PM >= 50
     degrees and overshoot <= 5 % as well (no refinement here; the slow test
     covers it): every best controller meets its bounds on python-control's
     loop (as _meets_bounds checks), the index does not rise as the Ms bound
@@ -114,3 +116,18 @@ def test_pareto_front_under_every_constraint():
         pidjax.pareto(PLANT, "IAE", ms=[0.9], **SMALL)
     with pytest.raises(ValueError, match="must not hold 'ms'"):
         pidjax.pareto(PLANT, "IAE", constraints={"ms": 1.4}, **SMALL)
+
+
+@pytest.mark.slow
+def test_ms_bound_holds_on_the_true_dead_time():
+    """Tuned with the exact delay under Ms <= 1.4: python-control's Ms of the
+    loop with a Pade approximant of order 10 (accurate far past the
+    crossover) is within 0.1 % of pidjax's and meets the bound to 0.1 %."""
+    result = pidjax.tune(PLANT, "IAE", constraints={"ms": 1.4}, population=20, generations=10, refine_steps=10)
+    assert result.status == "ok"
+    kp, ki, kd = result.gains
+    num, den = control.pade(PLANT.delay, 10)
+    loop = control.tf([kd, kp, ki], [1.0, 0.0]) * control.tf([1.0], [1.0, 1.0]) * control.tf(num, den)
+    ms = np.max(1.0 / np.abs(1.0 + loop(1j * np.logspace(-3, 2, 200_001))))
+    np.testing.assert_allclose(result.constraints["ms"]["value"], ms, rtol=1e-3)
+    assert ms <= 1.4 * 1.001
