@@ -794,7 +794,12 @@ def margins(
     pade_order: int = 4,
     options: PIDOptions | None = None,
 ) -> Margins:
-    """Gain, phase and delay margins, Ms and the paper's SM; see :class:`Margins`."""
+    """Gain, phase and delay margins, Ms and the paper's SM; see :class:`Margins`.
+
+    Differentiable: Ms is a maximum over frequency, so its gradient is exact;
+    the gain, phase and delay margins are differentiated at their crossover
+    frequency held fixed, an approximation (the crossover itself moves).
+    """
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
     cfg = LoopConfig(
         path="rational",
