@@ -378,7 +378,9 @@ def _parser():
     pa.add_argument("--quick", action="store_true", help="30 GA generations, for a smoke run")
     pa.add_argument("--no-figures", action="store_true")
     pa.add_argument(
-        "--true-delay", action="store_true", help="also re-run the GA study on the true dead time (about 80 s more)"
+        "--true-delay",
+        action="store_true",
+        help="also re-run the GA study on the true dead time (about 110 s more with one seed)",
     )
     pa.add_argument(
         "--bounds-study",
