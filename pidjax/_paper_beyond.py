@@ -12,7 +12,7 @@ from ._api import margins, simulate
 from ._loop import DIVERGENCE_BOUND, Sums
 from ._measures import INDEX_NAMES, UNSTABLE_PENALTY, indices_from_sums, step_metrics_from_response
 from ._plants import FOPDT
-from ._tune import measure, sweep
+from ._tune import sweep
 
 # The same loop with a true dead time (indices as textbook integrals), and
 # the paper's DFR loop; the check computes both models' indices as
@@ -63,7 +63,7 @@ def _kendall_tau(first, second):
     return (2 * concordant - pairs) / pairs
 
 
-def true_delay_check(gains: dict, labels: dict) -> dict:
+def true_delay_check(gains: dict, labels: dict, dfr_margins=None) -> dict:
     """The paper's controllers (DFR-tuned) on the true dead time.
 
     Every method's gains at every paper delay, evaluated as integrals with
@@ -73,10 +73,13 @@ def true_delay_check(gains: dict, labels: dict) -> dict:
     dead time has none), each index, the step measures, Ms and SM, and the
     ranking of the methods per delay and index in each model.
 
+    ``dfr_margins``: the controllers' :class:`~pidjax.Margins` in the DFR
+    model ``(methods, delays)``, when the caller has them already.
+
     Returns:
         ``{"measures", "indices", "ranking", "findings", "trajectories"}``:
         rows for the tables, a few counted findings and the two models' step
-        responses ``(methods, delays, samples)`` with their time axis.
+        responses (:class:`~pidjax.Trajectory`, ``(methods, delays, samples)``).
     """
     methods = list(gains)
     delays = np.asarray(paper.DELAYS)
@@ -87,9 +90,8 @@ def true_delay_check(gains: dict, labels: dict) -> dict:
     reports, trajectories = {}, {}
     for model, mode in (("dfr", DFR_MODE), ("true", TRUE_MODE)):
         response = simulate(stacked, plant, delay_model=mode["delay_model"], dt=mode["dt"], horizon=mode["horizon"])
-        if model == "dfr":
-            # The paper study's own report of these controllers: no new compilation.
-            margin = measure(stacked.reshape(-1, 3), flat, pade_order=4, **paper.PAPER_MODE)[2]
+        if model == "dfr" and dfr_margins is not None:
+            margin = dfr_margins
         else:
             margin = margins(stacked.reshape(-1, 3), flat, delay_model=mode["delay_model"])
         # Indices and step measures from the response already simulated
@@ -165,7 +167,7 @@ def true_delay_check(gains: dict, labels: dict) -> dict:
         "indices": index_rows,
         "ranking": ranking,
         "findings": findings,
-        "trajectories": {m: (np.asarray(t.time), np.asarray(t.output)) for m, t in trajectories.items()},
+        "trajectories": trajectories,
     }
 
 
@@ -187,10 +189,10 @@ def true_delay_reoptimised(check: dict, seeds: int, generations: int, progress=N
         **TRUE_MODE,
     )
     best = {}
-    for result in table.results:
-        cell = (result.delay, result.index)
-        if result.gains is not None and (cell not in best or result.value < best[cell].value):
-            best[cell] = result
+    for cell, runs in table.by_cell().items():
+        stable = [r for r in runs if r.gains is not None]
+        if stable:
+            best[cell] = min(stable, key=lambda r: r.value)
     dfr = {(r["delay"], r["method"]): r for r in check["measures"]}
     on_true = {(r["delay"], r["method"], r["index"]): r["true"] for r in check["indices"]}
     rows = []
@@ -235,7 +237,9 @@ def bounds_study(default_runs: dict, box, seeds: int, generations: int, progress
     and the best value any run found (within 0.1 %), and their spread.
 
     ``default_runs`` holds the pidjax-default arm's runs by cell (the main
-    study's); ``box`` is the paper-style ``(delays, 2, 3)`` box.
+    study's); ``box`` is the paper-style ``(delays, 2, 3)`` box. Returns the
+    rows, the totals per arm, every arm's runs by cell and each cell's best
+    value.
     """
     common = {"population": population, "generations": generations, "refine": False, "warm_start": False}
     runs = {"pidjax default": default_runs}
@@ -250,17 +254,15 @@ def bounds_study(default_runs: dict, box, seeds: int, generations: int, progress
             **common,
             **paper.PAPER_MODE,
         )
-        cells = {}
-        for result in table.results:
-            cells.setdefault((result.delay, result.index), []).append(result)
-        runs[arm] = cells
+        runs[arm] = table.by_cell()
     published = paper.table2_ga()
-    rows = []
+    rows, best_values = [], {}
     for j, delay in enumerate(paper.DELAYS):
         for name in INDEX_NAMES:
             cell = (delay, name.upper())
             everything = [r for arm, _ in ARMS for r in runs[arm][cell]]
             best = min(everything, key=lambda r: r.ga_value)
+            best_values[cell] = best.ga_value
             inside = bool(np.all((box[j, 0] <= best.gains) & (best.gains <= box[j, 1]))) if best.gains else False
             for arm, _ in ARMS:
                 values = np.array([r.ga_value for r in runs[arm][cell]])
@@ -297,7 +299,7 @@ def bounds_study(default_runs: dict, box, seeds: int, generations: int, progress
                 "largest_worst_ratio_to_best": max(r["worst_ratio_to_best"] for r in mine),
             }
         )
-    return {"rows": rows, "totals": totals, "runs": runs}
+    return {"rows": rows, "totals": totals, "runs": runs, "best": best_values}
 
 
 def true_delay_figures(out, check, labels, reoptimised=None) -> list[str]:
@@ -319,8 +321,9 @@ def true_delay_figures(out, check, labels, reoptimised=None) -> list[str]:
         written.append(name)
 
     shown = [m for m in ("ziegler_nichols", "ga_ISE", "ga_ITAE") if m in methods]
-    time_axis, dfr = check["trajectories"]["dfr"]
-    true = check["trajectories"]["true"][1]
+    time_axis = np.asarray(check["trajectories"]["dfr"].time)
+    dfr = np.asarray(check["trajectories"]["dfr"].output)
+    true = np.asarray(check["trajectories"]["true"].output)
     fig, axes = plt.subplots(3, 3, figsize=(12, 9))
     for j, ax in enumerate(axes.ravel()):
         for method in shown:
@@ -391,10 +394,9 @@ def bounds_figure(out, study) -> str:
         for k, (arm, _) in enumerate(ARMS):
             xs, ys = [], []
             for delay in delays:
-                cell = study["runs"][arm][(float(delay), name.upper())]
-                best = min(min(r.ga_value for r in study["runs"][a][(float(delay), name.upper())]) for a, _ in ARMS)
-                xs += [delay * offsets[arm]] * len(cell)
-                ys += [r.ga_value / best for r in cell]
+                cell = (float(delay), name.upper())
+                xs += [delay * offsets[arm]] * len(study["runs"][arm][cell])
+                ys += [r.ga_value / study["best"][cell] for r in study["runs"][arm][cell]]
             ax.plot(xs, ys, "o", ms=3, alpha=0.5, color=colors[k], label=arm)
         ax.axhline(REACHED, color="k", lw=0.5)
         ax.set_xscale("log")

@@ -17,7 +17,7 @@ import optax
 
 from . import _paper_beyond as beyond
 from . import paper, rules
-from ._api import _check_integer, evaluate, simulate
+from ._api import _check_integer, evaluate
 from ._measures import INDEX_NAMES
 from ._plants import FOPDT
 from ._refine import refine
@@ -103,9 +103,7 @@ def _ga_controllers(seeds, generations, progress):
         progress=progress,
         **paper.PAPER_MODE,
     )
-    per_cell = {}
-    for result in table.results:
-        per_cell.setdefault((result.delay, result.index), []).append(result)
+    per_cell = table.by_cell()
     best = {cell: min(runs, key=lambda r: r.ga_value) for cell, runs in per_cell.items()}
     return best, per_cell
 
@@ -206,7 +204,7 @@ def run_paper_study(
         "convergence": convergence,
     }
     report("true dead time", 0, 1)
-    check = beyond.true_delay_check(gains, LABELS)
+    check = beyond.true_delay_check(gains, LABELS, dfr_margins=margin)
     for name in ("measures", "indices", "ranking"):
         _write_table(out, f"true_delay_{name}", check[name])
     summary["true_delay"] = {k: check[k] for k in ("findings", "measures", "indices", "ranking")}
@@ -225,8 +223,8 @@ def run_paper_study(
         summary["bounds_study"] = {"paper_box": box.tolist(), "rows": study["rows"], "totals": study["totals"]}
     if figures:
         report("figures", 0, 1)
-        trajectory = simulate(stacked, plant, delay_model="dfr2", dt=paper.DT, horizon=paper.HORIZON)
-        summary["figures"] = _figures(out, ours, trajectory, per_cell)
+        # The check simulated the same DFR responses.
+        summary["figures"] = _figures(out, ours, check["trajectories"]["dfr"], per_cell)
         summary["figures"] += beyond.true_delay_figures(out, check, LABELS, reoptimised)
         if study is not None:
             summary["figures"].append(beyond.bounds_figure(out, study))

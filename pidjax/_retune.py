@@ -17,26 +17,20 @@ from ._api import (
     _check_integer,
     _check_pade_order,
     _check_sampling,
-    evaluate,
 )
-from ._api import ultimate as _ultimate
 from ._delay import DELAY_MODELS
 from ._ga import GAConfig, GAParams, _check_config, _evolve
-from ._measures import CONVENTIONS, UNSTABLE_PENALTY
-from ._tune import AUTO_LOG_TIME, _encode, _indices_of, _single, decode, warm_start
+from ._measures import CONVENTIONS, INDEX_NAMES, UNSTABLE_PENALTY
+from ._tune import _box, _fitness_fn, _indices_of, _single, decode, warm_members
 
 
-@functools.partial(jax.jit, static_argnames=("config", "settings", "pick"))
-def _generations(key, population, plant, lower, upper, config, settings, pick):
-    """``config.generations`` GA generations from ``population`` on ``plant``."""
-    settings = dict(settings)
-
-    def fitness(genes):  # (1, members, 3) -> (1, members)
-        members = type(plant)(*(jnp.asarray(v)[None, None] for v in plant))
-        return getattr(evaluate(decode(genes, "log-time"), members, **settings), pick)
-
+@functools.partial(jax.jit, static_argnames=("config", "settings"))
+def _generations(key, population, plant, picks, lower, upper, config, settings):
+    """``config.generations`` GA generations from ``population`` on ``plant``
+    (a batch of one run, as the tuner's)."""
+    fitness = _fitness_fn(plant, picks, dict(settings), "log-time", (), None)
     # GAOT's selection pressure q and non-uniform shape b, tune's defaults.
-    params = GAParams(lower[None], upper[None], jnp.full((1,), 0.08), jnp.full((1,), 3.0))
+    params = GAParams(lower, upper, jnp.full((1,), 0.08), jnp.full((1,), 3.0))
     state, _ = _evolve(key[None], params, fitness, config, population[None])
     return state.population[0], state.fitness[0], state.best[0], state.best_fitness[0]
 
@@ -134,11 +128,6 @@ class Retuner:
                 population[worst] = [last_best + step, last_best + 0.5 * step]
         return population
 
-    def _scale(self, plant):
-        """log (Ku, Tu, Tu), the scale of the automatic log-time box."""
-        ku, tu = (float(v) for v in _ultimate(plant, delay_model=self._delay_model, pade_order=self._pade_order))
-        return np.log([ku, tu, tu])
-
     def update(self, plant) -> dict:
         """Retune for ``plant``; returns ``{"gains", "value", "index", "updates"}``
         (``gains`` None when no stable controller was met)."""
@@ -147,34 +136,27 @@ class Retuner:
         fields = _single(plant)
         if self.max_delay is not None and not 0 < float(plant.delay) <= self.max_delay:
             raise ValueError(f"plant.delay must be in (0, max_delay = {self.max_delay:g}]; got {float(plant.delay)}")
-        scale = self._scale(plant)
-        lower = scale + np.log([f[0] for f in AUTO_LOG_TIME])
-        upper = scale + np.log([f[1] for f in AUTO_LOG_TIME])
+        batch = type(plant)(*(v[None] for v in fields))
+        models = (self._delay_model, self._pade_order)
+        lower, upper, _, _ = _box("auto", "log-time", batch, *models)
         first = self._population is None
         config = self._configs[0] if first else self._configs[1]
         if first:
-            starts = warm_start(type(plant)(*(v[None] for v in fields)), self._delay_model, self._pade_order)[0]
-            usable = starts[np.all(np.isfinite(starts) & (starts > 0), axis=1)][: config.population]
             # The GA draws the uniform members itself; these replace the first ones.
-            population = _encode(usable, "log-time")
+            warm = warm_members(batch, "log-time", config.population, *models)
+            population = np.zeros((0, 3)) if warm is None else warm[0]
         else:
             population = self._predicted(np.asarray(fields, float))
         self._key, key = jax.random.split(self._key)
-        traced = type(plant)(*(jnp.asarray(v, float) for v in fields))
+        traced = type(plant)(*(jnp.asarray(v, float) for v in batch))
+        picks = jnp.asarray([INDEX_NAMES.index(self.index)])
         population, fitness, best, value = _generations(
-            key,
-            jnp.asarray(population),
-            traced,
-            jnp.asarray(lower),
-            jnp.asarray(upper),
-            config,
-            self._settings,
-            self.index,
+            key, jnp.asarray(population), traced, picks, jnp.asarray(lower), jnp.asarray(upper), config, self._settings
         )
         self._population, self._fitness = np.asarray(population), np.asarray(fitness)
-        if float(value) < UNSTABLE_PENALTY:
+        value = float(value)
+        if value < UNSTABLE_PENALTY:
             self._bests = [*self._bests[-1:], (np.asarray(fields, float), np.asarray(best))]
         self.updates += 1
-        value = float(value)
         gains = tuple(float(g) for g in np.asarray(decode(best, "log-time"))) if value < UNSTABLE_PENALTY else None
         return {"gains": gains, "value": value, "index": self.index.upper(), "updates": self.updates}

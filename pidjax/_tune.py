@@ -153,6 +153,13 @@ class SweepTable:
     def to_markdown(self, path=None, digits: int = 6) -> str:
         return _written(path, markdown_text(self.rows, COLUMNS, digits))
 
+    def by_cell(self) -> dict:
+        """The results by ``(delay, index)``, each cell's runs in seed order."""
+        cells = {}
+        for result in self.results:
+            cells.setdefault((result.delay, result.index), []).append(result)
+        return cells
+
 
 def plain(value):
     """``value`` with a non-finite float as None (JSON null, an empty cell)."""
@@ -288,8 +295,15 @@ def warm_start(plant, delay_model: str = "exact", pade_order: int = 4):
     return np.stack(members, axis=-2)
 
 
-# _run's flag of the same name shadows the function there.
-_classical_members = warm_start
+def warm_members(plant, encoding, population, delay_model, pade_order):
+    """The :func:`warm_start` controllers usable in every run (finite, positive
+    gains), as chromosomes ``(runs, members, 3)`` of at most ``population``
+    members; None when there are none."""
+    starts = warm_start(plant, delay_model, pade_order)
+    usable = np.all(np.isfinite(starts) & (starts > 0), axis=(0, 2))
+    if not np.any(usable):
+        return None
+    return _encode(starts[:, usable], encoding)[:, :population]
 
 
 # ---------------------------------------------------------------- progress
@@ -450,13 +464,9 @@ def _run(
     lower, upper, box_lower, box_upper = _box(bounds, encoding, plant, delay_model, pade_order)
     _check(config, lower, upper, selection_pressure, non_uniform_shape)
     runs = len(names)
-    initial = None
-    if warm_start:
-        starts = _classical_members(plant, delay_model, pade_order)
-        usable = np.all(np.isfinite(starts) & (starts > 0), axis=(0, 2))
-        if np.any(usable):
-            initial = jnp.asarray(_encode(starts[:, usable], encoding))
-            initial = initial[:, : config.population]
+    initial = warm_members(plant, encoding, config.population, delay_model, pade_order) if warm_start else None
+    if initial is not None:
+        initial = jnp.asarray(initial)
     dtype = jnp.result_type(float)
     params = GAParams(
         jnp.asarray(lower, dtype),
