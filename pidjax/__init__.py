@@ -1,7 +1,17 @@
 """pidjax: fast, batched PID tuning and evaluation for plants with dead time."""
 
 from . import paper, rules
-from ._api import Trajectory, available_cores, evaluate, is_stable, margins, simulate, step_metrics, ultimate
+from ._api import (
+    STEP_INPUTS,
+    Trajectory,
+    available_cores,
+    evaluate,
+    is_stable,
+    margins,
+    simulate,
+    step_metrics,
+    ultimate,
+)
 from ._constraints import CONSTRAINT_PENALTY, CONSTRAINTS
 from ._controller import PIDOptions
 from ._delay import DELAY_MODELS
@@ -13,7 +23,7 @@ from ._pareto import ParetoFront, pareto
 from ._plants import FOPDT, IPDT, SOPDT
 from ._refine import Refinement, refine
 from ._retune import Retuner
-from ._tune import ENCODINGS, SweepTable, Tuning, sweep, tune, warm_start
+from ._tune import ENCODINGS, OBJECTIVES, SETPOINT_WEIGHT_RANGE, SweepTable, Tuning, sweep, tune, warm_start
 
 __version__ = "0.1.0"
 
@@ -31,13 +41,16 @@ __all__ = [
     "GATrace",
     "INDEX_NAMES",
     "IPDT",
+    "OBJECTIVES",
     "Indices",
     "Margins",
     "PIDOptions",
     "ParetoFront",
     "Refinement",
     "Retuner",
+    "SETPOINT_WEIGHT_RANGE",
     "SOPDT",
+    "STEP_INPUTS",
     "StepMetrics",
     "SweepTable",
     "Trajectory",

@@ -46,6 +46,9 @@ VERDICT_POINTS = 128
 # Members simulated together, by path; see _chunked.
 CHUNK = {"rational": 512, "dead_time": 256, "digital": 1024}
 MARGIN_POINTS = 4096
+STEP_INPUTS = ("setpoint", "load")
+"""What the simulated loop responds to: a unit setpoint step, or a unit
+step load disturbance at the plant input with the setpoint at 0."""
 # A batch of concrete delays in the exact model runs as one kernel per
 # internal step size, up to this many kernels (each compiles separately).
 MAX_DELAY_GROUPS = 8
@@ -270,7 +273,9 @@ def _exact_substeps(positive_delays, dt):
     return _aligned_substeps(positive_delays, dt, minimum, whole_steps_tolerance(positive_delays.dtype))
 
 
-def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, with_trajectory):
+def _loop_config(
+    plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, with_trajectory, load=False
+):
     """Static configuration; the paths needed for this batch of delays."""
     delays = _concrete(plant.delay)
     if delays is None and max_delay is None and (delay_model == "exact" or options.has_limits):
@@ -359,6 +364,7 @@ def _loop_config(plant, options, delay_model, pade_order, dt, n_samples, substep
         has_filter=options.has_filter,
         antiwindup=options.antiwindup,
         with_trajectory=with_trajectory,
+        load=load,
     )
     # A zero delay among positive ones in the exact model takes the rational
     # (delay-free) path for those entries.
@@ -621,6 +627,7 @@ def _dispatch(
     max_delay,
     with_trajectory,
     threads,
+    load=False,
 ):
     """``flat_fn(g, p, o, cfg, mixed, *static)`` over the flat batch.
 
@@ -634,7 +641,7 @@ def _dispatch(
 
     def configure(plant):
         return _loop_config(
-            plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, with_trajectory
+            plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, with_trajectory, load
         )
 
     size = g.shape[0]
@@ -696,8 +703,10 @@ def evaluate(
     substeps: int | None = None,
     max_delay: float | None = None,
     threads: int | None = None,
+    step: str = "setpoint",
 ) -> Indices:
-    """The five performance indices of the unit setpoint step response.
+    """The five performance indices of the unit setpoint step response
+    (or of a unit load step, see ``step``).
 
     Args:
         gains: ``(..., 3)`` array of (Kp, Ki, Kd) of the ideal parallel PID.
@@ -720,15 +729,21 @@ def evaluate(
             core this process may use (:func:`available_cores`). Results do not
             depend on it beyond round-off. Inside ``jax.jit`` or ``vmap`` the
             batch runs as one part.
+        step: ``"setpoint"`` (a unit setpoint step, no disturbance) or
+            ``"load"`` (a unit step disturbance added to the controller's
+            output at the plant input, ahead of its dead time, with the
+            setpoint at 0: the error is ``-y``; the setpoint weights then
+            play no part). See :data:`STEP_INPUTS`.
 
     Returns:
         :class:`Indices`, each field of the broadcast batch shape.
     """
     _check_choice("convention", convention, CONVENTIONS)
+    _check_choice("step", step, STEP_INPUTS)
     dt, horizon, n_samples = _check_sampling(dt, horizon)
     threads = _check_threads(threads)
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
-    args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, False, threads)
+    args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, False, threads, step == "load")
     return _reshape(_dispatch(_evaluate_flat, (convention,), g, p, o, *args), batch_shape)
 
 
@@ -744,15 +759,20 @@ def simulate(
     substeps: int | None = None,
     max_delay: float | None = None,
     threads: int | None = None,
+    step: str = "setpoint",
 ) -> Trajectory:
-    """Sampled step response (time, output, control, error); see :func:`evaluate`."""
+    """Sampled step response (time, output, control, error) to the setpoint
+    or, with ``step="load"``, to a unit load step; see :func:`evaluate`. The
+    control is the controller's output, without the load."""
+    _check_choice("step", step, STEP_INPUTS)
     dt, horizon, n_samples = _check_sampling(dt, horizon)
     threads = _check_threads(threads)
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
-    args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True, threads)
+    args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True, threads, step == "load")
     output, control, stable = _reshape(_dispatch(_simulate_flat, (), g, p, o, *args), batch_shape)
     time = jnp.arange(n_samples, dtype=output.dtype) * dt
-    return Trajectory(time, output, control, 1.0 - output, stable)
+    setpoint = 0.0 if step == "load" else 1.0
+    return Trajectory(time, output, control, setpoint - output, stable)
 
 
 def step_metrics(

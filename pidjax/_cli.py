@@ -160,6 +160,13 @@ def _ga_settings(args):
         settings["bounds"] = [args.bounds[:3], args.bounds[3:]]
     if args.constraint:
         settings["constraints"] = dict(args.constraint)
+    settings.update(objective=args.objective, load_weight=args.load_weight)
+    settings["tune_setpoint_weight"] = args.tune_setpoint_weight
+    if args.filter_time is not None or args.output_limits is not None:
+        from ._controller import PIDOptions
+
+        limits = None if args.output_limits is None else tuple(args.output_limits)
+        settings["options"] = PIDOptions(filter_time=args.filter_time, output_limits=limits)
     return settings
 
 
@@ -195,6 +202,12 @@ def _tune(args):
     names = ("Kp", "Ki", "Kd") if result.encoding == "gains" else ("Kp", "Ti", "Td")
     box = ", ".join(f"{n} in [{lo:.4g}, {hi:.4g}]" for n, lo, hi in zip(names, result.lower, result.upper, strict=True))
     print(f"box ({result.encoding}): {box}")
+    if result.objective != "setpoint" or args.tune_setpoint_weight:
+        load = result.load or {}
+        print(
+            f"objective {result.objective}; setpoint weight b = {result.setpoint_weight:.4g}"
+            + (f"; load step: IAE {load['iae']:.6g}, peak |y| {load['peak']:.4g}" if load else "")
+        )
     for name, check in (result.constraints or {}).items():
         verdict = "met" if check["met"] else "NOT met"
         print(f"constraint {name}: {check['value']:.4g} against {check['bound']:.4g}, {verdict}")
@@ -215,12 +228,16 @@ def _rules(args):
             continue
         rows.append({"rule": name, **_report(gains, plant, *sampling, rules.options(name, plant))[0]})
     if args.with_ga:
-        result = tune(plant, args.index, **_ga_settings(args))
+        from ._controller import PIDOptions
+
+        settings = _ga_settings(args)
+        result = tune(plant, args.index, **settings)
         label = f"ga_{args.index.lower()}"
         if result.gains is None:
             rows.append({"rule": label, "error": "no stable candidate"})
         else:
-            rows.append({"rule": label, **_report(np.array(result.gains)[None], plant, *sampling)[0]})
+            options = (settings.get("options") or PIDOptions())._replace(setpoint_weight=result.setpoint_weight)
+            rows.append({"rule": label, **_report(np.array(result.gains)[None], plant, *sampling, options)[0]})
     if args.json:
         print(json.dumps(rows, indent=2))
         return
@@ -334,8 +351,21 @@ def _parser():
             type=_constraint,
             action="append",
             metavar="NAME=BOUND",
-            help="ms=1.4, gain_margin=2, phase_margin=45 or overshoot=5; repeatable",
+            help="ms=1.4, gain_margin=2, phase_margin=45, overshoot=5 or control=3 (max |u|); repeatable",
         )
+        p.add_argument(
+            "--objective",
+            default="setpoint",
+            choices=["setpoint", "load", "combined"],
+            help="the response whose index is minimised: the setpoint step, a unit load step at the plant input, "
+            "or the setpoint index plus --load-weight times the load index",
+        )
+        p.add_argument("--load-weight", type=float, default=1.0, help="the load index's weight in 'combined'")
+        p.add_argument(
+            "--tune-setpoint-weight", action="store_true", help="tune the setpoint weight b in [0, 1] jointly"
+        )
+        p.add_argument("--filter-time", type=float, help="derivative filter time constant (default: ideal)")
+        p.add_argument("--output-limits", type=float, nargs=2, metavar=("U_MIN", "U_MAX"), help="actuator limits")
         p.add_argument("--no-warm-start", action="store_true", help="uniform initial population only")
         p.add_argument("--no-refine", action="store_true", help="skip the gradient refinement")
         p.add_argument("--refine-steps", type=int, default=200)

@@ -1,13 +1,13 @@
-"""Constraints on a tuned controller: robustness (Ms, gain and phase margin)
-and overshoot, as a feasibility ranking of the GA's objective."""
+"""Constraints on a tuned controller: robustness (Ms, gain and phase margin),
+overshoot and control effort, as a feasibility ranking of the GA's objective."""
 
 from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
 
-from ._api import margins, step_metrics
-from ._measures import UNSTABLE_PENALTY
+from ._api import _final_value, margins
+from ._measures import UNSTABLE_PENALTY, step_metrics_from_response
 
 # name: (the measure it bounds, "max" for measure <= bound or "min" for
 # measure >= bound, where the measure comes from, the bound it must exceed,
@@ -17,12 +17,16 @@ CONSTRAINTS = {
     "gain_margin": ("gain_margin", "min", "margins", 1.0, False),
     "phase_margin": ("phase_margin", "min", "margins", 0.0, False),
     "overshoot": ("overshoot_percent", "max", "step", 0.0, True),
+    "control": ("peak_control", "max", "step", 0.0, False),
 }
 """Constraints ``tune`` and ``sweep`` accept, by name: ``ms`` (maximum
 sensitivity, at most), ``gain_margin`` (multiplicative, at least),
-``phase_margin`` (degrees, at least) and ``overshoot`` (percent, at most);
-each is measured as :func:`pidjax.margins` and :func:`pidjax.step_metrics`
-measure it, with the tuning's delay model."""
+``phase_margin`` (degrees, at least), ``overshoot`` (percent, at most) and
+``control`` (the control effort: the largest ``|u|`` of the setpoint step
+response over the horizon, at most; see :func:`peak_control`). Each is
+measured as :func:`pidjax.margins`, :func:`pidjax.step_metrics` and
+:func:`pidjax.simulate` measure it, with the tuning's delay model and
+controller options."""
 
 # An infeasible controller's objective: CONSTRAINT_PENALTY * (1 + v), v its
 # summed violation, each relative to max(bound, 1) (so that overshoot <= 0
@@ -81,20 +85,42 @@ def _violations(measured, names, bounds):
     return out
 
 
-def penalised(objective, gains, plant, names, bounds, *, delay_model, pade_order, dt, horizon):
+def needs_response(names) -> bool:
+    """Whether a constraint of ``names`` is measured on the step response."""
+    return any(CONSTRAINTS[name][2] == "step" for name in names)
+
+
+def peak_control(response):
+    """The control effort of a sampled step response: ``max_k |u(t_k)|``.
+
+    ``u`` is the controller's output at the samples, so the impulse of an
+    ideal derivative at the setpoint step (``Kd c delta(t)``, see
+    :class:`pidjax.PIDOptions`) is not in it; a derivative filter or
+    ``derivative_setpoint_weight = 0`` makes the whole signal finite.
+    """
+    return jnp.max(jnp.abs(response.control), axis=-1)
+
+
+def response_measures(response, gains, plant, options) -> dict:
+    """The step measures and the control effort of ``response``, by field."""
+    final = _final_value(gains, plant, {"setpoint_weight": options.setpoint_weight})
+    steps = step_metrics_from_response(response.time, response.output, final, stable=response.stable)
+    return {**steps._asdict(), "peak_control": peak_control(response)}
+
+
+def penalised(objective, gains, plant, names, bounds, *, delay_model, pade_order, options, response=None):
     """``objective`` where every constraint of ``names`` holds at its
     ``bounds`` (broadcast against ``objective``, one per name), the
     feasibility-ranked penalty (see :data:`CONSTRAINT_PENALTY`) where one
-    does not; unstable loops keep theirs."""
-    sources = {CONSTRAINTS[name][2] for name in names}
+    does not; unstable loops keep theirs. ``response`` is the setpoint step
+    response the step constraints are measured on (see :func:`needs_response`)."""
     measured = {}
-    if "margins" in sources:
-        measured.update(margins(gains, plant, delay_model=delay_model, pade_order=pade_order)._asdict())
-    if "step" in sources:
-        sampling = {"dt": dt, "horizon": horizon}
+    if any(CONSTRAINTS[name][2] == "margins" for name in names):
         measured.update(
-            step_metrics(gains, plant, delay_model=delay_model, pade_order=pade_order, **sampling)._asdict()
+            margins(gains, plant, delay_model=delay_model, pade_order=pade_order, options=options)._asdict()
         )
+    if needs_response(names):
+        measured.update(response_measures(response, gains, plant, options))
     violation = jnp.minimum(sum(_violations(measured, names, bounds)), MAX_VIOLATION)
     infeasible = CONSTRAINT_PENALTY * (1.0 + violation)
     return jnp.where(objective >= UNSTABLE_PENALTY, objective, jnp.where(violation > 0, infeasible, objective))

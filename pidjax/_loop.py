@@ -63,6 +63,13 @@ class LoopConfig(NamedTuple):
     has_filter: bool
     antiwindup: str
     with_trajectory: bool
+    load: bool = False  # the response to a unit load step at the plant input, r = 0
+
+
+def setpoint_level(cfg: LoopConfig) -> float:
+    """The setpoint after the step: 1 for the setpoint step, 0 for the
+    load step, whose error is then ``-y``."""
+    return 0.0 if cfg.load else 1.0
 
 
 class Sums(NamedTuple):
@@ -131,13 +138,19 @@ class ClosedLoop(NamedTuple):
     well_posed: jnp.ndarray  # 1 + Kd C B > 0 for an ideal derivative
 
 
-def closed_loop(gains, a_p, b_p, c_p, opts, has_filter: bool) -> ClosedLoop:
+def closed_loop(gains, a_p, b_p, c_p, opts, has_filter: bool, load: bool = False) -> ClosedLoop:
     """Closed loop of a PID and a strictly proper plant (A, B, C), for t > 0.
 
     With an ideal derivative the control law ``u = ... + Kd (c r' - C x')``
     contains ``C B u`` itself; solving for ``u`` divides by ``1 + Kd C B``, and
     the setpoint impulse ``Kd c delta(t)`` moves the state to
     ``B Kd c / (1 + Kd C B)`` at ``t = 0+``.
+
+    With ``load`` the constant input is a unit step ``d`` added to the
+    controller output at the plant input, with ``r = 0``: it drives the
+    plant as ``B d`` (``B d / (1 + Kd C B)`` through an ideal derivative,
+    which then also feeds ``-Kd C B d / (1 + Kd C B)`` into ``u``), the
+    state starts at zero, and ``u`` is the controller's output without ``d``.
     """
     dtype = a_p.dtype
     kp, ki, kd = gains[0], gains[1], gains[2]
@@ -157,6 +170,8 @@ def closed_loop(gains, a_p, b_p, c_p, opts, has_filter: bool) -> ClosedLoop:
             ]
         )
         f_vector = jnp.concatenate([b_p * kr, jnp.stack([1.0 + zero, c / tf])])
+        if load:
+            f_vector, kr = jnp.concatenate([b_p, jnp.zeros(2, dtype)]), zero
         cy = jnp.concatenate([c_p, jnp.zeros(2, dtype)])
         initial = jnp.zeros(n + 2, dtype)
         well_posed = jnp.asarray(True)
@@ -177,6 +192,9 @@ def closed_loop(gains, a_p, b_p, c_p, opts, has_filter: bool) -> ClosedLoop:
         f_vector = jnp.concatenate([b_p * kr, jnp.ones(1, dtype)])
         cy = jnp.concatenate([c_p, jnp.zeros(1, dtype)])
         initial = jnp.concatenate([b_p * kd * c / den, jnp.zeros(1, dtype)])
+        if load:
+            f_vector = jnp.concatenate([b_p / den, jnp.zeros(1, dtype)])
+            kr, initial = -kd * cb / den, jnp.zeros(n + 1, dtype)
     return ClosedLoop(f_matrix, f_vector, cy, ku, kr, initial, well_posed)
 
 
@@ -201,7 +219,7 @@ def _map(fn, *args):
 def rational_closed_loop(gains, plant, opts, cfg: LoopConfig) -> ClosedLoop:
     """The closed loop of one controller with the configured rational delay model."""
     a_p, b_p, c_p = delayed_plant(plant, cfg.delay_model, cfg.pade_order)
-    return closed_loop(gains, a_p, b_p, c_p, opts, cfg.has_filter)
+    return closed_loop(gains, a_p, b_p, c_p, opts, cfg.has_filter, cfg.load)
 
 
 def _accumulate(sums: Sums, error, time):
@@ -254,7 +272,7 @@ def _sample_loop(fine_step, init, batch, dtype, cfg):
         fine, (y, u) = fine_step(fine)
         if cfg.substeps > 1:
             fine = lax.fori_loop(0, cfg.substeps - 1, lambda _, c: fine_step(c)[0], fine)
-        error = 1.0 - y
+        error = setpoint_level(cfg) - y
         outputs = (y, u, error) if cfg.with_trajectory else (None, None, error)
         return (fine, _accumulate(sums, error, time)), outputs
 
@@ -320,8 +338,8 @@ def _form(matrix, z):
 class _Block(NamedTuple):
     """What one block of ``count`` samples needs, starting from the state ``z``.
 
-    ``error_rows[j] . z`` is the error ``e = 1 - y`` at sample j of the block
-    (the augmented state ``z = (xi, 1)`` carries the setpoint); the squared
+    ``error_rows[j] . z`` is the error ``e = r - y`` at sample j of the block
+    (the augmented state ``z = (xi, 1)`` carries the step input); the squared
     errors of the block sum to ``z^T squares z`` and their times since the
     block start weight to ``z^T timed_squares z``.
     """
@@ -366,6 +384,7 @@ def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     """
     batch = gains.shape[0]
     m = RATIONAL_BLOCK
+    level = setpoint_level(cfg)
 
     def setup(g, p, o):
         loop = rational_closed_loop(g, p, o, cfg)
@@ -373,7 +392,7 @@ def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         augmented = jnp.zeros((n + 1, n + 1), loop.f_matrix.dtype)
         augmented = augmented.at[:n, :n].set(loop.f_matrix * cfg.dt)
         augmented = augmented.at[:n, n].set(loop.f_vector * cfg.dt)
-        error_row = jnp.concatenate([-loop.cy, jnp.ones(1, loop.cy.dtype)])
+        error_row = jnp.concatenate([-loop.cy, jnp.full(1, level, loop.cy.dtype)])
         control_row = jnp.concatenate([loop.ku, loop.kr[None]])
         return loop, augmented, error_row, control_row
 
@@ -394,7 +413,7 @@ def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     control_rows = _block_rows(control_row, a, m) if cfg.with_trajectory else None
 
     def advance(z):
-        frozen = ~(jnp.abs(1.0 - dot(error_row, z)) <= DIVERGENCE_BOUND)
+        frozen = ~(jnp.abs(level - dot(error_row, z)) <= DIVERGENCE_BOUND)
         return jnp.where(frozen, z, matvec(power, z))
 
     def step(carry, start_time):
@@ -402,7 +421,7 @@ def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         block_sums, errors = _block_sums(block, z, start_time, cfg.dt)
         sums = Sums(*(s + b for s, b in zip(sums, block_sums, strict=True)))
         if cfg.with_trajectory:
-            outputs = (1.0 - jnp.stack(errors), jnp.stack([dot(row, z) for row in control_rows]))
+            outputs = (level - jnp.stack(errors), jnp.stack([dot(row, z) for row in control_rows]))
         else:
             outputs = None
         return (advance(z), sums), outputs
@@ -418,7 +437,7 @@ def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
 
     if cfg.with_trajectory:
         last_controls = jnp.stack([dot(row, z) for row in control_rows[:tail]])
-        output = jnp.concatenate([jnp.reshape(outputs[0], (-1, batch)), 1.0 - jnp.stack(last_errors)])
+        output = jnp.concatenate([jnp.reshape(outputs[0], (-1, batch)), level - jnp.stack(last_errors)])
         control = jnp.concatenate([jnp.reshape(outputs[1], (-1, batch)), last_controls])
     else:
         output = control = None
@@ -471,8 +490,11 @@ class DeadTimeLoop(NamedTuple):
     dy: jnp.ndarray
 
 
-def dead_time_plant(plant, opts, has_filter: bool) -> DeadTimeLoop:
-    """The gain-free part of the dead-time loop: plant, integrator, filter."""
+def dead_time_plant(plant, opts, has_filter: bool, load: bool = False) -> DeadTimeLoop:
+    """The gain-free part of the dead-time loop: plant, integrator, filter.
+
+    For the load step ``r = 0``: nothing but the delayed drive enters.
+    """
     a, b_in, c_out = plant.state_space()
     dtype = a.dtype
     n = a.shape[0]
@@ -502,6 +524,8 @@ def dead_time_plant(plant, opts, has_filter: bool) -> DeadTimeLoop:
         g_setpoint = jnp.concatenate([jnp.zeros(n, dtype), jnp.ones(1, dtype)])
         cy = jnp.concatenate([c_out, jnp.zeros(1, dtype)])
         dy = jnp.stack([jnp.zeros((), dtype), cb])
+    if load:
+        g_setpoint = jnp.zeros_like(g_setpoint)
     return DeadTimeLoop(f_matrix, g_matrix, g_setpoint, cy, dy)
 
 
@@ -521,8 +545,13 @@ class DeadTimeController(NamedTuple):
     echo_constant: jnp.ndarray
 
 
-def dead_time_controller(gains, plant, opts, has_filter: bool) -> DeadTimeController:
-    """The gain-dependent part of the dead-time loop, for one controller."""
+def dead_time_controller(gains, plant, opts, has_filter: bool, load: bool = False) -> DeadTimeController:
+    """The gain-dependent part of the dead-time loop, for one controller.
+
+    For the load step the constant part of the plant's drive is the unit
+    load ``d`` itself, delayed with the controller's output (both enter at
+    the plant input, ahead of its dead time), and ``r = 0``.
+    """
     _, b_in, c_out = plant.state_space()
     dtype = c_out.dtype
     kp, ki, kd = gains[0], gains[1], gains[2]
@@ -532,9 +561,13 @@ def dead_time_controller(gains, plant, opts, has_filter: bool) -> DeadTimeContro
         tf = jnp.asarray(opts["filter_time"], dtype)
         mix = jnp.stack([jnp.stack([-(kp + kd / tf), ki, -kd / tf]), jnp.zeros(3, dtype)])
         constant = jnp.stack([kp * b + kd * c / tf, zero])
+        if load:
+            constant = jnp.stack([1.0 + zero, zero])
         return DeadTimeController(mix, constant, zero, zero)
     cb = c_out @ b_in
     mix = jnp.stack([jnp.stack([-kp, ki]), jnp.stack([-kd, zero])])
+    if load:
+        return DeadTimeController(mix, jnp.stack([1.0 + zero, zero]), -cb * kd, zero)
     constant = jnp.stack([kp * b, kd * c])
     return DeadTimeController(mix, constant, -cb * kd, cb * kd * c)
 
@@ -670,11 +703,12 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     batch = gains.shape[0]
     h = cfg.dt / cfg.substeps
     size = cfg.block
+    level = setpoint_level(cfg)
 
     trajectory_slope = cfg.with_trajectory and not cfg.has_filter
 
     def plant_setup(p, o):
-        loop = dead_time_plant(p, o, cfg.has_filter)
+        loop = dead_time_plant(p, o, cfg.has_filter, cfg.load)
         observe = dead_time_signals(loop, cfg.has_filter)
         if trajectory_slope:
             # The output's slope at each node, for the control signal's regular part.
@@ -690,7 +724,7 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     n_observed = observe.shape[0]
     transfer = _observed_transfer(_block_transfer(phi, size), _lifted(observe, 2), size)
     gamma1, gamma2, gamma_r = _lifted(gamma1, 2), _lifted(gamma2, 2), _lifted(gamma_r, 1)
-    ctrl = _map(partial(dead_time_controller, has_filter=cfg.has_filter), gains, plant, opts)
+    ctrl = _map(partial(dead_time_controller, has_filter=cfg.has_filter, load=cfg.load), gains, plant, opts)
     dtype = ctrl.mix.dtype
     n, m = gamma1.shape[:2]
     p = 3 if cfg.has_filter else 2
@@ -832,7 +866,7 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         beyond = sum(jnp.where(jnp.abs(y[j]) < DIVERGENCE_BOUND, 0.0, 1.0) for j in range(rows_inside))
         sample_time = (index // blocks_per_sample).astype(dtype) * (cfg.dt * size * blocks_per_sample / cfg.substeps)
         weight = 1.0 if blocks_per_sample == 1 else (index % blocks_per_sample == 0).astype(dtype)
-        errors = [1.0 - y[j] for j in rows_used]
+        errors = [level - y[j] for j in rows_used]
         times = [sample_time + j // cfg.substeps * cfg.dt for j in rows_used]
         sums = carry.sums + jnp.stack(
             [
@@ -852,8 +886,9 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         carry = _BlockCarry(state, line, fetched, sums)
         if not cfg.with_trajectory:
             return carry, errors[-1]
-        # w = mix sigma + constant at the start of each step (t >= 0: r = 1).
-        u = sum(mix[0, q] * signals_now[q] for q in range(p)) + constant[0]
+        # w = mix sigma + constant at the start of each step (t >= 0: r = 1);
+        # the load, which is not the controller's, is left out.
+        u = sum(mix[0, q] * signals_now[q] for q in range(p)) + level * constant[0]
         if trajectory_slope:
             # The regular part of the control signal: the impulses of an ideal
             # derivative at the jumps of the error are not representable.
@@ -914,13 +949,13 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
             return jnp.concatenate([jnp.reshape(full, (-1, batch))[::blocks_per_sample], tail])
 
         output, control = samples(outputs[0], last[0]), samples(outputs[1], last[1])
-        last_error = 1.0 - output[-1]
+        last_error = level - output[-1]
     else:
         output = control = None
         last_error = last
     # Node 0 reads only the time before the step, when nothing is applied: a
     # delay of at least one internal step keeps y(0+) = 0.
-    first_error = jnp.ones((batch,), dtype)
+    first_error = jnp.full((batch,), level, dtype)
     sums = Sums(*carry.sums[:4])
     diverged = carry.sums[4] > 0
     return _result(sums, first_error, last_error, diverged, output, control, cfg)
@@ -949,6 +984,7 @@ def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     """Sampled-data PID with actuator limits, plant and delay exact between steps."""
     batch = gains.shape[0]
     h = cfg.dt / cfg.substeps
+    level = setpoint_level(cfg)
 
     def plant_setup(p):
         a_p, b_p, c_p = delayed_plant(p, cfg.delay_model, cfg.pade_order)
@@ -986,12 +1022,13 @@ def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         k = carry.step
         y, out_of_bounds = _bounded(dot(c_p, carry.state))
         diverged = carry.diverged | out_of_bounds
-        error = 1.0 - y
-        error_c = c - y
+        error = level - y
+        error_c = c * level - y
         derivative = decay * carry.derivative + slope_gain * (error_c - carry.previous_error_c)
-        unsaturated = kp * (b - y) + carry.integral + derivative
+        unsaturated = kp * (b * level - y) + carry.integral + derivative
         u = jnp.clip(unsaturated, u_min, u_max)
-        buffer = lax.dynamic_update_index_in_dim(carry.buffer, u, k % nb, 0)
+        # The load adds to the actuator's output, after its limits.
+        buffer = lax.dynamic_update_index_in_dim(carry.buffer, u + (1.0 - level), k % nb, 0)
         v_old = _read(buffer, (k - whole - 1) % nb)
         v_new = _read(buffer, (k - whole) % nb)
         advanced = matvec(phi, carry.state) + _column(gamma_old) * v_old + _column(gamma_new) * v_new

@@ -53,6 +53,25 @@ def indices_from_sums(sums, first_error, last_error, n_samples, dt, convention, 
     return Indices(guard(mse), guard(iae), guard(ise), guard(itae), guard(itse), ok)
 
 
+def indices_from_response(time, error, ok, convention) -> Indices:
+    """The five indices of sampled errors ``error[..., k]`` at ``time[k]``
+    (a :class:`pidjax.Trajectory`'s), as :func:`pidjax.evaluate` gives them
+    from its running sums; ``ok`` False takes the penalty."""
+    error = jnp.asarray(error)
+    time = jnp.asarray(time, error.dtype)
+    square, absolute = error * error, jnp.abs(error)
+    sums = _Sums(square.sum(-1), absolute.sum(-1), (time * absolute).sum(-1), (time * square).sum(-1))
+    dt = time[1] - time[0]
+    return indices_from_sums(sums, error[..., 0], error[..., -1], time.shape[0], dt, convention, ok)
+
+
+class _Sums(NamedTuple):
+    ise: jnp.ndarray
+    iae: jnp.ndarray
+    itae: jnp.ndarray
+    itse: jnp.ndarray
+
+
 class StepMetrics(NamedTuple):
     """Standard measures of the unit setpoint step response.
 

@@ -9,8 +9,8 @@ import numpy as np
 
 from . import paper
 from ._api import margins, simulate
-from ._loop import DIVERGENCE_BOUND, Sums
-from ._measures import INDEX_NAMES, UNSTABLE_PENALTY, indices_from_sums, step_metrics_from_response
+from ._loop import DIVERGENCE_BOUND
+from ._measures import INDEX_NAMES, UNSTABLE_PENALTY, Indices, indices_from_response, step_metrics_from_response
 from ._plants import FOPDT
 from ._tune import sweep
 
@@ -35,12 +35,9 @@ _STEP_FIELDS = ("overshoot_percent", "settling_time", "rise_time", "peak_time")
 def _integral_indices(response):
     """The five indices as integrals (the library's convention) of sampled
     responses; an unstable or diverged one is marked ``stable = False``."""
-    error, time = np.asarray(response.error), np.asarray(response.time)
     ok = np.asarray(response.stable) & np.all(np.abs(np.asarray(response.output)) < DIVERGENCE_BOUND, axis=-1)
-    square, absolute = error**2, np.abs(error)
-    sums = Sums(square.sum(-1), absolute.sum(-1), (time * absolute).sum(-1), (time * square).sum(-1))
-    dt = float(time[1] - time[0])
-    return indices_from_sums(sums, error[..., 0], error[..., -1], time.size, dt, "integral", ok)
+    indices = indices_from_response(np.asarray(response.time), np.asarray(response.error), ok, "integral")
+    return Indices(*(np.asarray(v) for v in indices))
 
 
 def _value(value, stable):

@@ -1,5 +1,6 @@
-"""The trade-off between an index and robustness: the index minimised under
-a sweep of maximum-sensitivity bounds, all in one compiled GA."""
+"""The trade-off between an index and robustness or control effort: the
+index minimised under a sweep of bounds on Ms or on the peak control signal,
+all in one compiled GA."""
 
 from __future__ import annotations
 
@@ -8,25 +9,44 @@ from collections.abc import Callable
 import numpy as np
 import optax
 
+from ._api import _check_choice
 from ._constraints import PerRun
+from ._controller import PIDOptions
 from ._tune import _indices_of, _run, _shared, _single, _written, csv_text, markdown_text, seed_list
 
+# against: (the constraint it bounds, the measure reached, where the
+# measure is in a Tuning, the axis label, its short name)
+AGAINST = {
+    "ms": ("ms", "ms", "margins", "maximum sensitivity Ms", "Ms"),
+    "control": ("control", "peak_control", "step", "control effort max |u|", "max |u|"),
+}
+"""What :func:`pidjax.pareto` trades the index against: ``"ms"`` (the
+maximum sensitivity) or ``"control"`` (the control effort, the largest
+``|u|`` of the setpoint step response, see :data:`pidjax.CONSTRAINTS`)."""
 PARETO_COLUMNS = ("ms_bound", "ms", "value", "index", "kp", "ki", "kd", "status", "on_front")
 
 
-class ParetoFront:
-    """The best controller found under each Ms bound (over the seeds).
+def _columns(against):
+    constraint, measure = AGAINST[against][:2]
+    return (f"{constraint}_bound", measure) + PARETO_COLUMNS[2:]
 
-    ``rows``: one per bound, ascending (:data:`PARETO_COLUMNS`); ``ms`` is the
-    Ms its gains reach, ``value`` the index, ``on_front`` whether no other
-    row is at least as good in both and better in one. ``results`` holds
-    every run's :class:`~pidjax.Tuning`.
+
+class ParetoFront:
+    """The best controller found under each bound (over the seeds).
+
+    ``rows``: one per bound, ascending; columns :data:`PARETO_COLUMNS` for
+    ``against = "ms"`` (``ms_bound``, the Ms reached ``ms``, ...) and
+    ``control_bound``, ``peak_control``, ... for ``"control"``; ``value`` is
+    the index, ``on_front`` whether no other row is at least as good in both
+    and better in one. ``results`` holds every run's :class:`~pidjax.Tuning`.
     """
 
-    columns = PARETO_COLUMNS
-
-    def __init__(self, index, bounds, results):
+    def __init__(self, index, bounds, results, against="ms"):
         self.index = index
+        self.against = against
+        self.columns = _columns(against)
+        bound_column, measure = self.columns[:2]
+        source = AGAINST[against][2]
         self.results = list(results)
         best = {}
         for bound, result in zip(bounds, self.results, strict=True):
@@ -36,15 +56,16 @@ class ParetoFront:
         self.rows = []
         for bound in sorted(set(bounds)):
             result = best.get(bound)
-            row = {"ms_bound": bound, "index": index, "status": "ok" if result else "no feasible candidate"}
+            row = {bound_column: bound, "index": index, "status": "ok" if result else "no feasible candidate"}
             if result is not None:
-                row.update(ms=result.margins["ms"], value=result.value)
+                reached = (result.margins if source == "margins" else result.step)[measure]
+                row.update({measure: reached, "value": result.value})
                 row.update(dict(zip(("kp", "ki", "kd"), result.gains, strict=True)))
-            self.rows.append({name: row.get(name) for name in PARETO_COLUMNS})
-        points = [(r["ms"], r["value"]) for r in self.rows if r["value"] is not None]
+            self.rows.append({name: row.get(name) for name in self.columns})
+        points = [(r[measure], r["value"]) for r in self.rows if r["value"] is not None]
         for row in self.rows:
             if row["value"] is not None:
-                mine = (row["ms"], row["value"])
+                mine = (row[measure], row["value"])
                 row["on_front"] = not any(
                     p[0] <= mine[0] and p[1] <= mine[1] and (p[0] < mine[0] or p[1] < mine[1]) for p in points
                 )
@@ -53,38 +74,45 @@ class ParetoFront:
         return len(self.rows)
 
     def __repr__(self):
-        return f"ParetoFront({self.index}, {len(self)} bounds)\n" + self.to_markdown(digits=4)
+        return f"ParetoFront({self.index} against {self.against}, {len(self)} bounds)\n" + self.to_markdown(digits=4)
 
     def to_csv(self, path=None) -> str:
-        return _written(path, csv_text(self.rows, PARETO_COLUMNS))
+        return _written(path, csv_text(self.rows, self.columns))
 
     def to_markdown(self, path=None, digits: int = 6) -> str:
-        return _written(path, markdown_text(self.rows, PARETO_COLUMNS, digits))
+        return _written(path, markdown_text(self.rows, self.columns, digits))
 
     def plot(self, ax=None):
-        """The index against the Ms reached, front points joined; returns the axes."""
+        """The index against the measure reached, front points joined; returns the axes."""
         import matplotlib.pyplot as plt
 
         if ax is None:
             _, ax = plt.subplots(figsize=(5, 3.5))
+        bound_column, measure = self.columns[:2]
         found = [r for r in self.rows if r["value"] is not None]
         front = [r for r in found if r["on_front"]]
-        ax.plot([r["ms"] for r in front], [r["value"] for r in front], "-o", label="front")
-        ax.plot([r["ms"] for r in found], [r["value"] for r in found], "x", color="gray", label="best under each bound")
+        ax.plot([r[measure] for r in front], [r["value"] for r in front], "-o", label="front")
+        best = ([r[measure] for r in found], [r["value"] for r in found])
+        ax.plot(*best, "x", color="gray", label="best under each bound")
         for r in found:
-            ax.axvline(r["ms_bound"], color="gray", lw=0.3)
-        ax.set_xlabel("maximum sensitivity Ms")
+            ax.axvline(r[bound_column], color="gray", lw=0.3)
+        label, short = AGAINST[self.against][3:]
+        ax.set_xlabel(label)
         ax.set_ylabel(self.index)
-        ax.set_title(f"{self.index} against Ms (thin lines: the bounds)")
+        ax.set_title(f"{self.index} against {short} (thin lines: the bounds)")
         ax.legend(fontsize=8)
         return ax
+
+
+DEFAULT_MS_LEVELS = (1.2, 1.3, 1.4, 1.5, 1.6, 1.8, 2.0, 2.5)
 
 
 def pareto(
     plant,
     index: str = "IAE",
-    ms=(1.2, 1.3, 1.4, 1.5, 1.6, 1.8, 2.0, 2.5),
+    levels=None,
     *,
+    against: str = "ms",
     seeds=1,
     delay_model: str = "exact",
     convention: str = "integral",
@@ -103,39 +131,55 @@ def pareto(
     dt: float = 0.01,
     horizon: float = 15.0,
     constraints: dict | None = None,
+    objective: str = "setpoint",
+    load_weight: float = 1.0,
+    tune_setpoint_weight: bool = False,
+    options: PIDOptions | None = None,
     progress: Callable | None = None,
 ) -> ParetoFront:
-    """``index`` minimised under ``Ms <= m`` for every ``m`` of ``ms``, every
-    bound and seed a run of one compiled GA (and refinement).
+    """``index`` minimised under ``measure <= m`` for every ``m`` of
+    ``levels``, every bound and seed a run of one compiled GA (and refinement).
 
     Args:
         plant: one ``FOPDT``, ``SOPDT`` or ``IPDT``.
-        ms: the Ms bounds, each > 1.
+        levels: the bounds: Ms bounds, each > 1 (by default
+            :data:`DEFAULT_MS_LEVELS`), or control-effort bounds, each > 0
+            (no default: the effort scales with the plant's gain).
+        against: ``"ms"`` or ``"control"``, see :data:`AGAINST`.
         seeds: a count or a sequence of seeds; each bound keeps its best run.
         constraints: further constraints every run meets (see
-            :data:`pidjax.CONSTRAINTS`); ``ms`` is set per run.
-        The rest: as in :func:`pidjax.tune`.
+            :data:`pidjax.CONSTRAINTS`); the one ``against`` names is set per run.
+        The rest: as in :func:`pidjax.tune`; ``options`` with a derivative
+            filter bounds the whole control signal (see
+            :func:`pidjax._constraints.peak_control`).
 
     Returns:
         :class:`ParetoFront`.
     """
     fields = _single(plant)
     (name,) = _indices_of([index])
+    _check_choice("against", against, tuple(AGAINST))
+    constraint = AGAINST[against][0]
+    smallest = 1.0 if against == "ms" else 0.0
+    if levels is None:
+        if against != "ms":
+            raise ValueError("levels must be given for against='control': bounds on max |u|, each > 0")
+        levels = DEFAULT_MS_LEVELS
     try:
-        levels = [float(m) for m in np.asarray(ms, float).reshape(-1)]
+        levels = [float(m) for m in np.asarray(levels, float).reshape(-1)]
     except (TypeError, ValueError):
-        raise ValueError(f"ms must be a list of Ms bounds > 1; got {ms!r}") from None
-    if not levels or not all(np.isfinite(m) and m > 1 for m in levels):
-        raise ValueError(f"ms must be a non-empty list of finite Ms bounds > 1; got {levels}")
+        raise ValueError(f"levels must be a list of {against} bounds > {smallest:g}; got {levels!r}") from None
+    if not levels or not all(np.isfinite(m) and m > smallest for m in levels):
+        raise ValueError(f"levels must be a non-empty list of finite {against} bounds > {smallest:g}; got {levels}")
     seeds = seed_list(seeds)
     if constraints is not None and not isinstance(constraints, dict):
         raise ValueError(f"constraints must be a dict such as {{'overshoot': 5}}; got {constraints!r}")
-    if constraints and "ms" in constraints:
-        raise ValueError("constraints must not hold 'ms': pareto sets it from ms")
+    if constraints and constraint in constraints:
+        raise ValueError(f"constraints must not hold {constraint!r}: pareto sets it from levels")
     grid = [(m, s) for m in levels for s in seeds]
     per_run = np.array([m for m, _ in grid])
     batch = type(plant)(*(np.full(len(grid), v) for v in fields))
-    constraints = {**(constraints or {}), "ms": PerRun(per_run)}
+    constraints = {**(constraints or {}), constraint: PerRun(per_run)}
     settings = _shared(locals())
     results = _run(batch, [name] * len(grid), [s for _, s in grid], **settings)
-    return ParetoFront(name.upper(), [m for m, _ in grid], results)
+    return ParetoFront(name.upper(), [m for m, _ in grid], results, against)

@@ -21,14 +21,14 @@ from ._api import (
 from ._delay import DELAY_MODELS
 from ._ga import GAConfig, GAParams, _check_config, _evolve
 from ._measures import CONVENTIONS, INDEX_NAMES, UNSTABLE_PENALTY
-from ._tune import _box, _fitness_fn, _indices_of, _single, decode, warm_members
+from ._tune import SETPOINT_GOAL, _box, _fitness_fn, _indices_of, _single, decode, warm_members
 
 
 @functools.partial(jax.jit, static_argnames=("config", "settings"))
 def _generations(key, population, plant, picks, lower, upper, config, settings):
     """``config.generations`` GA generations from ``population`` on ``plant``
     (a batch of one run, as the tuner's)."""
-    fitness = _fitness_fn(plant, picks, dict(settings), "log-time", (), None)
+    fitness = _fitness_fn(plant, picks, dict(settings), "log-time", (), None, SETPOINT_GOAL, None)
     # GAOT's selection pressure q and non-uniform shape b, tune's defaults.
     params = GAParams(lower, upper, jnp.full((1,), 0.08), jnp.full((1,), 3.0))
     state, _ = _evolve(key[None], params, fitness, config, population[None])

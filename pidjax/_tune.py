@@ -3,6 +3,7 @@ optional gradient refinement, and a report of every result."""
 
 from __future__ import annotations
 
+import collections
 import csv
 import functools
 import io
@@ -10,6 +11,7 @@ import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -20,19 +22,21 @@ from . import rules
 from ._api import (
     _check_choice,
     _check_integer,
+    _check_options,
     _check_pade_order,
     _check_plant,
     _check_sampling,
     evaluate,
     margins,
-    step_metrics,
+    simulate,
 )
 from ._api import ultimate as _ultimate
-from ._constraints import check_constraints, penalised
+from ._constraints import check_constraints, needs_response, penalised, response_measures
 from ._constraints import report as _constraint_report
+from ._controller import PIDOptions
 from ._delay import DELAY_MODELS
 from ._ga import GAConfig, GAParams, GATrace, _check, _check_config, _evolve
-from ._measures import CONVENTIONS, INDEX_NAMES, UNSTABLE_PENALTY
+from ._measures import CONVENTIONS, INDEX_NAMES, UNSTABLE_PENALTY, StepMetrics, indices_from_response
 from ._plants import FOPDT, IPDT, SOPDT
 from ._refine import check_settings
 from ._refine import refine as _refine
@@ -48,12 +52,67 @@ axis-aligned one here. ``"gains"``: ``(Kp, Ki, Kd)`` themselves in a linear
 box, the paper's chromosome.
 """
 
+OBJECTIVES = ("setpoint", "load", "combined")
+"""What ``tune`` and ``sweep`` minimise, the ``index`` of: ``"setpoint"``
+the unit setpoint step response (the paper's); ``"load"`` the response to a
+unit step load disturbance at the plant input (see :func:`pidjax.evaluate`'s
+``step``); ``"combined"`` the setpoint response's index plus ``load_weight``
+times the load response's."""
+# The setpoint weight's range when it is tuned, a fourth gene.
+SETPOINT_WEIGHT_RANGE = (0.0, 1.0)
+
 # bounds="auto": multiples of the plant's ultimate gain Ku and period Tu.
 AUTO_LOG_TIME = ((0.01, 1.0), (0.05, 50.0), (0.001, 1.0))  # Kp / Ku, Ti / Tu, Td / Tu
 AUTO_GAINS = (1.0, 2.0, 0.25)  # upper Kp / Ku, Ki / (Ku / Tu), Kd / (Ku Tu); lower 0
 # IMC closed-loop time constants of the warm start, in units of the delay.
 WARM_START_TAU = (0.25, 0.5, 1.0, 2.0)
 _OPERATORS = tuple(name for name in GAConfig._fields if name not in ("population", "generations"))
+
+
+class Goal(NamedTuple):
+    """What the study minimises, static and hashable: the objective, whether
+    the setpoint weight is a gene, and the controller's options (scalars)."""
+
+    objective: str
+    tune_setpoint_weight: bool
+    options: PIDOptions
+
+
+def _check_goal(objective, load_weight, tune_setpoint_weight, options) -> tuple[Goal, float]:
+    _check_choice("objective", objective, OBJECTIVES)
+    if isinstance(load_weight, bool) or not isinstance(load_weight, (int, float, np.integer, np.floating)):
+        raise ValueError(f"load_weight must be a positive finite number; got {load_weight!r}")
+    if not (math.isfinite(load_weight) and load_weight > 0):
+        raise ValueError(f"load_weight must be a positive finite number; got {load_weight!r}")
+    if not isinstance(tune_setpoint_weight, (bool, np.bool_)):
+        raise ValueError(f"tune_setpoint_weight must be True or False; got {tune_setpoint_weight!r}")
+    if tune_setpoint_weight and objective == "load":
+        raise ValueError(
+            "tune_setpoint_weight=True needs objective 'setpoint' or 'combined': the setpoint weight does not "
+            "change the response to a load"
+        )
+    options = _check_options(options)
+
+    def scalar(name, value):
+        if value is None:
+            return None
+        array = None if isinstance(value, jax.core.Tracer) else np.asarray(value)
+        if array is None or array.ndim != 0:
+            raise ValueError(f"options.{name} must be one number for tune and sweep; got {value!r}")
+        return float(array)
+
+    limits = options.output_limits
+    fixed = options._replace(
+        filter_time=scalar("filter_time", options.filter_time),
+        setpoint_weight=scalar("setpoint_weight", options.setpoint_weight),
+        derivative_setpoint_weight=scalar("derivative_setpoint_weight", options.derivative_setpoint_weight),
+        output_limits=None if limits is None else tuple(scalar("output_limits", v) for v in limits),
+        tracking_time=scalar("tracking_time", options.tracking_time),
+    )
+    return Goal(objective, bool(tune_setpoint_weight), fixed), float(load_weight)
+
+
+SETPOINT_GOAL = Goal("setpoint", False, PIDOptions())
 
 
 @dataclass(frozen=True)
@@ -81,6 +140,13 @@ class Tuning:
             not met, ``value`` and ``ga_value`` (and so ``improvement``) are
             those of the penalised objective (see
             :data:`pidjax.CONSTRAINT_PENALTY`).
+        objective: what ``value`` is the index of (see :data:`OBJECTIVES`).
+        setpoint_weight: the controller's ``b``: tuned (within
+            :data:`SETPOINT_WEIGHT_RANGE`, then also the last entry of
+            ``lower`` and ``upper``) or the options'.
+        load: the indices of the response to a unit load step and its
+            ``peak`` (the largest ``|y|``) for the objectives ``"load"`` and
+            ``"combined"``; None otherwise or without gains.
     """
 
     gains: tuple | None
@@ -99,10 +165,15 @@ class Tuning:
     encoding: str = "log-time"
     status: str = "ok"
     constraints: dict | None = None
+    objective: str = "setpoint"
+    setpoint_weight: float = 1.0
+    load: dict | None = None
 
     def row(self) -> dict:
         """The flat record a :class:`SweepTable` holds."""
         row = {"delay": self.delay, "index": self.index, "seed": self.seed, "status": self.status}
+        row.update(objective=self.objective, setpoint_weight=self.setpoint_weight)
+        row.update({f"load_{k}": v for k, v in (self.load or {}).items()})
         row.update(dict(zip(("kp", "ki", "kd"), self.gains or (None,) * 3, strict=True)))
         row.update(ga_value=self.ga_value, value=self.value, improvement_percent=100 * self.improvement)
         for group in (self.indices, self.step, self.margins):
@@ -113,13 +184,16 @@ class Tuning:
 
 
 _MARGIN_COLUMNS = ("gain_margin", "phase_margin", "delay_margin", "ms", "stability_margin")
-_STEP_COLUMNS = ("overshoot_percent", "settling_time", "rise_time", "peak_time", "steady_state_error")
+_STEP_COLUMNS = ("overshoot_percent", "settling_time", "rise_time", "peak_time", "steady_state_error", "peak_control")
+_LOAD_FIELDS = INDEX_NAMES + ("peak",)
 COLUMNS = (
-    ("delay", "index", "seed", "status", "kp", "ki", "kd", "ga_value", "value", "improvement_percent")
+    ("delay", "index", "seed", "status", "objective", "kp", "ki", "kd", "setpoint_weight")
+    + ("ga_value", "value", "improvement_percent")
     + INDEX_NAMES
     + _STEP_COLUMNS
     + _MARGIN_COLUMNS
     + ("stable", "constraints_met")
+    + tuple(f"load_{name}" for name in _LOAD_FIELDS)
 )
 
 
@@ -327,25 +401,62 @@ def _tick(stage: int, done, total: int):
 # ---------------------------------------------------------------- the study
 
 
-def _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds):
-    def fitness(genes):  # (runs, members, 3) -> (runs, members)
-        gains = decode(genes, encoding)
+def _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds, goal: Goal, load_weights):
+    """The GA's objective of chromosomes ``(runs, members, genes)``: the
+    picked index of the goal's response(s), penalised where a constraint
+    fails. Responses are simulated once each: the step constraints are
+    measured on the very response whose index is the objective."""
+    sampling = {k: settings[k] for k in ("delay_model", "pade_order", "dt", "horizon")}
+    with_response = needs_response(constraint_names)
+
+    def pick(values):
+        stacked = jnp.stack([getattr(values, name) for name in INDEX_NAMES], axis=-1)
+        return jnp.take_along_axis(stacked, picks[:, None, None], axis=-1)[..., 0]
+
+    def fitness(genes):  # (runs, members, genes) -> (runs, members)
+        gains = decode(genes[..., :3], encoding)
         # numpy for a closed-over plant, which must stay concrete (see _compiled).
         members = type(plant)(*(v[:, None] for v in plant))
-        values = evaluate(gains, members, **settings)
-        stacked = jnp.stack([getattr(values, name) for name in INDEX_NAMES], axis=-1)
-        objective = jnp.take_along_axis(stacked, picks[:, None, None], axis=-1)[..., 0]
+        options = goal.options._replace(setpoint_weight=genes[..., 3]) if goal.tune_setpoint_weight else goal.options
+        response = None
+        if with_response:
+            response = simulate(gains, members, options=options, **sampling)
+        if goal.objective == "load":
+            objective = None
+        elif with_response:
+            ok = response.stable
+            objective = pick(indices_from_response(response.time, response.error, ok, settings["convention"]))
+        else:
+            objective = pick(evaluate(gains, members, options=options, **settings))
+        if goal.objective != "setpoint":
+            load = pick(evaluate(gains, members, options=options, step="load", **settings))
+            if objective is None:
+                objective = load
+            else:
+                # One loop: unstable in both responses or in neither.
+                combined = objective + load_weights[:, None] * load
+                unstable = (objective >= UNSTABLE_PENALTY) | (load >= UNSTABLE_PENALTY)
+                objective = jnp.where(unstable, UNSTABLE_PENALTY, jnp.minimum(combined, UNSTABLE_PENALTY))
         if not constraint_names:
             return objective
-        sampling = {k: settings[k] for k in ("delay_model", "pade_order", "dt", "horizon")}
         per_run = [bounds[:, None, i] for i in range(len(constraint_names))]
-        return penalised(objective, gains, members, constraint_names, per_run, **sampling)
+        return penalised(
+            objective,
+            gains,
+            members,
+            constraint_names,
+            per_run,
+            delay_model=sampling["delay_model"],
+            pade_order=sampling["pade_order"],
+            options=options,
+            response=response,
+        )
 
     return fitness
 
 
 @functools.lru_cache(maxsize=32)
-def _compiled(settings_items, config, encoding, steps, optimizer, plant_key, constraint_names):
+def _compiled(settings_items, config, encoding, steps, optimizer, plant_key, constraint_names, goal):
     """The jitted GA and refinement for one static setting.
 
     The exact delay model aligns its internal step to the delays, so those
@@ -356,18 +467,18 @@ def _compiled(settings_items, config, encoding, steps, optimizer, plant_key, con
     fixed = None if plant_key is None else plant_key[0](*(np.asarray(v) for v in plant_key[1]))
 
     @jax.jit
-    def study(keys, plant, picks, params, initial, bounds):
+    def study(keys, plant, picks, params, initial, bounds, load_weights):
         plant = fixed if fixed is not None else plant
-        fitness = _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds)
+        fitness = _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds, goal, load_weights)
         state, trace = _evolve(
             keys, params, fitness, config, initial, on_generation=lambda g: _tick(0, g, config.generations)
         )
         return state.best, state.best_fitness, trace
 
     @jax.jit
-    def polish(start, plant, picks, lower, upper, bounds):
+    def polish(start, plant, picks, lower, upper, bounds, load_weights):
         plant = fixed if fixed is not None else plant
-        fitness = _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds)
+        fitness = _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds, goal, load_weights)
         return _refine(
             lambda genes: fitness(genes[:, None, :])[:, 0],
             start,
@@ -408,6 +519,10 @@ _SHARED = (
     "dt",
     "horizon",
     "constraints",
+    "objective",
+    "load_weight",
+    "tune_setpoint_weight",
+    "options",
     "progress",
 )
 
@@ -439,6 +554,10 @@ def _run(
     dt,
     horizon,
     constraints,
+    objective,
+    load_weight,
+    tune_setpoint_weight,
+    options,
     progress,
 ):
     """Every run of the flat batch: ``plant`` fields, ``names`` and ``seeds`` ``(runs,)``."""
@@ -458,6 +577,7 @@ def _run(
             raise ValueError(f"{flag} must be True or False; got {value!r}")
     optimizer, refine_steps = check_settings(optimizer, refine_steps, "refine_steps")
     constraint_names, constraint_bounds = check_constraints(constraints, len(names))
+    goal, load_weight = _check_goal(objective, load_weight, tune_setpoint_weight, options)
     if progress is not None and not callable(progress):
         raise ValueError("progress must be None or a callable (stage, done, total)")
 
@@ -465,6 +585,15 @@ def _run(
     _check(config, lower, upper, selection_pressure, non_uniform_shape)
     runs = len(names)
     initial = warm_members(plant, encoding, config.population, delay_model, pade_order) if warm_start else None
+    if goal.tune_setpoint_weight:
+        # The setpoint weight, a fourth gene; the classical controllers start
+        # at the weight of their own rules, 1.
+        lower = np.concatenate([lower, np.full((runs, 1), SETPOINT_WEIGHT_RANGE[0])], axis=1)
+        upper = np.concatenate([upper, np.full((runs, 1), SETPOINT_WEIGHT_RANGE[1])], axis=1)
+        box_lower = np.concatenate([box_lower, lower[:, 3:]], axis=1)
+        box_upper = np.concatenate([box_upper, upper[:, 3:]], axis=1)
+        if initial is not None:
+            initial = np.concatenate([initial, np.ones(initial.shape[:2] + (1,))], axis=2)
     if initial is not None:
         initial = jnp.asarray(initial)
     dtype = jnp.result_type(float)
@@ -483,29 +612,35 @@ def _run(
     )
     fields = tuple(jnp.asarray(v, dtype) for v in plant)
     plant_key = None
-    if delay_model == "exact":
+    if delay_model == "exact" or goal.options.has_limits:
+        # Their kernels size the delay line from the delays: concrete ones.
         plant_key = (type(plant), tuple(tuple(np.asarray(v, float).tolist()) for v in plant))
     steps = refine_steps if refine else 0
-    study, polish = _compiled(settings, config, encoding, steps, optimizer, plant_key, constraint_names)
+    study, polish = _compiled(settings, config, encoding, steps, optimizer, plant_key, constraint_names, goal)
     constraint_array = jnp.asarray(constraint_bounds, dtype)
+    load_weights = jnp.full((runs,), load_weight, dtype)
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     picks = jnp.asarray([INDEX_NAMES.index(n) for n in names])
     traced_plant = type(plant)(*fields)
     _PROGRESS[0] = progress
     try:
-        best, ga_value, trace = study(keys, traced_plant, picks, params, initial, constraint_array)
+        best, ga_value, trace = study(keys, traced_plant, picks, params, initial, constraint_array, load_weights)
         value = ga_value
         if refine:
-            refined = polish(best, traced_plant, picks, params.lower, params.upper, constraint_array)
+            refined = polish(best, traced_plant, picks, params.lower, params.upper, constraint_array, load_weights)
             best, value = refined.gains, refined.value
     finally:
         _PROGRESS[0] = None
-    gains = np.asarray(decode(best, encoding))
+    best = np.asarray(best)
+    gains = np.asarray(decode(best[:, :3], encoding))
+    weights = best[:, 3] if goal.tune_setpoint_weight else np.full(runs, goal.options.setpoint_weight)
     ga_value, value = np.asarray(ga_value), np.asarray(value)
     found = ga_value < UNSTABLE_PENALTY
     common = {"delay_model": delay_model, "pade_order": pade_order, "dt": dt, "horizon": horizon}
+    common["options"] = goal.options
     safe = np.where(found[:, None], gains, 0.0)
-    indices, steps, margin = measure(safe, plant, convention=convention, **common)
+    indices, steps, margin = measure(safe, plant, convention=convention, setpoint_weight=weights, **common)
+    load = measure_load(safe, plant, convention=convention, **common) if goal.objective != "setpoint" else None
     trace = GATrace(*(np.asarray(t) for t in trace))
     delays = np.broadcast_to(np.asarray(plant.delay, float), (runs,))
     results = []
@@ -539,6 +674,9 @@ def _run(
                 encoding=encoding,
                 status=status,
                 constraints=met,
+                objective=goal.objective,
+                setpoint_weight=float(weights[i]),
+                load={k: float(load[k][i]) for k in _LOAD_FIELDS} if ok and load is not None else None,
             )
         )
     return results
@@ -547,13 +685,10 @@ def _run(
 REPORT_BLOCK = 64
 
 
-def measure(gains, plant, *, delay_model, convention, pade_order, dt, horizon, options=None):
-    """Indices, step measures and margins of ``gains (n, 3)`` on ``plant``
-    (fields ``(n,)`` or scalar), as numpy.
-
-    The batch is padded to a multiple of :data:`REPORT_BLOCK` rows, so that
-    reports of different sizes (a sweep's, a study's) share compilations.
-    """
+def _padded(gains, plant):
+    """``gains (n, 3)`` and ``plant`` padded to a multiple of
+    :data:`REPORT_BLOCK` rows, so that reports of different sizes (a
+    sweep's, a study's) share compilations; and the padding of a column."""
     n = gains.shape[0]
     size = -(-n // REPORT_BLOCK) * REPORT_BLOCK
     take = np.minimum(np.arange(size), n - 1)
@@ -562,14 +697,44 @@ def measure(gains, plant, *, delay_model, convention, pade_order, dt, horizon, o
         # Every field a full column, whatever the caller's, for one pytree shape.
         return np.broadcast_to(np.asarray(v, float), (n,))[take]
 
-    gains, plant = np.asarray(gains)[take], type(plant)(*(pad(v) for v in plant))
+    return np.asarray(gains)[take], type(plant)(*(pad(v) for v in plant)), pad
+
+
+# The step measures and the control effort, as a report holds them.
+_StepReport = collections.namedtuple("_StepReport", StepMetrics._fields + ("peak_control",))
+
+
+def measure(gains, plant, *, delay_model, convention, pade_order, dt, horizon, options=None, setpoint_weight=None):
+    """Indices, step measures (with the control effort ``peak_control``, see
+    :func:`pidjax._constraints.peak_control`) and margins of ``gains (n, 3)``
+    on ``plant`` (fields ``(n,)`` or scalar), as numpy; ``setpoint_weight``
+    ``(n,)`` in place of the options'."""
+    n = gains.shape[0]
+    options = options or PIDOptions()
+    gains, plant, pad = _padded(gains, plant)
+    if setpoint_weight is not None:
+        options = options._replace(setpoint_weight=pad(setpoint_weight))
     common = {"delay_model": delay_model, "pade_order": pade_order, "dt": dt, "horizon": horizon, "options": options}
+    response = simulate(gains, plant, **common)
     groups = (
         evaluate(gains, plant, convention=convention, **common),
-        step_metrics(gains, plant, **common),
+        _StepReport(**response_measures(response, jnp.asarray(gains), plant, options)),
         margins(gains, plant, delay_model=delay_model, pade_order=pade_order, options=options),
     )
     return tuple(type(g)(*(np.asarray(v)[:n] for v in g)) for g in groups)
+
+
+def measure_load(gains, plant, *, delay_model, convention, pade_order, dt, horizon, options=None) -> dict:
+    """The indices of the unit load step response of ``gains (n, 3)`` and its
+    ``peak`` (the largest ``|y|``), numpy ``(n,)`` each."""
+    n = gains.shape[0]
+    gains, plant, _ = _padded(gains, plant)
+    common = {"delay_model": delay_model, "pade_order": pade_order, "dt": dt, "horizon": horizon, "options": options}
+    indices = evaluate(gains, plant, convention=convention, step="load", **common)
+    response = simulate(gains, plant, step="load", **common)
+    out = {name: np.asarray(getattr(indices, name))[:n] for name in INDEX_NAMES}
+    out["peak"] = np.asarray(jnp.max(jnp.abs(response.output), axis=-1))[:n]
+    return out
 
 
 def _scalar(value):
@@ -617,6 +782,10 @@ def tune(
     dt: float = 0.01,
     horizon: float = 15.0,
     constraints: dict | None = None,
+    objective: str = "setpoint",
+    load_weight: float = 1.0,
+    tune_setpoint_weight: bool = False,
+    options: PIDOptions | None = None,
     progress: Callable | None = None,
 ) -> Tuning:
     """Tune an ideal PID for one plant: the GA, then (by default) the gradient refinement.
@@ -650,6 +819,17 @@ def tune(
             that meet them all, ranking the others below by their summed
             relative violation (:data:`pidjax.CONSTRAINT_PENALTY`); the
             result reports each constraint's value.
+        objective: ``"setpoint"`` (default, the paper's), ``"load"`` or
+            ``"combined"``: which step response's ``index`` is minimised, see
+            :data:`OBJECTIVES`. load_weight: the load index's weight in
+            ``"combined"``.
+        tune_setpoint_weight: search the setpoint weight ``b`` as a fourth
+            gene, in :data:`SETPOINT_WEIGHT_RANGE`, jointly with the gains
+            (it changes only the setpoint response).
+        options: the controller's structure (:class:`pidjax.PIDOptions`,
+            scalar fields): a derivative filter, setpoint weights, actuator
+            limits (the GA then tunes the saturating loop). Default: the
+            paper's ideal PID.
         progress: ``callable(stage, done, total)`` called as generations
             (stage ``"GA"``) and refinement steps (``"refinement"``) finish.
 
@@ -687,6 +867,10 @@ def sweep(
     dt: float = 0.01,
     horizon: float = 15.0,
     constraints: dict | None = None,
+    objective: str = "setpoint",
+    load_weight: float = 1.0,
+    tune_setpoint_weight: bool = False,
+    options: PIDOptions | None = None,
     progress: Callable | None = None,
 ) -> SweepTable:
     """Tune every delay x index x seed; all runs advance together in one compiled GA.

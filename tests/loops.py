@@ -69,6 +69,16 @@ def closed_loop(gains, plant_poly, delay_poly, filter_time=None, b=1.0, c=1.0):
     return np.trim_zeros(num, "f"), np.trim_zeros(den, "f")
 
 
+def load_loop(gains, plant_poly, delay_poly, filter_time=None):
+    """(num, den) of a load at the plant input -> output: P / (1 + C P)."""
+    n_c, _, d_c = controller_polynomials(gains, filter_time)
+    n_p = np.polymul(plant_poly[0], delay_poly[0])
+    d_p = np.polymul(plant_poly[1], delay_poly[1])
+    num = np.polymul(d_c, n_p)
+    den = np.polyadd(np.polymul(d_c, d_p), np.polymul(n_c, n_p))
+    return np.trim_zeros(num, "f"), np.trim_zeros(den, "f")
+
+
 def open_loop(gains, plant_poly, delay_poly, filter_time=None):
     n_c, _, d_c = controller_polynomials(gains, filter_time)
     return control.tf(

@@ -15,12 +15,15 @@ from __future__ import annotations
 import numpy as np
 
 
-def dead_time_reference(gains, gain, time_constant, delay, dt, n_samples, nodes_per_step):
+def dead_time_reference(gains, gain, time_constant, delay, dt, n_samples, nodes_per_step, load=False):
     """Sampled right-continuous outputs ``y(k dt)`` of a batch of controllers.
 
     ``delay`` and ``dt`` must both be whole multiples of the internal step
-    ``dt / nodes_per_step``.
+    ``dt / nodes_per_step``. With ``load`` the loop responds to a unit step
+    added to the controller output ahead of the delay, the setpoint at 0:
+    the forcing gains ``K d(t - L)`` and there is no setpoint impulse.
     """
+    setpoint = 0.0 if load else 1.0
     gains = np.atleast_2d(np.asarray(gains, float))
     kp, ki, kd = gains[:, 0], gains[:, 1], gains[:, 2]
     k, t = float(gain), float(time_constant)
@@ -43,7 +46,7 @@ def dead_time_reference(gains, gain, time_constant, delay, dt, n_samples, nodes_
 
     def forcing(j, side):
         y_d, z_d, r_d = delayed(j, side)
-        return k * (kp * (r_d - y_d) + ki * z_d), y_d
+        return k * (kp * (setpoint * r_d - y_d) + ki * z_d + (1.0 - setpoint) * r_d), y_d
 
     f_start, yd_start = forcing(-m, "right")
     for i in range(n_nodes - 1):
@@ -53,8 +56,8 @@ def dead_time_reference(gains, gain, time_constant, delay, dt, n_samples, nodes_
         # Trapezoid for v with y(t_{i+1}) = (v - K Kd y_d) / T solved exactly.
         v_left = (v_right + 0.5 * h * (rhs_now + f_end + k * kd * yd_end / t)) / (1.0 + 0.5 * h / t)
         y_left[i + 1] = (v_left - k * kd * yd_end) / t
-        z[i + 1] = z[i] + 0.5 * h * ((1.0 - y_now) + (1.0 - y_left[i + 1]))
-        v_right = v_left + (k * kd if i + 1 == m else 0.0)
+        z[i + 1] = z[i] + 0.5 * h * ((setpoint - y_now) + (setpoint - y_left[i + 1]))
+        v_right = v_left + (setpoint * k * kd if i + 1 == m else 0.0)
         f_start, yd_start = forcing(i + 1 - m, "right")
         y_right[i + 1] = (v_right - k * kd * yd_start) / t
     return y_right[::nodes_per_step].T

@@ -100,3 +100,18 @@ def test_constraint_arguments_are_checked_before_compiling(capsys):
         main(["tune", "--delay", "0.25", "--constraint", "ms"])
     assert main(["tune", "--delay", "0.25", "--constraint", "margin=2", *GA_ARGS]) == 2
     assert "unknown constraint 'margin'" in capsys.readouterr().err
+
+
+def test_load_objective_arguments(capsys):
+    """--objective, --load-weight, --tune-setpoint-weight and the options
+    reach tune: misuse is reported before compiling, and a small combined
+    run prints the tuned setpoint weight and the load step's IAE."""
+    assert main(["tune", "--delay", "0.25", "--objective", "load", "--tune-setpoint-weight", *GA_ARGS]) == 2
+    assert "tune_setpoint_weight=True needs objective" in capsys.readouterr().err
+    assert main(["tune", "--delay", "0.25", "--output-limits", "1", "-1", *GA_ARGS]) == 2
+    assert "u_min < u_max" in capsys.readouterr().err
+    args = ["--objective", "combined", "--load-weight", "2", "--tune-setpoint-weight", "--filter-time", "0.02"]
+    assert main(["tune", "--delay", "0.25", *args, "--json", *GA_ARGS]) == 0
+    row = json.loads(capsys.readouterr().out)
+    assert row["objective"] == "combined" and 0 <= row["setpoint_weight"] <= 1 and row["load_iae"] > 0
+    assert row["index"] == "ITAE" and row["value"] == pytest.approx(row["itae"] + 2 * row["load_itae"], rel=1e-9)

@@ -61,8 +61,8 @@ def test_feasibility_ranking():
     keeps the unstable penalty."""
     gains = jnp.array([[3.352, 3.012, 0.3459], [1.0, 1.0, 0.1], [2.8, 2.6, 0.2], [50.0, 1.0, 0.0]])
     objective = jnp.array([0.3, 5.0, 0.4, pidjax.UNSTABLE_PENALTY])
-    sampling = {"dt": 0.01, "horizon": 15.0, **MODEL}
-    ranked = np.asarray(_constraints.penalised(objective, gains, PLANT, ("ms",), [1.5], **sampling))
+    settings = {"options": pidjax.PIDOptions(), **MODEL}
+    ranked = np.asarray(_constraints.penalised(objective, gains, PLANT, ("ms",), [1.5], **settings))
     ms = np.asarray(pidjax.margins(gains, PLANT, **MODEL).ms)
     assert ms[0] > 1.5 and ms[1] < 1.5 and ms[2] > 1.5
     np.testing.assert_allclose(ranked[0], _constraints.CONSTRAINT_PENALTY * ms[0] / 1.5, rtol=1e-12)
@@ -74,6 +74,7 @@ BAD = [
     ({"ms": 0.9}, "must be > 1"),
     ({"phase_margin": -5.0}, "must be > 0"),
     ({"overshoot": -1.0}, "must be >= 0"),
+    ({"control": 0.0}, "must be > 0"),
     ({"ms": [1.3, 1.4]}, "finite number"),
     ({"overshoot": float("nan")}, "finite"),
     ({"ms": "1.4"}, "finite number"),
@@ -99,7 +100,7 @@ def test_pareto_front_under_every_constraint():
     active."""
     others = {k: v for k, v in BOUNDS.items() if k != "ms"}
     settings = {k: v for k, v in SMALL.items() if k != "refine_steps"}
-    front = pidjax.pareto(PLANT, "IAE", ms=[1.3, 1.5], constraints=others, refine=False, **settings)
+    front = pidjax.pareto(PLANT, "IAE", levels=[1.3, 1.5], constraints=others, refine=False, **settings)
     assert [r["ms_bound"] for r in front.rows] == [1.3, 1.5]
     for bound, result in zip((1.3, 1.5), front.results, strict=True):
         assert result.status == "ok"
@@ -112,8 +113,8 @@ def test_pareto_front_under_every_constraint():
 
     matplotlib.use("Agg")
     assert front.plot().get_xlabel() == "maximum sensitivity Ms"
-    with pytest.raises(ValueError, match="ms must be"):
-        pidjax.pareto(PLANT, "IAE", ms=[0.9], **SMALL)
+    with pytest.raises(ValueError, match="levels must be"):
+        pidjax.pareto(PLANT, "IAE", levels=[0.9], **SMALL)
     with pytest.raises(ValueError, match="must not hold 'ms'"):
         pidjax.pareto(PLANT, "IAE", constraints={"ms": 1.4}, **SMALL)
 
