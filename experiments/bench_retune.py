@@ -6,7 +6,12 @@ first two (which compile), and its index is compared with a fully converged
 one for the same plant (``pidjax.sweep`` at population 100 x 300
 generations plus 200 refinement steps, best of two seeds), in the same run.
 
-    python experiments/bench_retune.py [--delay-model exact|pade|dfr2] [--steps 40] [--generations 20] [--population 40]
+    python experiments/bench_retune.py [--delay-model exact|pade|dfr2] [--search-model pade|dfr2]
+        [--steps 40] [--generations 20] [--population 40]
+
+``--search-model`` (with the exact delay) runs the GA on that rational
+surrogate and checks its best members on the true dead time; the converged
+reference and every reported value are the exact model's.
 
 Reports the median and 90th percentile latency, and how many updates are
 within 1 % of the converged index.
@@ -30,13 +35,15 @@ def main():
     parser.add_argument("--population", type=int, default=40)
     parser.add_argument("--index", default="ITAE")
     parser.add_argument("--delay-model", default="exact")
+    parser.add_argument("--search-model", default=None)
     args = parser.parse_args()
 
     delays = np.linspace(0.20, 0.30, args.steps)
     plants = [pidjax.FOPDT(1.0, 1.0, float(d)) for d in delays]
     model = {"delay_model": args.delay_model}
 
-    retuner = pidjax.Retuner(plants[0], args.index, population=args.population, generations=args.generations, **model)
+    sizes = {"population": args.population, "generations": args.generations, "search_model": args.search_model}
+    retuner = pidjax.Retuner(plants[0], args.index, **sizes, **model)
     latencies, values = [], []
     for k, plant in enumerate(plants):
         start = time.perf_counter()
@@ -52,7 +59,8 @@ def main():
     later = ratio[2:]
     latencies = np.array(latencies) * 1e3
     print(
-        f"{args.delay_model} model, {args.index}, population {args.population}, {args.generations} generations/update"
+        f"{args.delay_model} model (GA on {args.search_model or args.delay_model}), {args.index}, "
+        f"population {args.population}, {args.generations} generations/update"
     )
     print(
         f"latency after the first two updates: median {np.median(latencies):.1f} ms, "

@@ -131,6 +131,16 @@ def _check_options(options):
     if not isinstance(options, PIDOptions):
         raise ValueError(f"options must be a pidjax.PIDOptions; got {type(options).__name__}")
     _check_choice("options.antiwindup", options.antiwindup, ANTIWINDUP_MODES)
+    numeric = {"filter_time": options.filter_time, "tracking_time": options.tracking_time}
+    numeric.update(setpoint_weight=options.setpoint_weight)
+    numeric["derivative_setpoint_weight"] = options.derivative_setpoint_weight
+    if options.output_limits is not None and isinstance(options.output_limits, (tuple, list)):
+        numeric.update({f"output_limits[{k}]": v for k, v in enumerate(options.output_limits)})
+    for name, value in numeric.items():
+        # None means "none" for the filter and tracking times only.
+        concrete = None if value is None and not name.startswith("output") else _concrete(value)
+        if concrete is not None and (not np.issubdtype(concrete.dtype, np.number) or np.iscomplexobj(concrete)):
+            raise ValueError(f"options.{name} must be real numbers; got {value!r}")
     checks = {"filter_time": options.filter_time, "tracking_time": options.tracking_time}
     for name, value in checks.items():
         concrete = None if value is None else _concrete(value)

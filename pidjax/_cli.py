@@ -200,14 +200,15 @@ def _tune(args):
         return
     print(f"GA {result.ga_value:.6g} -> refined {result.value:.6g} ({100 * result.improvement:.3g} % lower)")
     names = ("Kp", "Ki", "Kd") if result.encoding == "gains" else ("Kp", "Ti", "Td")
+    names += ("b",) * (len(result.lower) - 3)
     box = ", ".join(f"{n} in [{lo:.4g}, {hi:.4g}]" for n, lo, hi in zip(names, result.lower, result.upper, strict=True))
     print(f"box ({result.encoding}): {box}")
     if result.objective != "setpoint" or args.tune_setpoint_weight:
-        load = result.load or {}
-        print(
-            f"objective {result.objective}; setpoint weight b = {result.setpoint_weight:.4g}"
-            + (f"; load step: IAE {load['iae']:.6g}, peak |y| {load['peak']:.4g}" if load else "")
-        )
+        line = f"objective {result.objective}; setpoint weight b = {result.setpoint_weight:.4g}"
+        if result.load:
+            load = result.load
+            line += f"; load step: {result.index} {load[result.index.lower()]:.6g}, peak |y| {load['peak']:.4g}"
+        print(line)
     for name, check in (result.constraints or {}).items():
         verdict = "met" if check["met"] else "NOT met"
         print(f"constraint {name}: {check['value']:.4g} against {check['bound']:.4g}, {verdict}")

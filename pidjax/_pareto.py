@@ -23,7 +23,7 @@ AGAINST = {
 """What :func:`pidjax.pareto` trades the index against: ``"ms"`` (the
 maximum sensitivity) or ``"control"`` (the control effort, the largest
 ``|u|`` of the setpoint step response, see :data:`pidjax.CONSTRAINTS`)."""
-PARETO_COLUMNS = ("ms_bound", "ms", "value", "index", "kp", "ki", "kd", "status", "on_front")
+PARETO_COLUMNS = ("ms_bound", "ms", "value", "index", "kp", "ki", "kd", "setpoint_weight", "status", "on_front")
 
 
 def _columns(against):
@@ -61,6 +61,7 @@ class ParetoFront:
                 reached = (result.margins if source == "margins" else result.step)[measure]
                 row.update({measure: reached, "value": result.value})
                 row.update(dict(zip(("kp", "ki", "kd"), result.gains, strict=True)))
+                row["setpoint_weight"] = result.setpoint_weight
             self.rows.append({name: row.get(name) for name in self.columns})
         points = [(r[measure], r["value"]) for r in self.rows if r["value"] is not None]
         for row in self.rows:
@@ -144,8 +145,9 @@ def pareto(
         plant: one ``FOPDT``, ``SOPDT`` or ``IPDT``.
         levels: the bounds: Ms bounds, each > 1 (by default
             :data:`DEFAULT_MS_LEVELS`), or control-effort bounds, each > 0
-            (no default: the effort scales with the plant's gain).
-        against: ``"ms"`` or ``"control"``, see :data:`AGAINST`.
+            (no default: the effort scales with 1 / the plant's gain).
+        against: ``"ms"`` (the maximum sensitivity) or ``"control"`` (the
+            control effort, the largest ``|u|`` of the setpoint step response).
         seeds: a count or a sequence of seeds; each bound keeps its best run.
         constraints: further constraints every run meets (see
             :data:`pidjax.CONSTRAINTS`); the one ``against`` names is set per run.

@@ -35,6 +35,16 @@ def _generations(key, population, plant, picks, lower, upper, config, settings):
     return state.population[0], state.fitness[0], state.best[0], state.best_fitness[0]
 
 
+@functools.partial(jax.jit, static_argnames=("settings",))
+def _verified(candidates, plant, picks, settings):
+    """The best of ``candidates`` (k, 3) by the index on the delivered delay
+    model, and that index."""
+    fitness = _fitness_fn(plant, picks, dict(settings), "log-time", (), None, SETPOINT_GOAL, None)
+    values = fitness(candidates[None])[0]
+    best = jnp.argmin(values)
+    return candidates[best], values[best]
+
+
 class Retuner:
     """An index-optimal PID kept up to date as the plant drifts.
 
@@ -52,11 +62,20 @@ class Retuner:
     (default: twice the first delay); a delay beyond ``max_delay`` raises
     ValueError.
 
+    ``search_model`` (``"pade"`` or ``"dfr2"``, with ``delay_model="exact"``)
+    runs the GA on that rational surrogate of the dead time, about ten
+    times cheaper per generation, and hands back the best of the
+    surrogate's ``verified`` best members by the index on the true dead
+    time: the value reported is always that of ``delay_model``.
+
     Args:
         plant: the first plant (``FOPDT``, ``SOPDT`` or ``IPDT``, scalar fields).
         index: the index to minimise.
         population, generations, first_generations: the GA's size.
         delay_model, convention, pade_order, dt, horizon: as in :func:`pidjax.evaluate`.
+        search_model: None (the GA searches ``delay_model``) or a rational
+            model the GA searches instead, see above. verified: how many of
+            its best members are checked on ``delay_model``.
         seed: fixes every update's result, given the sequence of plants.
     """
 
@@ -75,6 +94,8 @@ class Retuner:
         horizon: float = 15.0,
         substeps: int | None = None,
         max_delay: float | None = None,
+        search_model: str | None = None,
+        verified: int = 4,
         seed: int = 0,
     ):
         _single(plant)
@@ -108,6 +129,16 @@ class Retuner:
         else:
             self.max_delay = None
         self._settings = tuple(sorted(settings.items()))
+        self._search = None
+        if search_model is not None:
+            _check_choice("search_model", search_model, tuple(m for m in DELAY_MODELS if m != "exact"))
+            if delay_model != "exact":
+                raise ValueError(f"search_model needs delay_model 'exact'; got delay_model {delay_model!r}")
+            self._verified = _check_integer("verified", verified, 1)
+            if self._verified > population:
+                raise ValueError(f"verified must be at most population ({population}); got {verified}")
+            search = {**dict(self._settings), "delay_model": search_model}
+            self._search = tuple(sorted((k, v) for k, v in search.items() if k not in ("substeps", "max_delay")))
         self._delay_model, self._pade_order = delay_model, pade_order
         self._population = self._fitness = None
         self._bests = []
@@ -150,9 +181,13 @@ class Retuner:
         self._key, key = jax.random.split(self._key)
         traced = type(plant)(*(jnp.asarray(v, float) for v in batch))
         picks = jnp.asarray([INDEX_NAMES.index(self.index)])
+        settings = self._settings if self._search is None else self._search
         population, fitness, best, value = _generations(
-            key, jnp.asarray(population), traced, picks, jnp.asarray(lower), jnp.asarray(upper), config, self._settings
+            key, jnp.asarray(population), traced, picks, jnp.asarray(lower), jnp.asarray(upper), config, settings
         )
+        if self._search is not None:
+            candidates = population[jnp.argsort(fitness)[: self._verified]]
+            best, value = _verified(candidates, traced, picks, self._settings)
         self._population, self._fitness = np.asarray(population), np.asarray(fitness)
         value = float(value)
         if value < UNSTABLE_PENALTY:

@@ -9,7 +9,9 @@ import functools
 import io
 import json
 import math
+import os
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -31,6 +33,7 @@ from ._api import (
     simulate,
 )
 from ._api import ultimate as _ultimate
+from ._checkpoint import Checkpoint, fingerprint
 from ._constraints import check_constraints, needs_response, penalised, response_measures
 from ._constraints import report as _constraint_report
 from ._controller import PIDOptions
@@ -60,6 +63,12 @@ unit step load disturbance at the plant input (see :func:`pidjax.evaluate`'s
 times the load response's."""
 # The setpoint weight's range when it is tuned, a fourth gene.
 SETPOINT_WEIGHT_RANGE = (0.0, 1.0)
+SWEEP_CHUNK = 1024
+"""Runs per compiled call of :func:`sweep` by default."""
+# The load index's weight in "combined", at most: a weighted index of a
+# stable loop must stay far below CONSTRAINT_PENALTY, or it would rank
+# below the infeasible controllers.
+MAX_LOAD_WEIGHT = 1e3
 
 # bounds="auto": multiples of the plant's ultimate gain Ku and period Tu.
 AUTO_LOG_TIME = ((0.01, 1.0), (0.05, 50.0), (0.001, 1.0))  # Kp / Ku, Ti / Tu, Td / Tu
@@ -80,10 +89,12 @@ class Goal(NamedTuple):
 
 def _check_goal(objective, load_weight, tune_setpoint_weight, options) -> tuple[Goal, float]:
     _check_choice("objective", objective, OBJECTIVES)
-    if isinstance(load_weight, bool) or not isinstance(load_weight, (int, float, np.integer, np.floating)):
-        raise ValueError(f"load_weight must be a positive finite number; got {load_weight!r}")
-    if not (math.isfinite(load_weight) and load_weight > 0):
-        raise ValueError(f"load_weight must be a positive finite number; got {load_weight!r}")
+    weight = np.asarray(load_weight) if isinstance(load_weight, (int, float, np.number, np.ndarray)) else None
+    if weight is None or isinstance(load_weight, bool) or weight.ndim != 0 or weight.dtype.kind not in "iuf":
+        raise ValueError(f"load_weight must be a number in (0, {MAX_LOAD_WEIGHT:g}]; got {load_weight!r}")
+    load_weight = float(weight)
+    if not 0 < load_weight <= MAX_LOAD_WEIGHT:
+        raise ValueError(f"load_weight must be a number in (0, {MAX_LOAD_WEIGHT:g}]; got {load_weight!r}")
     if not isinstance(tune_setpoint_weight, (bool, np.bool_)):
         raise ValueError(f"tune_setpoint_weight must be True or False; got {tune_setpoint_weight!r}")
     if tune_setpoint_weight and objective == "load":
@@ -109,7 +120,10 @@ def _check_goal(objective, load_weight, tune_setpoint_weight, options) -> tuple[
         output_limits=None if limits is None else tuple(scalar("output_limits", v) for v in limits),
         tracking_time=scalar("tracking_time", options.tracking_time),
     )
-    return Goal(objective, bool(tune_setpoint_weight), fixed), float(load_weight)
+    if tune_setpoint_weight:
+        # The gene replaces the options' weight: one compilation for any.
+        fixed = fixed._replace(setpoint_weight=1.0)
+    return Goal(objective, bool(tune_setpoint_weight), fixed), load_weight
 
 
 SETPOINT_GOAL = Goal("setpoint", False, PIDOptions())
@@ -404,8 +418,9 @@ def _tick(stage: int, done, total: int):
 def _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds, goal: Goal, load_weights):
     """The GA's objective of chromosomes ``(runs, members, genes)``: the
     picked index of the goal's response(s), penalised where a constraint
-    fails. Responses are simulated once each: the step constraints are
-    measured on the very response whose index is the objective."""
+    fails. Each response is simulated once: the step constraints, which
+    bound the setpoint step response, are measured on the very response
+    whose index is the setpoint objective."""
     sampling = {k: settings[k] for k in ("delay_model", "pade_order", "dt", "horizon")}
     with_response = needs_response(constraint_names)
 
@@ -459,8 +474,9 @@ def _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds, goal
 def _compiled(settings_items, config, encoding, steps, optimizer, plant_key, constraint_names, goal):
     """The jitted GA and refinement for one static setting.
 
-    The exact delay model aligns its internal step to the delays, so those
-    are part of the key (``plant_key``) and closed over; the rational models
+    The exact delay model aligns its internal step to the delays, and
+    actuator limits size their delay line from them, so those are part of
+    the key (``plant_key``) and closed over; otherwise the rational models
     take the plant as an argument and do not compile again for new delays.
     """
     settings = dict(settings_items)
@@ -559,8 +575,11 @@ def _run(
     tune_setpoint_weight,
     options,
     progress,
+    device=None,
 ):
-    """Every run of the flat batch: ``plant`` fields, ``names`` and ``seeds`` ``(runs,)``."""
+    """Every run of the flat batch: ``plant`` fields, ``names`` and ``seeds``
+    ``(runs,)``; the GA and the refinement on ``device`` (the default one
+    for None), the report on the default device."""
     _check_choice("delay_model", delay_model, DELAY_MODELS)
     _check_choice("convention", convention, CONVENTIONS)
     _check_choice("encoding", encoding, ENCODINGS)
@@ -622,15 +641,23 @@ def _run(
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     picks = jnp.asarray([INDEX_NAMES.index(n) for n in names])
     traced_plant = type(plant)(*fields)
-    _PROGRESS[0] = progress
+    # A run without a callback leaves the one installed (a sweep's parts run
+    # at once, one of them reporting).
+    if progress is not None:
+        _PROGRESS[0] = progress
+    per_run = (keys, traced_plant, picks, params, initial, constraint_array, load_weights)
+    if device is not None:
+        per_run = jax.device_put(per_run, device)
+    keys, traced_plant, picks, params, initial, constraint_array, load_weights = per_run
     try:
-        best, ga_value, trace = study(keys, traced_plant, picks, params, initial, constraint_array, load_weights)
+        best, ga_value, trace = study(*per_run)
         value = ga_value
         if refine:
             refined = polish(best, traced_plant, picks, params.lower, params.upper, constraint_array, load_weights)
             best, value = refined.gains, refined.value
     finally:
-        _PROGRESS[0] = None
+        if progress is not None:
+            _PROGRESS[0] = None
     best = np.asarray(best)
     gains = np.asarray(decode(best[:, :3], encoding))
     weights = best[:, 3] if goal.tune_setpoint_weight else np.full(runs, goal.options.setpoint_weight)
@@ -682,6 +709,24 @@ def _run(
     return results
 
 
+def _check_devices(devices):
+    """``devices`` of :func:`sweep` as a list of devices."""
+    available = jax.devices()
+    if devices is None:
+        return available
+    if isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
+        if not 1 <= devices <= len(available):
+            raise ValueError(f"devices must be from 1 to {len(available)} (jax.devices()); got {devices}")
+        return available[: int(devices)]
+    try:
+        chosen = list(devices)
+    except TypeError:
+        raise ValueError(f"devices must be None, a count or a list of jax devices; got {devices!r}") from None
+    if not chosen or not all(isinstance(d, jax.Device) for d in chosen):
+        raise ValueError(f"devices must be None, a count or a non-empty list of jax devices; got {devices!r}")
+    return chosen
+
+
 REPORT_BLOCK = 64
 
 
@@ -730,8 +775,8 @@ def measure_load(gains, plant, *, delay_model, convention, pade_order, dt, horiz
     n = gains.shape[0]
     gains, plant, _ = _padded(gains, plant)
     common = {"delay_model": delay_model, "pade_order": pade_order, "dt": dt, "horizon": horizon, "options": options}
-    indices = evaluate(gains, plant, convention=convention, step="load", **common)
     response = simulate(gains, plant, step="load", **common)
+    indices = indices_from_response(response.time, response.error, response.stable, convention)
     out = {name: np.asarray(getattr(indices, name))[:n] for name in INDEX_NAMES}
     out["peak"] = np.asarray(jnp.max(jnp.abs(response.output), axis=-1))[:n]
     return out
@@ -788,7 +833,7 @@ def tune(
     options: PIDOptions | None = None,
     progress: Callable | None = None,
 ) -> Tuning:
-    """Tune an ideal PID for one plant: the GA, then (by default) the gradient refinement.
+    """Tune a PID for one plant: the GA, then (by default) the gradient refinement.
 
     Args:
         plant: one ``FOPDT``, ``SOPDT`` or ``IPDT`` (scalar fields).
@@ -871,6 +916,9 @@ def sweep(
     load_weight: float = 1.0,
     tune_setpoint_weight: bool = False,
     options: PIDOptions | None = None,
+    chunk: int | None = None,
+    checkpoint=None,
+    devices=None,
     progress: Callable | None = None,
 ) -> SweepTable:
     """Tune every delay x index x seed; all runs advance together in one compiled GA.
@@ -883,6 +931,22 @@ def sweep(
             (``FOPDT(1, 1)``, the paper's, by default).
         bounds: as in :func:`tune`, or a ``(len(delays), 2, 3)`` array, one
             box per delay (as the paper chose its boxes).
+        chunk: runs per compiled call, at most (default
+            :data:`SWEEP_CHUNK`): the memory a sweep needs grows with the
+            chunk, not with the sweep. Chunks of one sweep share a compilation
+            (with the exact delay model, or actuator limits, each compiles
+            for its own delays). A run's result does not depend on the
+            chunk beyond round-off.
+        checkpoint: a folder; each finished chunk is written there at once
+            (atomically), and a sweep started again with the same arguments
+            loads the finished chunks and runs only the rest, with the
+            results an uninterrupted sweep gives. A folder of a different
+            sweep raises ValueError. A custom ``optimizer`` is not recorded:
+            resume with the same one.
+        devices: where the runs go: None (every device of ``jax.devices()``),
+            a count (the first ones) or a list of devices. Each chunk is
+            padded to a multiple of their number and split in equal parts,
+            one per device, run at once; the results are those of one device.
         The rest: as in :func:`tune`, shared by every run.
 
     Returns:
@@ -905,8 +969,53 @@ def sweep(
     grid = [(d, n, s) for d in delays for n in names for s in seeds]
     if not isinstance(bounds, str):
         bounds = _per_delay_box(bounds, delays.size, len(grid) // delays.size)
-    delay_column = np.array([g[0] for g in grid])
-    replaced = template._fields.index("delay")
-    batch = type(template)(*(delay_column if i == replaced else np.full(len(grid), v) for i, v in enumerate(fields)))
-    results = _run(batch, [g[1] for g in grid], [g[2] for g in grid], **_shared(locals()))
+    runs = len(grid)
+    chunk = SWEEP_CHUNK if chunk is None else _check_integer("chunk", chunk, 1)
+    devices = _check_devices(devices)
+    if checkpoint is not None and not isinstance(checkpoint, (str, os.PathLike)):
+        raise ValueError(f"checkpoint must be None or a folder path; got {checkpoint!r}")
+    settings = _shared(locals())
+    starts = list(range(0, runs, chunk))
+    store = None
+    if checkpoint is not None:
+        described = {k: v for k, v in settings.items() if k not in ("progress", "optimizer", "bounds")}
+        described.update(plant=[type(template).__name__, *map(float, fields)], grid=grid, chunk=chunk)
+        described["bounds"] = bounds if isinstance(bounds, str) else np.asarray(bounds, float).tolist()
+        store = Checkpoint(checkpoint, fingerprint(described), len(starts), runs)
+    results = []
+    for k, start in enumerate(starts):
+        done = None if store is None else store.load(k)
+        if done is None:
+            # A short last chunk repeats its last run to the full size, so
+            # that it shares the others' compilation; every chunk to a
+            # multiple of the devices.
+            size = min(chunk, runs) if len(starts) == 1 else chunk
+            size = -(-size // len(devices)) * len(devices)
+            take = np.minimum(np.arange(start, start + size), runs - 1)
+            parts = np.split(take, len(devices))
+
+            def run_part(device, members, first):
+                part = {**settings, "progress": progress if first else None}
+                if not isinstance(bounds, str) and np.ndim(bounds) == 3:
+                    part["bounds"] = np.asarray(bounds)[members]
+                columns = [np.full(members.size, v) for v in fields]
+                columns[template._fields.index("delay")] = np.array([grid[j][0] for j in members])
+                names_, seeds_ = [grid[j][1] for j in members], [grid[j][2] for j in members]
+                return _run(type(template)(*columns), names_, seeds_, **part, device=device)
+
+            if len(devices) == 1:
+                done = run_part(devices[0], take, True)
+            else:
+                # One program per device, dispatched at once from threads: a
+                # part computed alone gives the bits it gives on one device
+                # (one SPMD program over a mesh partitions the index sums
+                # differently, and the exact model compiles for each part's
+                # own delays anyway).
+                with ThreadPoolExecutor(len(devices)) as pool:
+                    pieces = pool.map(run_part, devices, parts, [k == 0 for k in range(len(parts))])
+                    done = [result for piece in pieces for result in piece]
+            done = done[: min(chunk, runs - start)]
+            if store is not None:
+                store.save(k, done)
+        results.extend(done)
     return SweepTable(results)

@@ -3,11 +3,23 @@
 import gc
 import pathlib
 import sys
+import tempfile
 
 import jax
 import pytest
+from hypothesis import settings
 
 jax.config.update("jax_enable_x64", True)
+# The same programs compile in many modules (each module drops its
+# executables, see below): an on-disk cache for this run serves the repeats.
+jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp(prefix="pidjax-tests-xla-"))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+# Property-based tests: a few examples each by default (every new shape
+# compiles), the full search with --hypothesis-profile=heavy.
+settings.register_profile("pidjax", max_examples=8)
+settings.register_profile("heavy", max_examples=200)
+settings.load_profile("pidjax")
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 

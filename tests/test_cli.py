@@ -105,13 +105,15 @@ def test_constraint_arguments_are_checked_before_compiling(capsys):
 def test_load_objective_arguments(capsys):
     """--objective, --load-weight, --tune-setpoint-weight and the options
     reach tune: misuse is reported before compiling, and a small combined
-    run prints the tuned setpoint weight and the load step's IAE."""
+    run reports b's range beside the gains' box, the tuned setpoint weight
+    and the load step's index."""
     assert main(["tune", "--delay", "0.25", "--objective", "load", "--tune-setpoint-weight", *GA_ARGS]) == 2
     assert "tune_setpoint_weight=True needs objective" in capsys.readouterr().err
     assert main(["tune", "--delay", "0.25", "--output-limits", "1", "-1", *GA_ARGS]) == 2
     assert "u_min < u_max" in capsys.readouterr().err
+    assert main(["tune", "--delay", "0.25", "--objective", "combined", "--load-weight", "0", *GA_ARGS]) == 2
+    assert "load_weight must be a number in (0, 1000]" in capsys.readouterr().err
     args = ["--objective", "combined", "--load-weight", "2", "--tune-setpoint-weight", "--filter-time", "0.02"]
-    assert main(["tune", "--delay", "0.25", *args, "--json", *GA_ARGS]) == 0
-    row = json.loads(capsys.readouterr().out)
-    assert row["objective"] == "combined" and 0 <= row["setpoint_weight"] <= 1 and row["load_iae"] > 0
-    assert row["index"] == "ITAE" and row["value"] == pytest.approx(row["itae"] + 2 * row["load_itae"], rel=1e-9)
+    assert main(["tune", "--delay", "0.25", *args, *GA_ARGS]) == 0
+    out = capsys.readouterr().out
+    assert "b in [0, 1]" in out and "objective combined; setpoint weight b = " in out and "load step: ITAE" in out

@@ -110,8 +110,8 @@ def test_bad_step_and_goal_arguments():
         pidjax.simulate(GAINS, PLANT, step=None)
     with pytest.raises(ValueError, match="objective must be one of"):
         pidjax.tune(PLANT, objective="regulation", **SMALL)
-    for weight in (0.0, -1.0, float("inf"), True, "1"):
-        with pytest.raises(ValueError, match="load_weight must be a positive finite number"):
+    for weight in (0.0, -1.0, float("inf"), 1e4, True, "1", np.array([1.0])):
+        with pytest.raises(ValueError, match=r"load_weight must be a number in \(0, 1000\]"):
             pidjax.tune(PLANT, objective="combined", load_weight=weight, **SMALL)
     with pytest.raises(ValueError, match="tune_setpoint_weight=True needs objective"):
         pidjax.tune(PLANT, objective="load", tune_setpoint_weight=True, **SMALL)
@@ -119,6 +119,10 @@ def test_bad_step_and_goal_arguments():
         pidjax.tune(PLANT, tune_setpoint_weight=1, **SMALL)
     with pytest.raises(ValueError, match="options.filter_time must be one number"):
         pidjax.tune(PLANT, options=pidjax.PIDOptions(filter_time=np.array([0.1, 0.2])), **SMALL)
+    with pytest.raises(ValueError, match="options.setpoint_weight must be real numbers"):
+        pidjax.tune(PLANT, options=pidjax.PIDOptions(setpoint_weight="high"), **SMALL)
+    with pytest.raises(ValueError, match=r"options.output_limits\[0\] must be real numbers"):
+        pidjax.tune(PLANT, options=pidjax.PIDOptions(output_limits=(None, 2.0)), **SMALL)
     with pytest.raises(ValueError, match="options must be a pidjax.PIDOptions"):
         pidjax.sweep([0.1], options={"filter_time": 0.1}, **SMALL)
 

@@ -1,0 +1,136 @@
+"""Large sweeps: chunks of runs, checkpoints that survive a killed process."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+import pidjax
+
+SMALL = {"population": 8, "generations": 4, "refine": False, "delay_model": "dfr2"}
+GRID = ([0.1, 0.2, 0.3], ["IAE", "ITAE"], 2)
+
+CHILD = """
+import os, pathlib, signal, sys
+import jax
+jax.config.update("jax_enable_x64", True)
+import pidjax
+
+folder = pathlib.Path(sys.argv[1])
+
+
+def progress(stage, done, total):
+    # Killed outright (no cleanup) once the first chunk is on disk, in the
+    # middle of the second chunk's GA.
+    if (folder / "chunk_00000.json").exists() and done >= 2:
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+pidjax.sweep({grid}, chunk=2, checkpoint=folder, progress=progress, **{small})
+"""
+
+
+def test_chunked_sweep_matches_one_call():
+    """The same runs in chunks of 5 (a short last chunk padded to size) give
+    the same table, bit for bit, as one call (the rational model; the exact
+    model's internal step follows each chunk's delays, equal to round-off)."""
+    whole = pidjax.sweep(*GRID, **SMALL)
+    chunked = pidjax.sweep(*GRID, chunk=5, **SMALL)
+    assert chunked.to_csv() == whole.to_csv()
+    assert [r.trace.best.tolist() for r in chunked.results] == [r.trace.best.tolist() for r in whole.results]
+
+
+def test_killed_sweep_resumes_with_identical_results(tmp_path):
+    """A sweep of 12 runs in chunks of 2, killed with SIGKILL during its
+    second chunk, leaves the first chunk (and no partial file); run again with the same arguments it loads
+    that chunk, runs the rest, and its table equals an uninterrupted sweep's."""
+    folder = tmp_path / "checkpoint"
+    script = textwrap.dedent(CHILD).format(grid=repr(GRID)[1:-1], small=repr(SMALL))
+    child = subprocess.run([sys.executable, "-c", script, str(folder)], capture_output=True, text=True, timeout=600)
+    assert child.returncode == -signal.SIGKILL, child.stderr
+    assert sorted(os.listdir(folder)) == ["chunk_00000.json", "manifest.json"]
+    resumed = pidjax.sweep(*GRID, chunk=2, checkpoint=folder, **SMALL)
+    assert sorted(os.listdir(folder)) == [f"chunk_{k:05d}.json" for k in range(6)] + ["manifest.json"]
+    uninterrupted = pidjax.sweep(*GRID, chunk=2, **SMALL)
+    assert resumed.to_csv() == uninterrupted.to_csv()
+    again = pidjax.sweep(*GRID, chunk=2, checkpoint=folder, **SMALL)
+    assert again.to_csv() == uninterrupted.to_csv()
+    assert [r.trace.mean.tolist() for r in again.results] == [r.trace.mean.tolist() for r in uninterrupted.results]
+
+
+def test_checkpoint_of_another_sweep_and_bad_chunks(tmp_path):
+    """A folder holding another sweep's chunks, a file as the folder and a
+    bad chunk raise ValueError before anything runs."""
+    folder = tmp_path / "checkpoint"
+    pidjax.sweep([0.1], ["IAE"], 1, chunk=1, checkpoint=folder, **SMALL)
+    with pytest.raises(ValueError, match="holds another sweep"):
+        pidjax.sweep([0.2], ["IAE"], 1, chunk=1, checkpoint=folder, **SMALL)
+    with pytest.raises(ValueError, match="holds another sweep"):
+        pidjax.sweep([0.1], ["IAE"], 1, chunk=1, checkpoint=folder, **{**SMALL, "generations": 5})
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ValueError, match="checkpoint must be a folder"):
+        pidjax.sweep([0.1], ["IAE"], 1, checkpoint=tmp_path / "file", **SMALL)
+    with pytest.raises(ValueError, match="checkpoint must be None or a folder path"):
+        pidjax.sweep([0.1], ["IAE"], 1, checkpoint=3, **SMALL)
+    for chunk in (0, 2.5, True):
+        with pytest.raises(ValueError, match="chunk must be an integer >= 1"):
+            pidjax.sweep([0.1], ["IAE"], 1, chunk=chunk, **SMALL)
+    with pytest.raises(ValueError, match="population"):
+        pidjax.sweep([0.1], ["IAE"], 1, checkpoint=tmp_path / "fresh", **{**SMALL, "population": 1})
+    assert not (tmp_path / "fresh").exists()
+
+
+DEVICES = """
+import jax
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+import pidjax
+
+assert len(jax.devices()) == 4, jax.devices()
+small = {small}
+delays = [0.1, 0.25, 0.5, 0.75, 1.0]
+for model in {models}:
+    settings = {{**small, "delay_model": model}}
+    # 10 runs, padded to 12: one part of 3 runs per device.
+    four = pidjax.sweep(delays, ["IAE"], 2, **settings)
+    in_parts = pidjax.sweep(delays, ["IAE"], 2, devices=1, chunk=3, **settings)
+    assert four.to_csv() == in_parts.to_csv(), model
+    assert all(np.array_equal(a.trace.best, b.trace.best) for a, b in zip(four.results, in_parts.results))
+    one = pidjax.sweep(delays, ["IAE"], 2, devices=1, **settings)
+    assert [r.gains for r in four.results] == [r.gains for r in one.results], model
+    np.testing.assert_allclose([r.value for r in four.results], [r.value for r in one.results], rtol=1e-12)
+print("identical")
+"""
+
+
+def _four_devices(models):
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
+    script = textwrap.dedent(DEVICES).format(small=repr(SMALL), models=repr(models))
+    child = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=900, env=env)
+    assert child.returncode == 0, child.stderr[-3000:]
+    assert child.stdout.strip().endswith("identical")
+
+
+def test_sweep_over_four_devices_matches_one():
+    """Four CPU devices (XLA's host platform split, in a subprocess): a
+    sweep spread over them gives, bit for bit, the table of one device
+    running the same parts (chunks of 3 runs); against one device in a
+    single call the gains are the same and the indices agree to 1e-12 (a
+    batch of another size rounds its sums differently). The rational model."""
+    _four_devices(("dfr2",))
+
+
+@pytest.mark.slow
+def test_sweep_over_four_devices_matches_one_with_the_exact_delay():
+    """As above with the true dead time, whose kernel compiles for each
+    part's own delays."""
+    _four_devices(("exact",))
+
+
+def test_bad_devices():
+    for devices in (0, 99, "cpu", [], [1, 2]):
+        with pytest.raises(ValueError, match="devices must be"):
+            pidjax.sweep([0.1], ["IAE"], 1, devices=devices, **SMALL)
