@@ -7,7 +7,7 @@ one for the same plant (``pidjax.sweep`` at population 100 x 300
 generations plus 200 refinement steps, best of two seeds), in the same run.
 
     python experiments/bench_retune.py [--delay-model exact|pade|dfr2] [--search-model pade|dfr2]
-        [--steps 40] [--generations 20] [--population 40]
+        [--pade-order 4] [--steps 40] [--generations 20] [--population 40]
 
 ``--search-model`` (with the exact delay) runs the GA on that rational
 surrogate and checks its best members on the true dead time; the converged
@@ -36,11 +36,12 @@ def main():
     parser.add_argument("--index", default="ITAE")
     parser.add_argument("--delay-model", default="exact")
     parser.add_argument("--search-model", default=None)
+    parser.add_argument("--pade-order", type=int, default=4)
     args = parser.parse_args()
 
     delays = np.linspace(0.20, 0.30, args.steps)
     plants = [pidjax.FOPDT(1.0, 1.0, float(d)) for d in delays]
-    model = {"delay_model": args.delay_model}
+    model = {"delay_model": args.delay_model, "pade_order": args.pade_order}
 
     sizes = {"population": args.population, "generations": args.generations, "search_model": args.search_model}
     retuner = pidjax.Retuner(plants[0], args.index, **sizes, **model)

@@ -710,13 +710,13 @@ def _run(
 
 
 def _check_devices(devices):
-    """``devices`` of :func:`sweep` as a list of devices."""
-    available = jax.devices()
+    """``devices`` of :func:`sweep` as a list of devices (this process's own)."""
+    available = jax.local_devices()
     if devices is None:
         return available
     if isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
         if not 1 <= devices <= len(available):
-            raise ValueError(f"devices must be from 1 to {len(available)} (jax.devices()); got {devices}")
+            raise ValueError(f"devices must be from 1 to {len(available)} (jax.local_devices()); got {devices}")
         return available[: int(devices)]
     try:
         chosen = list(devices)
@@ -943,8 +943,9 @@ def sweep(
             results an uninterrupted sweep gives. A folder of a different
             sweep raises ValueError. A custom ``optimizer`` is not recorded:
             resume with the same one.
-        devices: where the runs go: None (every device of ``jax.devices()``),
-            a count (the first ones) or a list of devices. Each chunk is
+        devices: where the runs go: None (every device of this process,
+            ``jax.local_devices()``), a count (the first ones) or a list of
+            devices. Each chunk is
             padded to a multiple of their number and split in equal parts,
             one per device, run at once; the results are those of one device.
         The rest: as in :func:`tune`, shared by every run.

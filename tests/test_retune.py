@@ -45,3 +45,30 @@ def test_retuner_rejects_bad_plants():
         exact.update(pidjax.FOPDT(1.0, 1.0, 0.5))
     with pytest.raises(ValueError, match="index"):
         pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), "XYZ")
+
+
+def test_retuner_searching_a_surrogate_reports_the_true_dead_time():
+    """search_model='pade': the GA runs on the Pade surrogate, and each
+    update's value is the exact-delay index of its gains (to 1e-3: the
+    retuner's traced delay at its fixed internal step against the
+    evaluator's step aligned to the delay); no compilation after the first
+    two updates."""
+    retuner = pidjax.Retuner(
+        pidjax.FOPDT(1.0, 1.0, 0.2), "ITAE", population=16, generations=4, first_generations=12, search_model="pade"
+    )
+    delays = [0.2, 0.22, 0.24]
+    results = []
+    for k, delay in enumerate(delays):
+        if k == 2:
+            COMPILES.clear()
+        results.append(retuner.update(pidjax.FOPDT(1.0, 1.0, delay)))
+    assert not COMPILES
+    for delay, result in zip(delays, results, strict=True):
+        exact = float(pidjax.evaluate(result["gains"], pidjax.FOPDT(1.0, 1.0, delay)).itae)
+        np.testing.assert_allclose(result["value"], exact, rtol=1e-3)
+    with pytest.raises(ValueError, match="search_model must be one of"):
+        pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), search_model="exact")
+    with pytest.raises(ValueError, match="search_model needs delay_model 'exact'"):
+        pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), delay_model="dfr2", search_model="pade")
+    with pytest.raises(ValueError, match="verified must be at most population"):
+        pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), population=4, search_model="pade", verified=5)
