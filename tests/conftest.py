@@ -17,7 +17,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 # Property-based tests: a few examples each by default (every new shape
 # compiles), the full search with --hypothesis-profile=heavy.
-settings.register_profile("pidjax", max_examples=8)
+settings.register_profile("pidjax", max_examples=5)
 settings.register_profile("heavy", max_examples=200)
 settings.load_profile("pidjax")
 

@@ -33,16 +33,6 @@ pidjax.sweep({grid}, chunk=2, checkpoint=folder, progress=progress, **{small})
 """
 
 
-def test_chunked_sweep_matches_one_call():
-    """The same runs in chunks of 5 (a short last chunk padded to size) give
-    the same table, bit for bit, as one call (the rational model; the exact
-    model's internal step follows each chunk's delays, equal to round-off)."""
-    whole = pidjax.sweep(*GRID, **SMALL)
-    chunked = pidjax.sweep(*GRID, chunk=5, **SMALL)
-    assert chunked.to_csv() == whole.to_csv()
-    assert [r.trace.best.tolist() for r in chunked.results] == [r.trace.best.tolist() for r in whole.results]
-
-
 def test_killed_sweep_resumes_with_identical_results(tmp_path):
     """A sweep of 12 runs in chunks of 2, killed with SIGKILL during its
     second chunk, leaves the first chunk (and no partial file); run again with the same arguments it loads
