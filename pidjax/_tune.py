@@ -935,8 +935,9 @@ def sweep(
             :data:`SWEEP_CHUNK`): the memory a sweep needs grows with the
             chunk, not with the sweep. Chunks of one sweep share a compilation
             (with the exact delay model, or actuator limits, each compiles
-            for its own delays). A run's result does not depend on the
-            chunk beyond round-off.
+            for its own delays). The same chunk gives the same bits; another
+            chunk size may round a run's index sums differently (about
+            1e-14), which can, rarely, steer its GA elsewhere.
         checkpoint: a folder; each finished chunk is written there at once
             (atomically), and a sweep started again with the same arguments
             loads the finished chunks and runs only the rest, with the
