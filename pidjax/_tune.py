@@ -760,9 +760,10 @@ def measure(gains, plant, *, delay_model, convention, pade_order, dt, horizon, o
     if setpoint_weight is not None:
         options = options._replace(setpoint_weight=pad(setpoint_weight))
     common = {"delay_model": delay_model, "pade_order": pade_order, "dt": dt, "horizon": horizon, "options": options}
+    # One simulation for the indices and the step measures, as the fitness.
     response = simulate(gains, plant, **common)
     groups = (
-        evaluate(gains, plant, convention=convention, **common),
+        indices_from_response(response.time, response.error, response.stable, convention),
         _StepReport(**response_measures(response, jnp.asarray(gains), plant, options)),
         margins(gains, plant, delay_model=delay_model, pade_order=pade_order, options=options),
     )
