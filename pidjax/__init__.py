@@ -23,7 +23,18 @@ from ._pareto import ParetoFront, pareto
 from ._plants import FOPDT, IPDT, SOPDT
 from ._refine import Refinement, refine
 from ._retune import Retuner
-from ._tune import ENCODINGS, OBJECTIVES, SETPOINT_WEIGHT_RANGE, SweepTable, Tuning, sweep, tune, warm_start
+from ._tune import (
+    ENCODINGS,
+    OBJECTIVES,
+    PRECISIONS,
+    SETPOINT_WEIGHT_RANGE,
+    SWEEP_CHUNK,
+    SweepTable,
+    Tuning,
+    sweep,
+    tune,
+    warm_start,
+)
 
 __version__ = "0.1.0"
 
@@ -42,6 +53,7 @@ __all__ = [
     "INDEX_NAMES",
     "IPDT",
     "OBJECTIVES",
+    "PRECISIONS",
     "Indices",
     "Margins",
     "PIDOptions",
@@ -51,6 +63,7 @@ __all__ = [
     "SETPOINT_WEIGHT_RANGE",
     "SOPDT",
     "STEP_INPUTS",
+    "SWEEP_CHUNK",
     "StepMetrics",
     "SweepTable",
     "Trajectory",

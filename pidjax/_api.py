@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import threading
@@ -700,6 +701,27 @@ def _dispatch(
     return _assemble(tuple(outs), jnp.asarray(positions))
 
 
+def _float64_unless_float32(fn):
+    """Run ``fn`` in float64 when JAX's default is float32
+    (``jax_enable_x64`` off) and nothing asks for float32: float32 is not safe
+    in the paper's setting (the time-weighted indices at short delays or long
+    horizons, see the README's Precision). float32 gains, or a call traced in
+    float32, keep float32 arithmetic; results come back in JAX's default
+    dtype, so a caller without x64 still gets float32 arrays."""
+
+    @functools.wraps(fn)
+    def wrapper(gains, *args, **kwargs):
+        given = getattr(gains, "dtype", None)
+        if jax.config.jax_enable_x64 or _is_traced((gains, args, kwargs)) or given == np.float32:
+            return fn(gains, *args, **kwargs)
+        with jax.enable_x64(True):
+            out = fn(gains, *args, **kwargs)
+        return jax.tree.map(lambda v: v.astype(jnp.float32) if getattr(v, "dtype", None) == jnp.float64 else v, out)
+
+    return wrapper
+
+
+@_float64_unless_float32
 def evaluate(
     gains,
     plant,
@@ -757,6 +779,7 @@ def evaluate(
     return _reshape(_dispatch(_evaluate_flat, (convention,), g, p, o, *args), batch_shape)
 
 
+@_float64_unless_float32
 def simulate(
     gains,
     plant,
@@ -785,6 +808,7 @@ def simulate(
     return Trajectory(time, output, control, setpoint - output, stable)
 
 
+@_float64_unless_float32
 def step_metrics(
     gains,
     plant,
@@ -816,6 +840,7 @@ def step_metrics(
     return _reshape(result, batch_shape)
 
 
+@_float64_unless_float32
 def margins(
     gains,
     plant,

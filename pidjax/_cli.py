@@ -296,6 +296,8 @@ def _sweep(args):
         args.indices,
         args.seeds,
         plant=FOPDT(args.gain, args.time_constant, 0.0),
+        chunk=args.chunk,
+        checkpoint=args.checkpoint,
         **_ga_settings(args),
     )
     if args.out:
@@ -391,6 +393,10 @@ def _parser():
     )
     sw.add_argument("--seeds", type=int, default=1, help="seeds 0 to N - 1 for every cell")
     sw.add_argument("--out", help="folder for sweep.csv, sweep.md and sweep.json")
+    sw.add_argument("--chunk", type=int, help="runs per compiled call, at most (default 1024: bounds the memory)")
+    sw.add_argument(
+        "--checkpoint", metavar="DIR", help="write each finished chunk to DIR; run again to resume after a kill"
+    )
     ga(sw)
     common(sw, "exact", "integral")
     sw.set_defaults(run=_sweep)

@@ -115,9 +115,11 @@ def delayed_plant(plant, delay_model: str, pade_order: int):
         zero_delay = jnp.asarray(plant.delay) == 0
         delay = jnp.where(zero_delay, 1.0, jnp.asarray(plant.delay, dtype))
     n_d = jnp.shape(apx_a)[0]
-    a_d = jnp.where(zero_delay, -jnp.eye(n_d), jnp.asarray(apx_a) / delay).astype(dtype)
-    b_d = jnp.where(zero_delay, 0.0, jnp.asarray(apx_b) / delay).astype(dtype)
-    c_d = jnp.where(zero_delay, 0.0, jnp.asarray(apx_c)).astype(dtype)
+    # The approximant's numpy arrays are cached, and JAX caches the constant
+    # it makes of one: converted in the loop's dtype, not the first caller's.
+    a_d = jnp.where(zero_delay, -jnp.eye(n_d, dtype=dtype), jnp.asarray(apx_a, dtype) / delay)
+    b_d = jnp.where(zero_delay, 0.0, jnp.asarray(apx_b, dtype) / delay)
+    c_d = jnp.where(zero_delay, 0.0, jnp.asarray(apx_c, dtype))
     d_d = jnp.where(zero_delay, 1.0, apx_d).astype(dtype)
     n_g = a_g.shape[0]
     a_p = jnp.block([[a_g, jnp.outer(b_g, c_d)], [jnp.zeros((n_d, n_g), dtype), a_d]])

@@ -136,6 +136,7 @@ def pareto(
     load_weight: float = 1.0,
     tune_setpoint_weight: bool = False,
     options: PIDOptions | None = None,
+    precision: str = "float64",
     progress: Callable | None = None,
 ) -> ParetoFront:
     """``index`` minimised under ``measure <= m`` for every ``m`` of

@@ -167,6 +167,11 @@ class Retuner:
         fields = _single(plant)
         if self.max_delay is not None and not 0 < float(plant.delay) <= self.max_delay:
             raise ValueError(f"plant.delay must be in (0, max_delay = {self.max_delay:g}]; got {float(plant.delay)}")
+        # float64 whatever jax_enable_x64 says, as tune and sweep.
+        with jax.enable_x64(True):
+            return self._update(plant, fields)
+
+    def _update(self, plant, fields) -> dict:
         batch = type(plant)(*(v[None] for v in fields))
         models = (self._delay_model, self._pade_order)
         lower, upper, _, _ = _box("auto", "log-time", batch, *models)

@@ -10,6 +10,7 @@ import io
 import json
 import math
 import os
+import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -38,6 +39,7 @@ from ._constraints import check_constraints, needs_response, penalised, response
 from ._constraints import report as _constraint_report
 from ._controller import PIDOptions
 from ._delay import DELAY_MODELS
+from ._distributed import check_same_sweep, gather_chunks, share
 from ._ga import GAConfig, GAParams, GATrace, _check, _check_config, _evolve
 from ._measures import CONVENTIONS, INDEX_NAMES, UNSTABLE_PENALTY, StepMetrics, indices_from_response
 from ._plants import FOPDT, IPDT, SOPDT
@@ -65,6 +67,12 @@ times the load response's."""
 SETPOINT_WEIGHT_RANGE = (0.0, 1.0)
 SWEEP_CHUNK = 1024
 """Runs per compiled call of :func:`sweep` by default."""
+PRECISIONS = ("float64", "float32")
+"""The GA's and the refinement's arithmetic in :func:`tune` and
+:func:`sweep`: float64 by default, whatever ``jax_enable_x64`` says (the
+time-weighted indices of a float32 loop at short delays or long horizons are
+off by percents to orders of magnitude, see the README's Precision); the
+report is float64 either way."""
 # The load index's weight in "combined", at most: a weighted index of a
 # stable loop must stay far below CONSTRAINT_PENALTY, or it would rank
 # below the infeasible controllers.
@@ -539,6 +547,7 @@ _SHARED = (
     "load_weight",
     "tune_setpoint_weight",
     "options",
+    "precision",
     "progress",
 )
 
@@ -548,11 +557,22 @@ def _shared(arguments):
     return {name: arguments[name] for name in _SHARED}
 
 
-def _run(
+def _run(plant, names, seeds, *, precision, **settings):
+    """Every run of the flat batch (see :func:`_batch`) in float64 whatever
+    ``jax_enable_x64`` says, or with the GA in float32 where ``precision``
+    asks: float32 is not safe in the paper's setting (short delays, the
+    time-weighted indices: ``experiments/float32_safety.py``)."""
+    _check_choice("precision", precision, PRECISIONS)
+    with jax.enable_x64(True):
+        return _batch(plant, names, seeds, float32=precision == "float32", **settings)
+
+
+def _batch(
     plant,
     names,
     seeds,
     *,
+    float32,
     delay_model,
     convention,
     pade_order,
@@ -613,52 +633,57 @@ def _run(
         box_upper = np.concatenate([box_upper, upper[:, 3:]], axis=1)
         if initial is not None:
             initial = np.concatenate([initial, np.ones(initial.shape[:2] + (1,))], axis=2)
-    if initial is not None:
-        initial = jnp.asarray(initial)
-    dtype = jnp.result_type(float)
-    params = GAParams(
-        jnp.asarray(lower, dtype),
-        jnp.asarray(upper, dtype),
-        jnp.full((runs,), selection_pressure, dtype),
-        jnp.full((runs,), non_uniform_shape, dtype),
-    )
-    settings = (
-        ("convention", convention),
-        ("delay_model", delay_model),
-        ("dt", dt),
-        ("horizon", horizon),
-        ("pade_order", pade_order),
-    )
-    fields = tuple(jnp.asarray(v, dtype) for v in plant)
-    plant_key = None
-    if delay_model == "exact" or goal.options.has_limits:
-        # Their kernels size the delay line from the delays: concrete ones.
-        plant_key = (type(plant), tuple(tuple(np.asarray(v, float).tolist()) for v in plant))
-    steps = refine_steps if refine else 0
-    study, polish = _compiled(settings, config, encoding, steps, optimizer, plant_key, constraint_names, goal)
-    constraint_array = jnp.asarray(constraint_bounds, dtype)
-    load_weights = jnp.full((runs,), load_weight, dtype)
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    picks = jnp.asarray([INDEX_NAMES.index(n) for n in names])
-    traced_plant = type(plant)(*fields)
-    # A run without a callback leaves the one installed (a sweep's parts run
-    # at once, one of them reporting).
-    if progress is not None:
-        _PROGRESS[0] = progress
-    per_run = (keys, traced_plant, picks, params, initial, constraint_array, load_weights)
-    if device is not None:
-        per_run = jax.device_put(per_run, device)
-    keys, traced_plant, picks, params, initial, constraint_array, load_weights = per_run
-    try:
-        best, ga_value, trace = study(*per_run)
-        value = ga_value
-        if refine:
-            refined = polish(best, traced_plant, picks, params.lower, params.upper, constraint_array, load_weights)
-            best, value = refined.gains, refined.value
-    finally:
+    # The GA and the refinement in the precision asked for; the box, the
+    # warm start and the report in float64 (the caller's _run holds it).
+    with jax.enable_x64(not float32):
+        dtype = jnp.result_type(float)
+        if initial is not None:
+            initial = jnp.asarray(np.asarray(initial), dtype)
+        params = GAParams(
+            jnp.asarray(lower, dtype),
+            jnp.asarray(upper, dtype),
+            jnp.full((runs,), selection_pressure, dtype),
+            jnp.full((runs,), non_uniform_shape, dtype),
+        )
+        settings = (
+            ("convention", convention),
+            ("delay_model", delay_model),
+            ("dt", dt),
+            ("horizon", horizon),
+            ("pade_order", pade_order),
+        )
+        fields = tuple(jnp.asarray(v, dtype) for v in plant)
+        plant_key = None
+        if delay_model == "exact" or goal.options.has_limits:
+            # Their kernels size the delay line from the delays: concrete ones.
+            plant_key = (type(plant), tuple(tuple(np.asarray(v, float).tolist()) for v in plant))
+        steps = refine_steps if refine else 0
+        study, polish = _compiled(settings, config, encoding, steps, optimizer, plant_key, constraint_names, goal)
+        constraint_array = jnp.asarray(constraint_bounds, dtype)
+        load_weights = jnp.full((runs,), load_weight, dtype)
+        keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+        picks = jnp.asarray([INDEX_NAMES.index(n) for n in names])
+        traced_plant = type(plant)(*fields)
+        # A run without a callback leaves the one installed (a sweep installs
+        # one for all its chunks).
         if progress is not None:
-            _PROGRESS[0] = None
-    best = np.asarray(best)
+            _PROGRESS[0] = progress
+        per_run = (keys, traced_plant, picks, params, initial, constraint_array, load_weights)
+        if device is not None:
+            per_run = jax.device_put(per_run, device)
+        keys, traced_plant, picks, params, initial, constraint_array, load_weights = per_run
+        try:
+            best, ga_value, trace = study(*per_run)
+            value = ga_value
+            if refine:
+                refined = polish(best, traced_plant, picks, params.lower, params.upper, constraint_array, load_weights)
+                best, value = refined.gains, refined.value
+        finally:
+            if progress is not None:
+                _PROGRESS[0] = None
+    # The report in float64 whatever the GA's precision: of float32 gains it
+    # would be float32 arithmetic.
+    best = np.asarray(best, np.float64)
     gains = np.asarray(decode(best[:, :3], encoding))
     weights = best[:, 3] if goal.tune_setpoint_weight else np.full(runs, goal.options.setpoint_weight)
     ga_value, value = np.asarray(ga_value), np.asarray(value)
@@ -832,6 +857,7 @@ def tune(
     load_weight: float = 1.0,
     tune_setpoint_weight: bool = False,
     options: PIDOptions | None = None,
+    precision: str = "float64",
     progress: Callable | None = None,
 ) -> Tuning:
     """Tune a PID for one plant: the GA, then (by default) the gradient refinement.
@@ -876,6 +902,10 @@ def tune(
             scalar fields): a derivative filter, setpoint weights, actuator
             limits (the GA then tunes the saturating loop). Default: the
             paper's ideal PID.
+        precision: ``"float64"`` (default, whatever ``jax_enable_x64``
+            says) or ``"float32"``, the GA's and the refinement's arithmetic
+            (see :data:`PRECISIONS`); ``value`` and ``ga_value`` are theirs,
+            the report (indices, step measures, margins) is float64.
         progress: ``callable(stage, done, total)`` called as generations
             (stage ``"GA"``) and refinement steps (``"refinement"``) finish.
 
@@ -917,9 +947,11 @@ def sweep(
     load_weight: float = 1.0,
     tune_setpoint_weight: bool = False,
     options: PIDOptions | None = None,
+    precision: str = "float64",
     chunk: int | None = None,
     checkpoint=None,
     devices=None,
+    distributed: bool = True,
     progress: Callable | None = None,
 ) -> SweepTable:
     """Tune every delay x index x seed; all runs advance together in one compiled GA.
@@ -945,11 +977,23 @@ def sweep(
             results an uninterrupted sweep gives. A folder of a different
             sweep raises ValueError. A custom ``optimizer`` is not recorded:
             resume with the same one.
-        devices: where the runs go: None (every device of this process,
+        devices: where the chunks go: None (every device of this process,
             ``jax.local_devices()``), a count (the first ones) or a list of
-            devices. Each chunk is
-            padded to a multiple of their number and split in equal parts,
-            one per device, run at once; the results are those of one device.
+            devices. Each device runs one whole chunk at a time, the next
+            pending one as it finishes, so the table is bit for bit the one
+            device's: the chunk, not the device count, fixes the results. A
+            sweep of R runs keeps n devices busy when ``chunk <= R / n``.
+        distributed: in a ``jax.distributed`` job (``jax.process_count() >
+            1``), every process calls ``sweep`` with the same arguments,
+            takes every P-th chunk (process p the chunks p, p + P, ...) on its
+            own devices, and all of them return the whole table, the one a
+            single process gives; different arguments raise ValueError in
+            every process. With a checkpoint, each process writes its own
+            chunks (a shared folder lets another process count resume them).
+            False: this process runs the whole sweep alone.
+        progress: ``callable(stage, done, total)`` called as each chunk's
+            generations and refinement steps finish (chunks running at once
+            on several devices call it in turn).
         The rest: as in :func:`tune`, shared by every run.
 
     Returns:
@@ -977,48 +1021,66 @@ def sweep(
     devices = _check_devices(devices)
     if checkpoint is not None and not isinstance(checkpoint, (str, os.PathLike)):
         raise ValueError(f"checkpoint must be None or a folder path; got {checkpoint!r}")
-    settings = _shared(locals())
+    count, index = share(distributed)
+    if progress is not None and not callable(progress):
+        raise ValueError("progress must be None or a callable (stage, done, total)")
+    settings = {**_shared(locals()), "progress": None}
+    described = {k: v for k, v in settings.items() if k not in ("progress", "optimizer", "bounds")}
+    described.update(plant=[type(template).__name__, *map(float, fields)], grid=grid, chunk=chunk)
+    described["bounds"] = bounds if isinstance(bounds, str) else np.asarray(bounds, float).tolist()
+    digest = fingerprint(described)
+    if count > 1:
+        check_same_sweep(digest)
     starts = list(range(0, runs, chunk))
-    store = None
-    if checkpoint is not None:
-        described = {k: v for k, v in settings.items() if k not in ("progress", "optimizer", "bounds")}
-        described.update(plant=[type(template).__name__, *map(float, fields)], grid=grid, chunk=chunk)
-        described["bounds"] = bounds if isinstance(bounds, str) else np.asarray(bounds, float).tolist()
-        store = Checkpoint(checkpoint, fingerprint(described), len(starts), runs)
-    results = []
-    for k, start in enumerate(starts):
-        done = None if store is None else store.load(k)
-        if done is None:
-            # A short last chunk repeats its last run to the full size, so
-            # that it shares the others' compilation; every chunk to a
-            # multiple of the devices.
-            size = min(chunk, runs) if len(starts) == 1 else chunk
-            size = -(-size // len(devices)) * len(devices)
-            take = np.minimum(np.arange(start, start + size), runs - 1)
-            parts = np.split(take, len(devices))
+    store = None if checkpoint is None else Checkpoint(checkpoint, digest, len(starts), runs)
+    # This process's chunks: every count-th, dealt by chunk index, so that
+    # each process knows its share without asking the others.
+    mine = range(index, len(starts), count)
+    finished = {k: store.load(k) for k in mine} if store is not None else {}
+    pending = [k for k in mine if finished.get(k) is None]
+    # Every chunk runs at the full size (a short last one repeats its last
+    # run), so that chunks share a compilation and a run's bits do not
+    # depend on which device or process computed its chunk.
+    size = min(chunk, runs)
 
-            def run_part(device, members, first):
-                part = {**settings, "progress": progress if first else None}
-                if not isinstance(bounds, str) and np.ndim(bounds) == 3:
-                    part["bounds"] = np.asarray(bounds)[members]
-                columns = [np.full(members.size, v) for v in fields]
-                columns[template._fields.index("delay")] = np.array([grid[j][0] for j in members])
-                names_, seeds_ = [grid[j][1] for j in members], [grid[j][2] for j in members]
-                return _run(type(template)(*columns), names_, seeds_, **part, device=device)
+    def run_chunk(k, device):
+        take = np.minimum(np.arange(starts[k], starts[k] + size), runs - 1)
+        part = dict(settings)
+        if not isinstance(bounds, str) and np.ndim(bounds) == 3:
+            part["bounds"] = np.asarray(bounds)[take]
+        columns = [np.full(take.size, v) for v in fields]
+        columns[template._fields.index("delay")] = np.array([grid[j][0] for j in take])
+        names_, seeds_ = [grid[j][1] for j in take], [grid[j][2] for j in take]
+        done = _run(type(template)(*columns), names_, seeds_, **part, device=device)[: min(chunk, runs - starts[k])]
+        if store is not None:
+            store.save(k, done)
+        return k, done
 
-            if len(devices) == 1:
-                done = run_part(devices[0], take, True)
-            else:
-                # One program per device, dispatched at once from threads: a
-                # part computed alone gives the bits it gives on one device
-                # (one SPMD program over a mesh partitions the index sums
-                # differently, and the exact model compiles for each part's
-                # own delays anyway).
-                with ThreadPoolExecutor(len(devices)) as pool:
-                    pieces = pool.map(run_part, devices, parts, [k == 0 for k in range(len(parts))])
-                    done = [result for piece in pieces for result in piece]
-            done = done[: min(chunk, runs - start)]
-            if store is not None:
-                store.save(k, done)
-        results.extend(done)
+    _PROGRESS[0] = progress
+    try:
+        if len(devices) == 1 or len(pending) <= 1:
+            finished.update(run_chunk(k, devices[0]) for k in pending)
+        else:
+            # One program per device, each device taking the next pending
+            # chunk as it finishes one, dispatched from threads.
+            queue = iter(pending)
+            lock = threading.Lock()
+
+            def worker(device):
+                out = []
+                while True:
+                    with lock:
+                        k = next(queue, None)
+                    if k is None:
+                        return out
+                    out.append(run_chunk(k, device))
+
+            with ThreadPoolExecutor(len(devices)) as pool:
+                for out in pool.map(worker, devices[: len(pending)]):
+                    finished.update(out)
+    finally:
+        _PROGRESS[0] = None
+    if count > 1:
+        finished = gather_chunks(finished)
+    results = [result for k in range(len(starts)) for result in finished[k]]
     return SweepTable(results)

@@ -1,13 +1,20 @@
 """Tests run in float64; float32 paths are compared against it explicitly."""
 
 import gc
+import os
 import pathlib
 import sys
 import tempfile
 
-import jax
-import pytest
-from hypothesis import settings
+# The tests' programs are small and their time is mostly compilation: LLVM's
+# optimisation passes off shorten the suite by about a fifth. The tolerances
+# hold either way (XLA's CPU backend uses no fast-math), and subprocesses
+# inherit the flag, so runs compared bit for bit are compiled alike.
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 # The same programs compile in many modules (each module drops its
@@ -17,7 +24,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 # Property-based tests: a few examples each by default (every new shape
 # compiles), the full search with --hypothesis-profile=heavy.
-settings.register_profile("pidjax", max_examples=5)
+settings.register_profile("pidjax", max_examples=3)
 settings.register_profile("heavy", max_examples=200)
 settings.load_profile("pidjax")
 

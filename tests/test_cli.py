@@ -60,6 +60,16 @@ def test_sweep_writes_tables(tmp_path, capsys):
     assert len(json.loads((tmp_path / "sweep.json").read_text())) == 2
     assert (tmp_path / "sweep.csv").read_text().count("\n") == 3
     assert (tmp_path / "sweep.md").exists()
+    # In chunks of one run, checkpointed: the same table, one file a chunk.
+    folder = tmp_path / "checkpoint"
+    argv[-1] = str(tmp_path / "chunked")
+    assert main([*argv, "--chunk", "1", "--checkpoint", str(folder)]) == 0
+    chunked = json.loads((tmp_path / "chunked" / "sweep.json").read_text())
+    whole = json.loads((tmp_path / "sweep.json").read_text())
+    # Batches of another size round the sums differently (about 1e-14).
+    for column in ("kp", "ki", "kd", "value"):
+        assert [r[column] for r in chunked] == pytest.approx([r[column] for r in whole], rel=1e-9)
+    assert sorted(p.name for p in folder.iterdir()) == ["chunk_00000.json", "chunk_00001.json", "manifest.json"]
 
 
 def test_progress_bar_reaches_the_end(capsys):

@@ -7,6 +7,7 @@ import pathlib
 
 import matplotlib
 import numpy as np
+import pytest
 
 NOTEBOOK = pathlib.Path(__file__).resolve().parents[1] / "notebooks" / "explore.ipynb"
 
@@ -39,7 +40,10 @@ def test_explore_notebook_runs():
     assert values[-1] <= min(values[names.index("ziegler_nichols_closed_loop")], values[names.index("imc")])
 
 
+@pytest.mark.slow
 def test_robust_notebook_runs():
+    """Slow: its parts (constraints, fronts, load, saturation, retuning) each
+    have default tests of their own."""
     small = {
         '{"population": 100, "generations": 300}': '{"population": 12, "generations": 6, "refine": False}',
         '"first_generations": 300': '"first_generations": 6',

@@ -2,6 +2,7 @@
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
@@ -84,11 +85,18 @@ small = {small}
 delays = [0.1, 0.25, 0.5, 0.75, 1.0]
 for model in {models}:
     settings = {{**small, "delay_model": model}}
-    # 10 runs, padded to 12: one part of 3 runs per device.
-    four = pidjax.sweep(delays, ["IAE"], 2, **settings)
-    in_parts = pidjax.sweep(delays, ["IAE"], 2, devices=1, chunk=3, **settings)
-    assert four.to_csv() == in_parts.to_csv(), model
-    assert all(np.array_equal(a.trace.best, b.trace.best) for a, b in zip(four.results, in_parts.results))
+    # 10 runs in chunks of 3: four chunks, the last repeating its last run,
+    # one per device, at once.
+    four = pidjax.sweep(delays, ["IAE"], 2, chunk=3, **settings)
+    for count in (1, 2):
+        fewer = pidjax.sweep(delays, ["IAE"], 2, chunk=3, devices=count, **settings)
+        assert four.to_csv() == fewer.to_csv(), (model, count)
+        assert all(np.array_equal(a.trace.best, b.trace.best) for a, b in zip(four.results, fewer.results))
+    # Begun on four devices, resumed on one from its checkpoint.
+    folder = {folder!r} + "/" + model
+    pidjax.sweep(delays, ["IAE"], 2, chunk=3, checkpoint=folder, **settings)
+    resumed = pidjax.sweep(delays, ["IAE"], 2, chunk=3, checkpoint=folder, devices=1, **settings)
+    assert resumed.to_csv() == four.to_csv(), model
     one = pidjax.sweep(delays, ["IAE"], 2, devices=1, **settings)
     assert [r.gains for r in four.results] == [r.gains for r in one.results], model
     np.testing.assert_allclose([r.value for r in four.results], [r.value for r in one.results], rtol=1e-12)
@@ -96,31 +104,97 @@ print("identical")
 """
 
 
-def _four_devices(models):
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4", "JAX_PLATFORMS": "cpu"}
-    script = textwrap.dedent(DEVICES).format(small=repr(SMALL), models=repr(models))
+def _flags(devices):
+    """This process's XLA flags, with the host platform split in ``devices``."""
+    return f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}".strip()
+
+
+def _four_devices(models, folder):
+    env = {**os.environ, "XLA_FLAGS": _flags(4), "JAX_PLATFORMS": "cpu"}
+    script = textwrap.dedent(DEVICES).format(small=repr(SMALL), models=repr(models), folder=str(folder))
     child = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=900, env=env)
     assert child.returncode == 0, child.stderr[-3000:]
     assert child.stdout.strip().endswith("identical")
 
 
-def test_sweep_over_four_devices_matches_one():
+def test_sweep_over_four_devices_matches_one(tmp_path):
     """Four CPU devices (XLA's host platform split, in a subprocess): a
-    sweep spread over them gives, bit for bit, the table of one device
-    running the same parts (chunks of 3 runs); against one device in a
-    single call the gains are the same and the indices agree to 1e-12 (a
-    batch of another size rounds its sums differently). The rational model."""
-    _four_devices(("dfr2",))
+    sweep in chunks of 3 runs spread over them gives, bit for bit, the table
+    of one and of two devices, and of one device resuming its checkpoint;
+    against one device in a single chunk the gains are the same and the
+    indices agree to 1e-12 (a batch of another size rounds its sums
+    differently). The rational model."""
+    _four_devices(("dfr2",), tmp_path)
 
 
 @pytest.mark.slow
-def test_sweep_over_four_devices_matches_one_with_the_exact_delay():
+def test_sweep_over_four_devices_matches_one_with_the_exact_delay(tmp_path):
     """As above with the true dead time, whose kernel compiles for each
-    part's own delays."""
-    _four_devices(("exact",))
+    chunk's own delays."""
+    _four_devices(("exact",), tmp_path)
+
+
+HOST = """
+import sys
+import jax
+jax.config.update("jax_enable_x64", True)
+port, process, folder, out = sys.argv[1:]
+jax.distributed.initialize(f"127.0.0.1:{{port}}", num_processes=2, process_id=int(process))
+import pidjax
+
+assert jax.process_count() == 2 and len(jax.local_devices()) == 2
+small = {small}
+try:
+    # Process 1 asks for another sweep: both refuse, neither hangs.
+    pidjax.sweep({grid}, chunk=2, **{{**small, "generations": 4 + int(process)}})
+except ValueError as error:
+    print("refused:", error)
+table = pidjax.sweep({grid}, chunk=2, checkpoint=folder, **small)
+with open(out, "w") as stream:
+    stream.write(table.to_csv())
+jax.distributed.shutdown()
+"""
+
+
+def _free_port():
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def test_sweep_shared_by_two_processes(tmp_path):
+    """Two processes of a ``jax.distributed`` job on loopback, two CPU
+    devices each, share a sweep of 12 runs in 6 chunks (process 0 the even
+    chunks, process 1 the odd) with one checkpoint folder: each returns the
+    whole table, equal to one process's, and the folder holds every chunk.
+    A sweep with different arguments in the two raises ValueError in both."""
+    env = {**os.environ, "XLA_FLAGS": _flags(2), "JAX_PLATFORMS": "cpu"}
+    script = textwrap.dedent(HOST).format(small=repr(SMALL), grid=repr(GRID)[1:-1])
+    port, folder = str(_free_port()), str(tmp_path / "checkpoint")
+    outs = [tmp_path / f"table{p}.csv" for p in range(2)]
+    children = [
+        subprocess.Popen(
+            [sys.executable, "-c", script, port, str(p), folder, str(outs[p])],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        for p in range(2)
+    ]
+    for child in children:
+        stdout, stderr = child.communicate(timeout=600)
+        assert child.returncode == 0, stderr[-3000:]
+        assert "refused: sweep: every process of a jax.distributed job" in stdout
+    alone = pidjax.sweep(*GRID, chunk=2, **SMALL).to_csv()
+    assert [out.read_text() for out in outs] == [alone, alone]
+    assert sorted(os.listdir(folder)) == [f"chunk_{k:05d}.json" for k in range(6)] + ["manifest.json"]
 
 
 def test_bad_devices():
     for devices in (0, 99, "cpu", [], [1, 2]):
         with pytest.raises(ValueError, match="devices must be"):
             pidjax.sweep([0.1], ["IAE"], 1, devices=devices, **SMALL)
+    for distributed in (None, "yes", 1):
+        with pytest.raises(ValueError, match="distributed must be True or False"):
+            pidjax.sweep([0.1], ["IAE"], 1, distributed=distributed, **SMALL)
