@@ -710,12 +710,12 @@ def _float64_unless_float32(fn):
     dtype, so a caller without x64 still gets float32 arrays."""
 
     @functools.wraps(fn)
-    def wrapper(gains, *args, **kwargs):
-        given = getattr(gains, "dtype", None)
-        if jax.config.jax_enable_x64 or _is_traced((gains, args, kwargs)) or given == np.float32:
-            return fn(gains, *args, **kwargs)
+    def wrapper(*args, **kwargs):
+        given = getattr(args[0] if args else kwargs.get("gains"), "dtype", None)
+        if jax.config.jax_enable_x64 or _is_traced((args, kwargs)) or given == np.float32:
+            return fn(*args, **kwargs)
         with jax.enable_x64(True):
-            out = fn(gains, *args, **kwargs)
+            out = fn(*args, **kwargs)
         return jax.tree.map(lambda v: v.astype(jnp.float32) if getattr(v, "dtype", None) == jnp.float64 else v, out)
 
     return wrapper

@@ -98,7 +98,7 @@ def delay_response(delay, s, delay_model: str, pade_order: int):
         return jnp.exp(-s * delay)
     approx = approximant(delay_model, pade_order)
     sigma = s * delay
-    # In the points' precision: JAX caches the constant of a cached array.
+    # In the points' precision, as the loop's approximant.
     real = jnp.real(sigma).dtype
     return jnp.polyval(jnp.asarray(approx.numerator[::-1], real), sigma) / jnp.polyval(
         jnp.asarray(approx.denominator[::-1], real), sigma

@@ -105,7 +105,9 @@ class Retuner:
         pade_order = _check_pade_order(pade_order)
         dt, horizon, _ = _check_sampling(dt, horizon)
         self._kind = type(plant)
-        self._key = jax.random.PRNGKey(_check_integer("seed", seed, 0))
+        with jax.enable_x64(True):
+            # Seeds above 2**32 keep their own keys, as in tune.
+            self._key = jax.random.PRNGKey(_check_integer("seed", seed, 0))
         self._configs = []
         for size in (first_generations, generations):
             config = GAConfig(population=population, generations=size)

@@ -68,8 +68,8 @@ SETPOINT_WEIGHT_RANGE = (0.0, 1.0)
 SWEEP_CHUNK = 1024
 """Runs per compiled call of :func:`sweep` by default."""
 PRECISIONS = ("float64", "float32")
-"""The GA's and the refinement's arithmetic in :func:`tune` and
-:func:`sweep`: float64 by default, whatever ``jax_enable_x64`` says (the
+"""The GA's and the refinement's arithmetic in :func:`tune`, :func:`sweep`
+and :func:`pidjax.pareto`: float64 by default, whatever ``jax_enable_x64`` says (the
 time-weighted indices of a float32 loop at short delays or long horizons are
 off by percents to orders of magnitude, see the README's Precision); the
 report is float64 either way."""
@@ -408,10 +408,15 @@ def warm_members(plant, encoding, population, delay_model, pade_order):
 _PROGRESS: list[Callable | None] = [None]
 
 
+_PROGRESS_LOCK = threading.Lock()
+
+
 def _report_progress(stage, done, total):
+    # Chunks on several devices report from their own threads: one at a time.
     callback = _PROGRESS[0]
     if callback is not None:
-        callback(str(stage), int(done), int(total))
+        with _PROGRESS_LOCK:
+            callback(str(stage), int(done), int(total))
 
 
 def _tick(stage: int, done, total: int):
@@ -633,6 +638,8 @@ def _batch(
         box_upper = np.concatenate([box_upper, upper[:, 3:]], axis=1)
         if initial is not None:
             initial = np.concatenate([initial, np.ones(initial.shape[:2] + (1,))], axis=2)
+    # Seeds above 2**32 keep their own keys (a float32 context folds them).
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     # The GA and the refinement in the precision asked for; the box, the
     # warm start and the report in float64 (the caller's _run holds it).
     with jax.enable_x64(not float32):
@@ -661,7 +668,6 @@ def _batch(
         study, polish = _compiled(settings, config, encoding, steps, optimizer, plant_key, constraint_names, goal)
         constraint_array = jnp.asarray(constraint_bounds, dtype)
         load_weights = jnp.full((runs,), load_weight, dtype)
-        keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
         picks = jnp.asarray([INDEX_NAMES.index(n) for n in names])
         traced_plant = type(plant)(*fields)
         # A run without a callback leaves the one installed (a sweep installs
@@ -693,7 +699,7 @@ def _batch(
     safe = np.where(found[:, None], gains, 0.0)
     indices, steps, margin = measure(safe, plant, convention=convention, setpoint_weight=weights, **common)
     load = measure_load(safe, plant, convention=convention, **common) if goal.objective != "setpoint" else None
-    trace = GATrace(*(np.asarray(t) for t in trace))
+    trace = GATrace(*(np.asarray(t, np.float64) for t in trace))
     delays = np.broadcast_to(np.asarray(plant.delay, float), (runs,))
     results = []
 
@@ -920,6 +926,37 @@ def tune(
     return _run(batch, [name], [seed], **_shared(locals()))[0]
 
 
+def _on_devices(run_chunk, pending, devices) -> list:
+    """``run_chunk(k, device)`` of every pending chunk, one program per
+    device at once from threads, each device taking the next chunk as it
+    finishes one. A failure (or an interrupt) stops every device after its
+    chunk in hand, and the first error is raised."""
+    queue = iter(pending)
+    lock, stop = threading.Lock(), threading.Event()
+
+    def worker(device):
+        out = []
+        while not stop.is_set():
+            with lock:
+                k = next(queue, None)
+            if k is None:
+                break
+            try:
+                out.append(run_chunk(k, device))
+            except BaseException:
+                stop.set()
+                raise
+        return out
+
+    with ThreadPoolExecutor(len(devices)) as pool:
+        futures = [pool.submit(worker, d) for d in devices[: len(pending)]]
+        try:
+            return [done for future in futures for done in future.result()]
+        except BaseException:
+            stop.set()
+            raise
+
+
 def sweep(
     delays,
     indices=INDEX_NAMES,
@@ -951,7 +988,7 @@ def sweep(
     chunk: int | None = None,
     checkpoint=None,
     devices=None,
-    distributed: bool = True,
+    distributed: bool = False,
     progress: Callable | None = None,
 ) -> SweepTable:
     """Tune every delay x index x seed; all runs advance together in one compiled GA.
@@ -983,17 +1020,22 @@ def sweep(
             pending one as it finishes, so the table is bit for bit the one
             device's: the chunk, not the device count, fixes the results. A
             sweep of R runs keeps n devices busy when ``chunk <= R / n``.
-        distributed: in a ``jax.distributed`` job (``jax.process_count() >
-            1``), every process calls ``sweep`` with the same arguments,
-            takes every P-th chunk (process p the chunks p, p + P, ...) on its
-            own devices, and all of them return the whole table, the one a
-            single process gives; different arguments raise ValueError in
-            every process. With a checkpoint, each process writes its own
-            chunks (a shared folder lets another process count resume them).
-            False: this process runs the whole sweep alone.
+        distributed: True shares the sweep among the processes of a
+            ``jax.distributed`` job: every process calls ``sweep`` with the
+            same arguments, takes every P-th chunk (process p the chunks p,
+            p + P, ...) on its own devices, and all of them return the whole
+            table, the one a single process gives on a host alike (the
+            report splits its work by :func:`pidjax.available_cores`).
+            Different arguments, or a failure in any process, raise in every
+            process. With a checkpoint, each process writes its own chunks
+            (a folder all hosts share lets another process count resume
+            them). Only in a job where every process calls it: one process
+            alone would wait for the others. False (default): this process
+            runs the whole sweep.
         progress: ``callable(stage, done, total)`` called as each chunk's
-            generations and refinement steps finish (chunks running at once
-            on several devices call it in turn).
+            generations and refinement steps finish; chunks running at once
+            on several devices call it one at a time, their counts
+            interleaved.
         The rest: as in :func:`tune`, shared by every run.
 
     Returns:
@@ -1018,9 +1060,6 @@ def sweep(
         bounds = _per_delay_box(bounds, delays.size, len(grid) // delays.size)
     runs = len(grid)
     chunk = SWEEP_CHUNK if chunk is None else _check_integer("chunk", chunk, 1)
-    devices = _check_devices(devices)
-    if checkpoint is not None and not isinstance(checkpoint, (str, os.PathLike)):
-        raise ValueError(f"checkpoint must be None or a folder path; got {checkpoint!r}")
     count, index = share(distributed)
     if progress is not None and not callable(progress):
         raise ValueError("progress must be None or a callable (stage, done, total)")
@@ -1029,15 +1068,25 @@ def sweep(
     described.update(plant=[type(template).__name__, *map(float, fields)], grid=grid, chunk=chunk)
     described["bounds"] = bounds if isinstance(bounds, str) else np.asarray(bounds, float).tolist()
     digest = fingerprint(described)
-    if count > 1:
-        check_same_sweep(digest)
     starts = list(range(0, runs, chunk))
-    store = None if checkpoint is None else Checkpoint(checkpoint, digest, len(starts), runs)
+    # This process's own checks; in a distributed job every process hears
+    # of any failure before the first collective, so that none waits forever.
+    store, failure = None, None
+    try:
+        devices = _check_devices(devices)
+        if checkpoint is not None and not isinstance(checkpoint, (str, os.PathLike)):
+            raise ValueError(f"checkpoint must be None or a folder path; got {checkpoint!r}")
+        if checkpoint is not None:
+            store = Checkpoint(checkpoint, digest, len(starts), runs)
+    except ValueError as error:
+        if count == 1:
+            raise
+        failure = error
+    if count > 1:
+        check_same_sweep(digest, failure)
     # This process's chunks: every count-th, dealt by chunk index, so that
     # each process knows its share without asking the others.
     mine = range(index, len(starts), count)
-    finished = {k: store.load(k) for k in mine} if store is not None else {}
-    pending = [k for k in mine if finished.get(k) is None]
     # Every chunk runs at the full size (a short last one repeats its last
     # run), so that chunks share a compilation and a run's bits do not
     # depend on which device or process computed its chunk.
@@ -1056,31 +1105,23 @@ def sweep(
             store.save(k, done)
         return k, done
 
+    finished = {}
     _PROGRESS[0] = progress
     try:
+        if store is not None:
+            finished = {k: store.load(k) for k in mine}
+        pending = [k for k in mine if finished.get(k) is None]
         if len(devices) == 1 or len(pending) <= 1:
             finished.update(run_chunk(k, devices[0]) for k in pending)
         else:
-            # One program per device, each device taking the next pending
-            # chunk as it finishes one, dispatched from threads.
-            queue = iter(pending)
-            lock = threading.Lock()
-
-            def worker(device):
-                out = []
-                while True:
-                    with lock:
-                        k = next(queue, None)
-                    if k is None:
-                        return out
-                    out.append(run_chunk(k, device))
-
-            with ThreadPoolExecutor(len(devices)) as pool:
-                for out in pool.map(worker, devices[: len(pending)]):
-                    finished.update(out)
+            finished.update(_on_devices(run_chunk, pending, devices))
+    except Exception as error:
+        if count == 1:
+            raise
+        failure = error
     finally:
         _PROGRESS[0] = None
     if count > 1:
-        finished = gather_chunks(finished)
+        finished = gather_chunks(finished, failure)
     results = [result for k in range(len(starts)) for result in finished[k]]
     return SweepTable(results)

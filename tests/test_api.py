@@ -171,10 +171,15 @@ def _same_responses_when_patched(monkeypatch, plant, options, name, value):
     [
         (pidjax.FOPDT(1.0, 1.0, 0.1), None),
         (pidjax.FOPDT(1.0, 1.0, 0.0137), None),
-        (pidjax.FOPDT(1.0, 1.0, np.array([0.05, 0.12, 0.5])), None),
-        (pidjax.FOPDT(1.0, np.array([0.5, 2.0]), 0.3), None),
-        (pidjax.SOPDT(1.0, 1.0, 0.4, 0.2), pidjax.PIDOptions(filter_time=0.05, setpoint_weight=0.7)),
-        (pidjax.IPDT(1.0, 0.2), None),
+        # The other plants and delay mixes, in the slow matrix.
+        pytest.param(pidjax.FOPDT(1.0, 1.0, np.array([0.05, 0.12, 0.5])), None, marks=pytest.mark.slow),
+        pytest.param(pidjax.FOPDT(1.0, np.array([0.5, 2.0]), 0.3), None, marks=pytest.mark.slow),
+        pytest.param(
+            pidjax.SOPDT(1.0, 1.0, 0.4, 0.2),
+            pidjax.PIDOptions(filter_time=0.05, setpoint_weight=0.7),
+            marks=pytest.mark.slow,
+        ),
+        pytest.param(pidjax.IPDT(1.0, 0.2), None, marks=pytest.mark.slow),
     ],
 )
 def test_block_scheme_matches_single_steps(monkeypatch, plant, options):
@@ -187,10 +192,14 @@ def test_block_scheme_matches_single_steps(monkeypatch, plant, options):
     "plant,options",
     [
         (pidjax.FOPDT(1.0, 1.0, 0.1), None),
-        (pidjax.FOPDT(1.0, 1.0, 0.3), None),
-        (pidjax.FOPDT(1.0, np.array([0.5, 2.0]), 0.2), pidjax.PIDOptions(derivative_setpoint_weight=0.5)),
+        pytest.param(pidjax.FOPDT(1.0, 1.0, 0.3), None, marks=pytest.mark.slow),
+        pytest.param(
+            pidjax.FOPDT(1.0, np.array([0.5, 2.0]), 0.2),
+            pidjax.PIDOptions(derivative_setpoint_weight=0.5),
+            marks=pytest.mark.slow,
+        ),
         (pidjax.SOPDT(1.0, 1.0, 0.4, 0.2), pidjax.PIDOptions(filter_time=0.05, setpoint_weight=0.7)),
-        (pidjax.IPDT(1.0, 0.2), None),
+        pytest.param(pidjax.IPDT(1.0, 0.2), None, marks=pytest.mark.slow),
     ],
 )
 def test_delay_line_of_blocks_matches_per_member_rows(monkeypatch, plant, options):

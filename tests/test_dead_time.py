@@ -42,7 +42,9 @@ def test_indices_agree_with_reference(delay):
         np.testing.assert_allclose(np.asarray(getattr(ours, name)), expected[name], rtol=INDEX_RTOL, err_msg=name)
 
 
-@pytest.mark.parametrize("delay", [0.01, 0.1, 0.5])
+@pytest.mark.parametrize(
+    "delay", [pytest.param(0.01, marks=pytest.mark.slow), 0.1, pytest.param(0.5, marks=pytest.mark.slow)]
+)
 def test_second_order_convergence(delay):
     """Halving the internal step quarters the error against the reference."""
     plant = pidjax.FOPDT(1.0, 1.0, delay)

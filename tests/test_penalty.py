@@ -19,7 +19,7 @@ def absurd_gains(rng, count):
     "model,plant",
     [
         ("exact", pidjax.FOPDT(1.0, 1.0, 0.1)),
-        ("dfr2", pidjax.FOPDT(1.0, 1.0, 0.1)),
+        pytest.param("dfr2", pidjax.FOPDT(1.0, 1.0, 0.1), marks=pytest.mark.slow),
         ("pade", pidjax.SOPDT(2.0, 1.0, 0.3, 0.2)),
         ("exact", pidjax.IPDT(0.5, 0.3)),
     ],

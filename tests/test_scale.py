@@ -143,12 +143,18 @@ jax.distributed.initialize(f"127.0.0.1:{{port}}", num_processes=2, process_id=in
 import pidjax
 
 assert jax.process_count() == 2 and len(jax.local_devices()) == 2
-small = {small}
+small = {{**{small}, "distributed": True}}
 try:
     # Process 1 asks for another sweep: both refuse, neither hangs.
     pidjax.sweep({grid}, chunk=2, **{{**small, "generations": 4 + int(process)}})
 except ValueError as error:
     print("refused:", error)
+try:
+    # One chunk, process 0's, which fails: process 1 (with nothing to run)
+    # hears of it rather than wait.
+    pidjax.sweep([0.1], ["IAE"], 1, precision="float16", **small)
+except (ValueError, RuntimeError) as error:
+    print("failed:", type(error).__name__, error)
 table = pidjax.sweep({grid}, chunk=2, checkpoint=folder, **small)
 with open(out, "w") as stream:
     stream.write(table.to_csv())
@@ -167,25 +173,28 @@ def test_sweep_shared_by_two_processes(tmp_path):
     devices each, share a sweep of 12 runs in 6 chunks (process 0 the even
     chunks, process 1 the odd) with one checkpoint folder: each returns the
     whole table, equal to one process's, and the folder holds every chunk.
-    A sweep with different arguments in the two raises ValueError in both."""
+    A sweep with different arguments in the two raises ValueError in both;
+    a failure in one process raises in both."""
     env = {**os.environ, "XLA_FLAGS": _flags(2), "JAX_PLATFORMS": "cpu"}
     script = textwrap.dedent(HOST).format(small=repr(SMALL), grid=repr(GRID)[1:-1])
     port, folder = str(_free_port()), str(tmp_path / "checkpoint")
     outs = [tmp_path / f"table{p}.csv" for p in range(2)]
-    children = [
-        subprocess.Popen(
-            [sys.executable, "-c", script, port, str(p), folder, str(outs[p])],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env=env,
-        )
-        for p in range(2)
-    ]
-    for child in children:
-        stdout, stderr = child.communicate(timeout=600)
-        assert child.returncode == 0, stderr[-3000:]
-        assert "refused: sweep: every process of a jax.distributed job" in stdout
+    logs = [(tmp_path / f"stdout{p}", tmp_path / f"stderr{p}") for p in range(2)]
+    children = []
+    try:
+        for p in range(2):
+            with open(logs[p][0], "w") as stdout, open(logs[p][1], "w") as stderr:
+                command = [sys.executable, "-c", script, port, str(p), folder, str(outs[p])]
+                children.append(subprocess.Popen(command, stdout=stdout, stderr=stderr, env=env))
+        for child, (stdout, stderr) in zip(children, logs, strict=True):
+            assert child.wait(timeout=600) == 0, stderr.read_text()[-3000:]
+            printed = stdout.read_text()
+            assert "refused: sweep: every process of a jax.distributed job" in printed
+        assert "failed: ValueError precision must be one of" in logs[0][0].read_text()
+        assert "failed: RuntimeError sweep: processes [0] of the jax.distributed job failed" in logs[1][0].read_text()
+    finally:
+        for child in children:
+            child.kill()
     alone = pidjax.sweep(*GRID, chunk=2, **SMALL).to_csv()
     assert [out.read_text() for out in outs] == [alone, alone]
     assert sorted(os.listdir(folder)) == [f"chunk_{k:05d}.json" for k in range(6)] + ["manifest.json"]
