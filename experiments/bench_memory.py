@@ -9,7 +9,7 @@ refinement): the memory of a run is its population, its trace and its
 report, not its generations.
 
     python experiments/bench_memory.py [--delays 25 100 400 1000] [--seeds 4] [--chunk 1024]
-        [--population 20] [--generations 5] [--delay-model dfr2]
+        [--population 20] [--generations 5] [--delay-model dfr2] [--chunked-only]
 """
 
 import argparse
@@ -54,6 +54,9 @@ def main():
     parser.add_argument("--population", type=int, default=20)
     parser.add_argument("--generations", type=int, default=5)
     parser.add_argument("--delay-model", default="dfr2")
+    parser.add_argument(
+        "--chunked-only", action="store_true", help="skip the one-call sweeps (too large at a large population)"
+    )
     args = parser.parse_args()
     print(f"{args.delay_model} model, population {args.population}, {args.generations} generations, no refinement")
     print("| delays | runs | chunked: peak MiB | s | one call: peak MiB | s |")
@@ -61,11 +64,12 @@ def main():
     for delays in args.delays:
         sizes = (args.population, args.generations, args.delay_model)
         chunked = measure(delays, args.seeds, args.chunk, *sizes)
+        row = f"| {delays} | {chunked['runs']} | {chunked['peak_mib']:.0f} | {chunked['seconds']:.1f} | "
+        if args.chunked_only:
+            print(row + "- | - |")
+            continue
         whole = measure(delays, args.seeds, delays * 5 * args.seeds, *sizes)
-        print(
-            f"| {delays} | {chunked['runs']} | {chunked['peak_mib']:.0f} | {chunked['seconds']:.1f} | "
-            f"{whole['peak_mib']:.0f} | {whole['seconds']:.1f} |"
-        )
+        print(row + f"{whole['peak_mib']:.0f} | {whole['seconds']:.1f} |")
 
 
 if __name__ == "__main__":

@@ -768,7 +768,12 @@ def evaluate(
             play no part). See :data:`STEP_INPUTS`.
 
     Returns:
-        :class:`Indices`, each field of the broadcast batch shape.
+        :class:`Indices`, each field of the broadcast batch shape. The
+        arithmetic is float64 unless the gains are float32 (or the call is
+        traced in float32), whatever ``jax_enable_x64`` says; with x64 off
+        the results come back as float32 arrays (see the README's
+        Precision). The same holds for :func:`simulate`,
+        :func:`step_metrics` and :func:`margins`.
     """
     _check_choice("convention", convention, CONVENTIONS)
     _check_choice("step", step, STEP_INPUTS)

@@ -49,7 +49,10 @@ def indices_from_sums(sums, first_error, last_error, n_samples, dt, convention, 
         mse = ise / t_last
 
     def guard(value):
-        return jnp.where(ok, jnp.minimum(value, UNSTABLE_PENALTY), UNSTABLE_PENALTY)
+        # The trapezoid's end corrections can leave a few 1e-16 below zero
+        # where the error vanishes after the first samples: every index is
+        # non-negative by definition.
+        return jnp.where(ok, jnp.clip(value, 0.0, UNSTABLE_PENALTY), UNSTABLE_PENALTY)
 
     return Indices(guard(mse), guard(iae), guard(ise), guard(itae), guard(itse), ok)
 

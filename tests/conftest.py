@@ -23,8 +23,9 @@ jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp(prefix="pidjax-t
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 # Property-based tests: a few examples each by default (every new shape
-# compiles), the full search with --hypothesis-profile=heavy.
+# compiles); --hypothesis-profile=thorough for 25, heavy for the full search.
 settings.register_profile("pidjax", max_examples=3)
+settings.register_profile("thorough", max_examples=25)
 settings.register_profile("heavy", max_examples=200)
 settings.load_profile("pidjax")
 

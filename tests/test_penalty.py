@@ -58,3 +58,17 @@ def test_marginal_and_unstable_simple_loops():
     result = pidjax.evaluate(np.array([[0.9 * float(ku), 0.0, 0.0], [1.1 * float(ku), 0.0, 0.0]]), plant)
     assert list(np.asarray(result.stable)) == [True, False]
     assert float(result.itae[1]) == pidjax.UNSTABLE_PENALTY
+
+
+@pytest.mark.parametrize("convention", ["integral", "paper"])
+def test_indices_never_below_zero(convention):
+    """Huge gains on a delay-free integrator: the error vanishes after the
+    first samples, and the sums' round-off once left ISE, MSE and ITSE at
+    -1e-13 (found by the heavy hypothesis profile); every index is >= 0."""
+    gains = np.array([[5.40845585e07, 2.14659123e07, 3.55372709e07], [1.34587542e08, 7.81311401e07, 2.64455630e07]])
+    indices = pidjax.evaluate(
+        gains, pidjax.IPDT(1.0, 0.0), delay_model="dfr2", dt=0.01, horizon=5.0, convention=convention
+    )
+    assert np.all(np.asarray(indices.stable))
+    for name in pidjax.INDEX_NAMES:
+        assert np.all(np.asarray(getattr(indices, name)) >= 0), name

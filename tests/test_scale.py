@@ -75,6 +75,7 @@ def test_checkpoint_of_another_sweep_and_bad_chunks(tmp_path):
 
 
 DEVICES = """
+import os
 import jax
 jax.config.update("jax_enable_x64", True)
 import numpy as np
@@ -92,9 +93,11 @@ for model in {models}:
         fewer = pidjax.sweep(delays, ["IAE"], 2, chunk=3, devices=count, **settings)
         assert four.to_csv() == fewer.to_csv(), (model, count)
         assert all(np.array_equal(a.trace.best, b.trace.best) for a, b in zip(four.results, fewer.results))
-    # Begun on four devices, resumed on one from its checkpoint.
+    # Begun on four devices, two of its chunks lost, resumed on one.
     folder = {folder!r} + "/" + model
     pidjax.sweep(delays, ["IAE"], 2, chunk=3, checkpoint=folder, **settings)
+    for lost in (1, 3):
+        os.remove(f"{{folder}}/chunk_{{lost:05d}}.json")
     resumed = pidjax.sweep(delays, ["IAE"], 2, chunk=3, checkpoint=folder, devices=1, **settings)
     assert resumed.to_csv() == four.to_csv(), model
     one = pidjax.sweep(delays, ["IAE"], 2, devices=1, **settings)
@@ -120,7 +123,8 @@ def _four_devices(models, folder):
 def test_sweep_over_four_devices_matches_one(tmp_path):
     """Four CPU devices (XLA's host platform split, in a subprocess): a
     sweep in chunks of 3 runs spread over them gives, bit for bit, the table
-    of one and of two devices, and of one device resuming its checkpoint;
+    of one and of two devices, and of one device resuming its checkpoint
+    after two of its four chunks were lost;
     against one device in a single chunk the gains are the same and the
     indices agree to 1e-12 (a batch of another size rounds its sums
     differently). The rational model."""
