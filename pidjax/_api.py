@@ -132,25 +132,29 @@ def _check_options(options):
     if not isinstance(options, PIDOptions):
         raise ValueError(f"options must be a pidjax.PIDOptions; got {type(options).__name__}")
     _check_choice("options.antiwindup", options.antiwindup, ANTIWINDUP_MODES)
-    numeric = {"filter_time": options.filter_time, "tracking_time": options.tracking_time}
-    numeric.update(setpoint_weight=options.setpoint_weight)
-    numeric["derivative_setpoint_weight"] = options.derivative_setpoint_weight
-    if options.output_limits is not None and isinstance(options.output_limits, (tuple, list)):
+    numeric = {
+        "filter_time": options.filter_time,
+        "tracking_time": options.tracking_time,
+        "setpoint_weight": options.setpoint_weight,
+        "derivative_setpoint_weight": options.derivative_setpoint_weight,
+    }
+    if isinstance(options.output_limits, (tuple, list)):
         numeric.update({f"output_limits[{k}]": v for k, v in enumerate(options.output_limits)})
+    concrete = {}
     for name, value in numeric.items():
         # None means "none" for the filter and tracking times only.
-        concrete = None if value is None and not name.startswith("output") else _concrete(value)
-        if concrete is not None and (not np.issubdtype(concrete.dtype, np.number) or np.iscomplexobj(concrete)):
+        concrete[name] = None if value is None and not name.startswith("output") else _concrete(value)
+        c = concrete[name]
+        if c is not None and (not np.issubdtype(c.dtype, np.number) or np.iscomplexobj(c)):
             raise ValueError(f"options.{name} must be real numbers; got {value!r}")
-    checks = {"filter_time": options.filter_time, "tracking_time": options.tracking_time}
-    for name, value in checks.items():
-        concrete = None if value is None else _concrete(value)
-        if concrete is not None and not (np.all(np.isfinite(concrete)) and np.all(concrete > 0)):
-            raise ValueError(f"options.{name} must be > 0 and finite (or None); got {value}")
+    for name in ("filter_time", "tracking_time"):
+        c = concrete[name]
+        if c is not None and not (np.all(np.isfinite(c)) and np.all(c > 0)):
+            raise ValueError(f"options.{name} must be > 0 and finite (or None); got {numeric[name]}")
     for name in ("setpoint_weight", "derivative_setpoint_weight"):
-        concrete = _concrete(getattr(options, name))
-        if concrete is not None and not np.all(np.isfinite(concrete)):
-            raise ValueError(f"options.{name} must be finite; got {concrete}")
+        c = concrete[name]
+        if c is not None and not np.all(np.isfinite(c)):
+            raise ValueError(f"options.{name} must be finite; got {c}")
     if options.output_limits is not None:
         try:
             low, high = options.output_limits

@@ -12,7 +12,7 @@ import optax
 from ._api import _check_choice
 from ._constraints import PerRun
 from ._controller import PIDOptions
-from ._tune import _indices_of, _run, _shared, _single, _written, csv_text, markdown_text, seed_list
+from ._tune import _indices_of, _reporting, _run, _shared, _single, _written, csv_text, markdown_text, seed_list
 
 # against: (the constraint it bounds, the measure reached, where the
 # measure is in a Tuning, the axis label, its short name)
@@ -184,5 +184,6 @@ def pareto(
     batch = type(plant)(*(np.full(len(grid), v) for v in fields))
     constraints = {**(constraints or {}), constraint: PerRun(per_run)}
     settings = _shared(locals())
-    results = _run(batch, [name] * len(grid), [s for _, s in grid], **settings)
+    with _reporting(progress):
+        results = _run(batch, [name] * len(grid), [s for _, s in grid], **settings)
     return ParetoFront(name.upper(), [m for m, _ in grid], results, against)

@@ -4,6 +4,7 @@ optional gradient refinement, and a report of every result."""
 from __future__ import annotations
 
 import collections
+import contextlib
 import csv
 import functools
 import io
@@ -406,9 +407,23 @@ def warm_members(plant, encoding, population, delay_model, pade_order):
 
 
 _PROGRESS: list[Callable | None] = [None]
-
-
 _PROGRESS_LOCK = threading.Lock()
+
+
+def _check_progress(progress):
+    if progress is not None and not callable(progress):
+        raise ValueError("progress must be None or a callable (stage, done, total)")
+
+
+@contextlib.contextmanager
+def _reporting(progress):
+    """``progress`` receives the ticks of every run started inside."""
+    _check_progress(progress)
+    _PROGRESS[0] = progress
+    try:
+        yield
+    finally:
+        _PROGRESS[0] = None
 
 
 def _report_progress(stage, done, total):
@@ -553,7 +568,6 @@ _SHARED = (
     "tune_setpoint_weight",
     "options",
     "precision",
-    "progress",
 )
 
 
@@ -599,7 +613,6 @@ def _batch(
     load_weight,
     tune_setpoint_weight,
     options,
-    progress,
     device=None,
 ):
     """Every run of the flat batch: ``plant`` fields, ``names`` and ``seeds``
@@ -622,8 +635,6 @@ def _batch(
     optimizer, refine_steps = check_settings(optimizer, refine_steps, "refine_steps")
     constraint_names, constraint_bounds = check_constraints(constraints, len(names))
     goal, load_weight = _check_goal(objective, load_weight, tune_setpoint_weight, options)
-    if progress is not None and not callable(progress):
-        raise ValueError("progress must be None or a callable (stage, done, total)")
 
     lower, upper, box_lower, box_upper = _box(bounds, encoding, plant, delay_model, pade_order)
     _check(config, lower, upper, selection_pressure, non_uniform_shape)
@@ -670,23 +681,15 @@ def _batch(
         load_weights = jnp.full((runs,), load_weight, dtype)
         picks = jnp.asarray([INDEX_NAMES.index(n) for n in names])
         traced_plant = type(plant)(*fields)
-        # A run without a callback leaves the one installed (a sweep installs
-        # one for all its chunks).
-        if progress is not None:
-            _PROGRESS[0] = progress
         per_run = (keys, traced_plant, picks, params, initial, constraint_array, load_weights)
         if device is not None:
             per_run = jax.device_put(per_run, device)
         keys, traced_plant, picks, params, initial, constraint_array, load_weights = per_run
-        try:
-            best, ga_value, trace = study(*per_run)
-            value = ga_value
-            if refine:
-                refined = polish(best, traced_plant, picks, params.lower, params.upper, constraint_array, load_weights)
-                best, value = refined.gains, refined.value
-        finally:
-            if progress is not None:
-                _PROGRESS[0] = None
+        best, ga_value, trace = study(*per_run)
+        value = ga_value
+        if refine:
+            refined = polish(best, traced_plant, picks, params.lower, params.upper, constraint_array, load_weights)
+            best, value = refined.gains, refined.value
     # The report in float64 whatever the GA's precision: of float32 gains it
     # would be float32 arithmetic.
     best = np.asarray(best, np.float64)
@@ -923,7 +926,8 @@ def tune(
     (name,) = _indices_of([index])
     seed = _check_integer("seed", seed, 0)
     batch = type(plant)(*(v[None] for v in fields))
-    return _run(batch, [name], [seed], **_shared(locals()))[0]
+    with _reporting(progress):
+        return _run(batch, [name], [seed], **_shared(locals()))[0]
 
 
 def _on_devices(run_chunk, pending, devices) -> list:
@@ -1061,10 +1065,9 @@ def sweep(
     runs = len(grid)
     chunk = SWEEP_CHUNK if chunk is None else _check_integer("chunk", chunk, 1)
     count, index = share(distributed)
-    if progress is not None and not callable(progress):
-        raise ValueError("progress must be None or a callable (stage, done, total)")
-    settings = {**_shared(locals()), "progress": None}
-    described = {k: v for k, v in settings.items() if k not in ("progress", "optimizer", "bounds")}
+    _check_progress(progress)
+    settings = _shared(locals())
+    described = {k: v for k, v in settings.items() if k not in ("optimizer", "bounds")}
     described.update(plant=[type(template).__name__, *map(float, fields)], grid=grid, chunk=chunk)
     described["bounds"] = bounds if isinstance(bounds, str) else np.asarray(bounds, float).tolist()
     digest = fingerprint(described)
@@ -1106,21 +1109,19 @@ def sweep(
         return k, done
 
     finished = {}
-    _PROGRESS[0] = progress
     try:
-        if store is not None:
-            finished = {k: store.load(k) for k in mine}
-        pending = [k for k in mine if finished.get(k) is None]
-        if len(devices) == 1 or len(pending) <= 1:
-            finished.update(run_chunk(k, devices[0]) for k in pending)
-        else:
-            finished.update(_on_devices(run_chunk, pending, devices))
+        with _reporting(progress):
+            if store is not None:
+                finished = {k: store.load(k) for k in mine}
+            pending = [k for k in mine if finished.get(k) is None]
+            if len(devices) == 1 or len(pending) <= 1:
+                finished.update(run_chunk(k, devices[0]) for k in pending)
+            else:
+                finished.update(_on_devices(run_chunk, pending, devices))
     except Exception as error:
         if count == 1:
             raise
         failure = error
-    finally:
-        _PROGRESS[0] = None
     if count > 1:
         finished = gather_chunks(finished, failure)
     results = [result for k in range(len(starts)) for result in finished[k]]
