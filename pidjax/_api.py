@@ -33,13 +33,30 @@ from ._loop import (
 from ._measures import CONVENTIONS, Indices, StepMetrics, indices_from_sums, step_metrics_from_response
 from ._plants import PLANT_TYPES
 
-# Internal nodes per dead time for the exact model: the default accuracy.
+# Internal nodes per dead time for the exact model: the default accuracy. The
+# integrals take twice as many: the in-step model (the delayed signal linear
+# over a step) is second order, and at ten nodes the time-weighted integrals
+# are about 1.5e-3 off (ITAE, Ziegler-Nichols at L = 0.1), at twenty 4e-4.
 POINTS_PER_DELAY = 10
+INTEGRAL_POINTS_PER_DELAY = 20
+
+
+def points_per_delay(integrals: bool) -> int:
+    """The exact model's default internal nodes per dead time."""
+    return INTEGRAL_POINTS_PER_DELAY if integrals else POINTS_PER_DELAY
+
+
 ALIGNMENT_SEARCH = 4
 UNALIGNED_REFINEMENT = 4
 # Internal steps per fastest time scale for the sampled-data (limited) PID.
 DIGITAL_POINTS = 20
 MAX_SUBSTEPS = 2000
+# The rational kernel's integration steps: at least this many per smallest
+# delay (over the first FAST_DELAYS largest delays) and per smallest time
+# constant; see _rational_phases.
+INTEGRAL_POINTS = 4
+FAST_DELAYS = 100
+SLOW_DELAYS = 5
 # Internal steps per scan step of the exact model, at most: enough to hide the
 # fixed cost of a scan step, few enough that the unrolled block compiles fast.
 MAX_BLOCK = 10
@@ -281,15 +298,77 @@ def _aligned_substeps(delays, dt, minimum, tolerance):
     return UNALIGNED_REFINEMENT * minimum
 
 
-def _exact_substeps(positive_delays, dt):
-    """Default substeps of the exact model for these (positive) delays."""
+def _exact_substeps(positive_delays, dt, integrals=False, time_scale=None):
+    """Default substeps of the exact model for these (positive) delays; for
+    the integrals also ``INTEGRAL_POINTS`` per ``time_scale`` (the smallest
+    time constant or filter time), which the delayed signal, linear over a
+    step, must resolve."""
     smallest = float(np.min(positive_delays))
-    minimum = max(1, math.ceil(POINTS_PER_DELAY * dt / smallest))
+    minimum = max(1, math.ceil(points_per_delay(integrals) * dt / smallest))
+    if integrals and time_scale is not None:
+        minimum = max(minimum, math.ceil(INTEGRAL_POINTS * dt / time_scale))
     return _aligned_substeps(positive_delays, dt, minimum, whole_steps_tolerance(positive_delays.dtype))
 
 
+def _power_of_two_steps(points_per_scale) -> int:
+    """The least power of two at least ``points_per_scale`` (and 1)."""
+    return 1 << max(0, math.ceil(math.log2(max(points_per_scale, 1.0)) - 1e-9))
+
+
+def _time_scales(plant, options):
+    """The smallest concrete plant time constant and filter time, or None."""
+    candidates = [getattr(plant, name) for name in plant.time_constant_fields]
+    if options.filter_time is not None:
+        candidates.append(options.filter_time)
+    scales = [float(np.min(v)) for v in map(_concrete, candidates) if v is not None]
+    return min(scales) if scales else None
+
+
+def _rational_phases(delays, plant, options, dt, n_samples, substeps):
+    """The stretches of the rational kernel's integration grid, as
+    ``((samples, steps per sample), ...)``.
+
+    The exact integrals need no resolution, but splitting ``|e|`` at its sign
+    changes needs steps that resolve the response (see ``_quadrature``):
+    at least ``INTEGRAL_POINTS`` steps per smallest time constant and per
+    ``SLOW_DELAYS`` smallest delays throughout, and per smallest delay over
+    the first ``FAST_DELAYS`` largest delays, where the delay's own fast
+    dynamics live. Powers of two, so that a batch
+    of many delays falls into few groups (see :func:`_delay_groups`).
+    ``substeps`` given: that many steps per sample throughout.
+    """
+    intervals = n_samples - 1
+    if substeps is not None:
+        return ((intervals, _check_integer("substeps", substeps, 1)),)
+    scale = _time_scales(plant, options)
+    base = 1 if scale is None else _power_of_two_steps(INTEGRAL_POINTS * dt / scale)
+    positive = delays[delays > 0] if delays is not None else np.zeros(0)
+    if not positive.size:
+        return ((intervals, base),)
+    smallest = float(np.min(positive))
+    # After the fast stretch a loop behind a short delay can still ring at a
+    # period of a few delays (measured: 11 delays at L = 0.001, decaying over
+    # 160): at least INTEGRAL_POINTS steps per SLOW_DELAYS delays throughout.
+    base = max(base, _power_of_two_steps(INTEGRAL_POINTS * dt / (SLOW_DELAYS * smallest)))
+    fast = _power_of_two_steps(INTEGRAL_POINTS * dt / smallest)
+    fast_samples = min(intervals, math.ceil(FAST_DELAYS * float(np.max(positive)) / dt - 1e-9))
+    if fast <= base or fast_samples == 0:
+        return ((intervals, base),)
+    return tuple((count, k) for count, k in ((fast_samples, fast), (intervals - fast_samples, base)) if count)
+
+
 def _loop_config(
-    plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, with_trajectory, load=False
+    plant,
+    options,
+    delay_model,
+    pade_order,
+    dt,
+    n_samples,
+    substeps,
+    max_delay,
+    with_trajectory,
+    load=False,
+    integrals=False,
 ):
     """Static configuration; the paths needed for this batch of delays."""
     delays = _concrete(plant.delay)
@@ -317,8 +396,18 @@ def _loop_config(
     else:
         path = "rational"
 
+    # Zero delays of the exact model take the rational path (see _run) on these phases.
+    phases = _rational_phases(None, plant, options, dt, n_samples, None) if integrals else ()
     if path == "rational":
         n_sub = 1
+        if integrals:
+            phases = _rational_phases(delays, plant, options, dt, n_samples, substeps)
+            most = max(k for _, k in phases)
+            if most > MAX_SUBSTEPS:
+                raise ValueError(
+                    f"dt = {dt} is too coarse for the smallest delay or time constant: the integrals would need "
+                    f"{most} steps per sample (at most {MAX_SUBSTEPS}); pass a smaller dt or substeps"
+                )
     elif substeps is not None:
         if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
             raise ValueError(f"substeps must be a positive integer; got {substeps!r}")
@@ -335,7 +424,7 @@ def _loop_config(
             scales += [float(np.min(v)) for v in map(_concrete, candidates) if v is not None]
             n_sub = math.ceil(DIGITAL_POINTS * dt / min(scales)) if scales else 1
         else:
-            n_sub = _exact_substeps(positive, dt)
+            n_sub = _exact_substeps(positive, dt, integrals, _time_scales(plant, options))
         n_sub = max(1, n_sub)
         if n_sub > MAX_SUBSTEPS:
             raise ValueError(
@@ -380,6 +469,8 @@ def _loop_config(
         antiwindup=options.antiwindup,
         with_trajectory=with_trajectory,
         load=load,
+        integrals=integrals,
+        phases=phases,
     )
     # A zero delay among positive ones in the exact model takes the rational
     # (delay-free) path for those entries.
@@ -544,19 +635,30 @@ def _common(gains, plant, delay_model, pade_order, options):
     return pade_order, options, flat_gains, flat_plant, opts, batch_shape
 
 
-def _delay_groups(plant, dt, path, substeps):
+def _delay_groups(plant, options, dt, path, substeps, integrals=False):
     """Members that share an internal step, or None for a single kernel.
 
     One kernel must take the step of its smallest delay, so in a batch from
     0.01 s to 1 s every member would pay the ten substeps that 0.01 s needs.
     Grouped by the step each delay needs alone, the large delays run at one
-    substep; all groups still trace into one compiled function.
+    substep; all groups still trace into one compiled function. The rational
+    kernel's integrals are grouped alike, by their fine stretch's steps.
     """
     delays = _concrete(plant.delay)
-    if path != "dead_time" or substeps is not None or delays is None or delays.ndim == 0:
+    grouped = path == "dead_time" or (path == "rational" and integrals)
+    if not grouped or substeps is not None or delays is None or delays.ndim == 0:
         return None
     values, inverse = np.unique(delays, return_inverse=True)
-    keys = np.array([0 if v == 0 else _exact_substeps(np.array([v]), dt) for v in values])[inverse]
+
+    def key(v):
+        if v == 0:
+            return 0
+        if path == "rational":
+            return _power_of_two_steps(INTEGRAL_POINTS * dt / v)
+        return _exact_substeps(np.array([v]), dt, integrals, scale)
+
+    scale = _time_scales(plant, options)
+    keys = np.array([key(v) for v in values])[inverse]
     groups = [np.flatnonzero(keys == k) for k in np.unique(keys)]
     return groups if 1 < len(groups) <= MAX_DELAY_GROUPS else None
 
@@ -643,6 +745,7 @@ def _dispatch(
     with_trajectory,
     threads,
     load=False,
+    integrals=False,
 ):
     """``flat_fn(g, p, o, cfg, mixed, *static)`` over the flat batch.
 
@@ -656,12 +759,22 @@ def _dispatch(
 
     def configure(plant):
         return _loop_config(
-            plant, options, delay_model, pade_order, dt, n_samples, substeps, max_delay, with_trajectory, load
+            plant,
+            options,
+            delay_model,
+            pade_order,
+            dt,
+            n_samples,
+            substeps,
+            max_delay,
+            with_trajectory,
+            load,
+            integrals,
         )
 
     size = g.shape[0]
     whole = configure(p)
-    groups = _delay_groups(p, dt, whole[0].path, substeps)
+    groups = _delay_groups(p, options, dt, whole[0].path, substeps, integrals)
     workers = 1 if _is_traced((g, p, o)) else min(threads, max(1, size // MIN_THREAD_BATCH))
     if groups is None and workers == 1:
         return flat_fn(g, p, o, *whole, *static)
@@ -784,8 +897,9 @@ def evaluate(
     dt, horizon, n_samples = _check_sampling(dt, horizon)
     threads = _check_threads(threads)
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
+    integrals = convention == "exact"
     args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, False, threads, step == "load")
-    return _reshape(_dispatch(_evaluate_flat, (convention,), g, p, o, *args), batch_shape)
+    return _reshape(_dispatch(_evaluate_flat, (convention,), g, p, o, *args, integrals), batch_shape)
 
 
 @_float64_unless_float32

@@ -11,6 +11,8 @@ import sys
 import jax
 import numpy as np
 
+from ._measures import CONVENTIONS
+
 
 def _finite_or_none(value):
     value = float(value)
@@ -319,7 +321,7 @@ def _parser():
 
     def common(p, delay_model, convention):
         p.add_argument("--delay-model", default=delay_model, choices=["exact", "dfr2", "pade"])
-        p.add_argument("--convention", default=convention, choices=["paper", "integral"])
+        p.add_argument("--convention", default=convention, choices=list(CONVENTIONS))
         p.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
     demo = sub.add_parser("demo", help="the paper's Ziegler-Nichols controllers at its nine delays")

@@ -37,6 +37,7 @@ from jax.scipy.linalg import expm as dense_expm
 
 from ._delay import approximant
 from ._linalg import batch_last, dot, expm, matmul, matvec
+from ._quadrature import absolute_integrals, quadratic_form, squared_integrals, step_integrals
 
 # |y| beyond this (the setpoint is 1) counts as divergence, and the indices
 # take the penalty; the state then freezes (rational and digital kernels), or
@@ -64,6 +65,12 @@ class LoopConfig(NamedTuple):
     antiwindup: str
     with_trajectory: bool
     load: bool = False  # the response to a unit load step at the plant input, r = 0
+    # The indices as exact integrals of the continuous error (see _quadrature),
+    # or as sums of the samples (the "sampled" and "paper" conventions).
+    integrals: bool = False
+    # Rational kernel with integrals: (samples, steps per sample) of each
+    # stretch of the horizon in turn, finer where the response is fast.
+    phases: tuple = ()
 
 
 def setpoint_level(cfg: LoopConfig) -> float:
@@ -329,14 +336,6 @@ def _quadratic(rows, weights):
     return sum(w * rows[j][:, None] * rows[j][None, :] for j, w in enumerate(weights))
 
 
-def _form(matrix, z):
-    """``z^T matrix z`` for a symmetric batch of matrices, unrolled: it runs
-    at every step of the scan, where a reduction over leading axes is slow."""
-    n = z.shape[0]
-    diagonal = sum(matrix[i, i] * z[i] * z[i] for i in range(n))
-    return diagonal + 2.0 * sum(matrix[i, k] * z[i] * z[k] for i in range(n) for k in range(i + 1, n))
-
-
 class _Block(NamedTuple):
     """What one block of ``count`` samples needs, starting from the state ``z``.
 
@@ -366,9 +365,22 @@ def _block_sums(block: _Block, z, start_time, dt):
     errors = [jnp.clip(dot(row, z), -DIVERGENCE_BOUND, DIVERGENCE_BOUND) for row in block.error_rows]
     iae = sum(jnp.abs(e) for e in errors)
     itae = sum((start_time + j * dt) * jnp.abs(e) for j, e in enumerate(errors))
-    ise = _form(block.squares, z)
-    itse = start_time * ise + _form(block.timed_squares, z)
+    ise = quadratic_form(block.squares, z)
+    itse = start_time * ise + quadratic_form(block.timed_squares, z)
     return Sums(ise, iae, itae, itse), errors
+
+
+def _rational_setup(g, p, o, cfg: LoopConfig):
+    """The closed loop of one controller, its augmented matrix ``[[F, f], [0, 0]]``
+    acting on ``z = (xi, 1)``, and the rows of the error and the control in ``z``."""
+    loop = rational_closed_loop(g, p, o, cfg)
+    n = loop.f_matrix.shape[0]
+    augmented = jnp.zeros((n + 1, n + 1), loop.f_matrix.dtype)
+    augmented = augmented.at[:n, :n].set(loop.f_matrix)
+    augmented = augmented.at[:n, n].set(loop.f_vector)
+    error_row = jnp.concatenate([-loop.cy, jnp.full(1, setpoint_level(cfg), loop.cy.dtype)])
+    control_row = jnp.concatenate([loop.ku, loop.kr[None]])
+    return loop, augmented, error_row, control_row
 
 
 def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
@@ -384,24 +396,15 @@ def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     the bound and its absolute errors then sum past the bound, which marks
     it diverged.
     """
+    if cfg.integrals:
+        return _rational_integrals(gains, plant, opts, cfg)
     batch = gains.shape[0]
     m = RATIONAL_BLOCK
     level = setpoint_level(cfg)
-
-    def setup(g, p, o):
-        loop = rational_closed_loop(g, p, o, cfg)
-        n = loop.f_matrix.shape[0]
-        augmented = jnp.zeros((n + 1, n + 1), loop.f_matrix.dtype)
-        augmented = augmented.at[:n, :n].set(loop.f_matrix * cfg.dt)
-        augmented = augmented.at[:n, n].set(loop.f_vector * cfg.dt)
-        error_row = jnp.concatenate([-loop.cy, jnp.full(1, level, loop.cy.dtype)])
-        control_row = jnp.concatenate([loop.ku, loop.kr[None]])
-        return loop, augmented, error_row, control_row
-
-    loop, augmented, error_row, control_row = _map(setup, gains, plant, opts)
+    loop, augmented, error_row, control_row = _map(partial(_rational_setup, cfg=cfg), gains, plant, opts)
     dtype = augmented.dtype
     n = loop.f_matrix.shape[0]
-    a = expm(augmented)
+    a = expm(augmented * cfg.dt)
     power = a
     for _ in range(_BLOCK_DOUBLINGS):
         # One broadcast product, not an unrolled one: differentiated, chains of
@@ -445,6 +448,111 @@ def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         output = control = None
     first_error = jnp.clip(dot(error_row, z0), -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
     return _result(sums, first_error, last_errors[-1], diverged, output, control, cfg, stable)
+
+
+class _Integrated(NamedTuple):
+    """Running exact integrals of the rational kernel (batch,) each, and
+    whether the error has left the divergence bound."""
+
+    z: jnp.ndarray
+    sums: Sums
+    diverged: jnp.ndarray
+
+
+def _step_sums(z, start, rows, squares, timed_squares, count, step):
+    """Exact integrals over ``count`` consecutive steps of length ``step``
+    from the state ``z`` at ``start``; the errors at the steps' ends."""
+    values, integral_rows, moment_rows = rows
+    errors = [jnp.clip(dot(values[j], z), -DIVERGENCE_BOUND, DIVERGENCE_BOUND) for j in range(count + 1)]
+    iae = itae = 0.0
+    for j in range(count):
+        a, ta = absolute_integrals(
+            errors[j], errors[j + 1], dot(integral_rows[j], z), dot(moment_rows[j], z), start + j * step, step
+        )
+        iae, itae = iae + a, itae + ta
+    ise = quadratic_form(squares, z)
+    itse = start * ise + quadratic_form(timed_squares, z)
+    return Sums(ise, iae, itae, itse), errors
+
+
+def _integrated_stretch(carry: _Integrated, start, step, count, augmented, error_row, control_row, cfg):
+    """``count`` steps of length ``step`` from ``start``: the carry after them
+    and, with a trajectory, the error and control at each step's start."""
+    m = RATIONAL_BLOCK
+    full, rest = divmod(count, m)
+    maps = step_integrals(augmented, error_row, step, (1, m) + ((rest,) if rest else ()))
+    one, block = maps[0], maps[1]
+    a = one.transition
+    rows = (
+        _block_rows(error_row, a, m + 1),
+        _block_rows(one.integral, a, m),
+        _block_rows(one.moment, a, m),
+    )
+    control_rows = _block_rows(control_row, a, m) if cfg.with_trajectory else None
+
+    def advance(c: _Integrated, t, maps_k, k):
+        block_sums, errors = _step_sums(c.z, t, rows, maps_k.squares, maps_k.timed_squares, k, step)
+        z0_error = dot(error_row, c.z)
+        # Beyond the bound (or NaN, from absurd gains) the state freezes and
+        # the penalty replaces the sums.
+        frozen = ~(jnp.abs(z0_error) <= DIVERGENCE_BOUND)
+        sums = Sums(*(s + b for s, b in zip(c.sums, block_sums, strict=True)))
+        z = jnp.where(frozen, c.z, matvec(maps_k.transition, c.z))
+        outputs = None
+        if cfg.with_trajectory:
+            outputs = (jnp.stack(errors[:k]), jnp.stack([dot(control_rows[j], c.z) for j in range(k)]))
+        return _Integrated(z, sums, c.diverged | frozen), outputs
+
+    starts = start + jnp.arange(full, dtype=augmented.dtype) * (m * step)
+    carry, outputs = lax.scan(lambda c, t: advance(c, t, block, m), carry, starts)
+    pieces = []
+    if cfg.with_trajectory:
+        pieces.append(tuple(jnp.reshape(o, (-1,) + o.shape[2:]) for o in outputs))
+    if rest:
+        carry, tail = advance(carry, start + full * m * step, maps[2], rest)
+        if cfg.with_trajectory:
+            pieces.append(tail)
+    return carry, pieces, block.transition
+
+
+def _rational_integrals(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
+    """The rational loop with its indices as exact integrals of the
+    continuous error (see ``_quadrature``), over the stretches of
+    ``cfg.phases``, each advanced 8 steps per scan step."""
+    batch = gains.shape[0]
+    level = setpoint_level(cfg)
+    loop, augmented, error_row, control_row = _map(partial(_rational_setup, cfg=cfg), gains, plant, opts)
+    dtype = augmented.dtype
+    n = loop.f_matrix.shape[0]
+    z0 = jnp.concatenate([loop.initial, jnp.ones((1, batch), dtype)])
+    zero = jnp.zeros((batch,), dtype)
+    carry = _Integrated(z0, Sums(zero, zero, zero, zero), jnp.zeros((batch,), bool))
+    start, samples, power = 0.0, [], None
+    for count, substeps in cfg.phases:
+        step = cfg.dt / substeps
+        carry, pieces, block_power = _integrated_stretch(
+            carry, start, step, count * substeps, augmented, error_row, control_row, cfg
+        )
+        if substeps == 1:
+            power = block_power
+        if cfg.with_trajectory:
+            # The samples are every ``substeps``-th step start of the stretch.
+            errors, controls = (jnp.concatenate([piece[k] for piece in pieces])[::substeps] for k in range(2))
+            samples.append((errors, controls))
+        start += count * cfg.dt
+    if power is None:
+        power = step_integrals(augmented, error_row, cfg.dt, (RATIONAL_BLOCK,))[0].transition
+    stable = loop_verdict(lax.stop_gradient(loop), lax.stop_gradient(power[:n, :n]), _BLOCK_DOUBLINGS)
+    last_error = jnp.clip(dot(error_row, carry.z), -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
+    diverged = carry.diverged | ~(jnp.abs(last_error) < DIVERGENCE_BOUND)
+    if cfg.with_trajectory:
+        errors = [e for e, _ in samples] + [last_error[None]]
+        controls = [c for _, c in samples] + [dot(control_row, carry.z)[None]]
+        output, control = level - jnp.concatenate(errors), jnp.concatenate(controls)
+    else:
+        output = control = None
+    first_error = jnp.clip(dot(error_row, z0), -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
+    return _result(carry.sums, first_error, last_error, diverged, output, control, cfg, stable)
 
 
 def whole_steps_tolerance(dtype) -> float:
@@ -684,6 +792,82 @@ class _BlockCarry(NamedTuple):
     sums: jnp.ndarray
 
 
+class _DeadTimeStepRows(NamedTuple):
+    """``int e`` (``[0]``) and ``int s e`` (``[1]``) over one internal step of
+    the dead-time loop as linear maps of the observed signals at the step's
+    start, the delayed controller signal ``w`` at its start and its change
+    over the step, and a constant; exact for the kernel's in-step model (the
+    plant integrated exactly, ``w`` linear)."""
+
+    signals: jnp.ndarray  # (2, observed)
+    start: jnp.ndarray  # (2, m)
+    change: jnp.ndarray  # (2, m)
+    constant: jnp.ndarray  # (2,)
+
+
+def _dead_time_step_rows(loop: DeadTimeLoop, signals, observe, level, h):
+    """The observed rows completed to the whole state, and the step's rows.
+
+    The stored signals and the output already determine a first-order plant's
+    state; for a higher order the plant's other states are observed too
+    (all but the last, which the output must then involve).
+    """
+    dtype = loop.f_matrix.dtype
+    n, m = loop.g_matrix.shape
+    n_plant = n - (signals.shape[0] - 1)
+    completion = jnp.eye(n, dtype=dtype)[: n_plant - 1]
+    state_rows = jnp.concatenate([signals, completion])
+    observe = jnp.concatenate([observe, completion])
+    # v = (xi, w, dw, 1) over the step: xi' = F xi + G w + g, w' = dw / h.
+    size = n + 2 * m + 1
+    dynamics = jnp.zeros((size, size), dtype)
+    dynamics = dynamics.at[:n, :n].set(loop.f_matrix).at[:n, n : n + m].set(loop.g_matrix)
+    dynamics = dynamics.at[:n, -1].set(loop.g_setpoint)
+    dynamics = dynamics.at[n : n + m, n + m : n + 2 * m].set(jnp.eye(m, dtype=dtype) / h)
+    error_row = jnp.concatenate([-loop.cy, -loop.dy, jnp.zeros(m, dtype), jnp.full(1, level, dtype)])
+    maps = step_integrals(dynamics, error_row, h)[0]
+    rows = jnp.stack([maps.integral, maps.moment])
+    # The state part in the observed signals: xi = state_rows^-1 (observed).
+    in_signals = rows[:, :n] @ jnp.linalg.inv(state_rows)
+    zeros = jnp.zeros((2, observe.shape[0] - state_rows.shape[0]), dtype)
+    by_signal = jnp.concatenate([in_signals[:, : signals.shape[0]], zeros, in_signals[:, signals.shape[0] :]], axis=1)
+    return observe, _DeadTimeStepRows(by_signal, rows[:, n : n + m], rows[:, n + m : n + 2 * m], rows[:, -1])
+
+
+def _dead_time_step_sums(rows: _DeadTimeStepRows, seen, nodes, delayed, controller, start_time, h, steps):
+    """ISE, IAE, ITAE and ITSE over the first ``steps`` steps of a block of the
+    dead-time kernel starting at ``start_time``: ``int e`` and ``int s e``
+    exact for the in-step model, from the observed signals ``seen`` at the
+    block's nodes and the delayed signals; the error's one-sided limits
+    ``nodes`` at both ends of each step; the rest from those (see
+    ``_quadrature``)."""
+    sig_start, sig_end, after_start, after_end = delayed
+    mix, constant = controller
+    m, p = mix.shape[:2]
+    size = nodes[0].shape[0]
+
+    def w(k, sig, after):
+        return sum(mix[k, q] * sig[q] for q in range(p)) + constant[k] * after
+
+    w_start = [w(k, sig_start, after_start) for k in range(m)]
+    w_change = [w(k, sig_end, after_end) - w_start[k] for k in range(m)]
+
+    def linear(i):
+        return (
+            sum(rows.signals[i, q] * seen[q, :size] for q in range(seen.shape[0]))
+            + sum(rows.start[i, k] * w_start[k] + rows.change[i, k] * w_change[k] for k in range(m))
+            + rows.constant[i]
+        )
+
+    integral, moment = linear(0), linear(1)
+    starts = start_time + h * jnp.arange(size, dtype=integral.dtype)[:, None]
+    e0, e1 = nodes
+    iae, itae = absolute_integrals(e0, e1, integral, moment, starts, h)
+    ise, itse = squared_integrals(e0, e1, integral, moment, starts, h)
+    # Row by row: XLA's reductions over a leading axis are slow inside a loop.
+    return [sum((v[j] for j in range(steps)), jnp.zeros_like(v[0])) for v in (ise, iae, itae, itse)]
+
+
 def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     """Sampled step response of the linear loop with a true dead time.
 
@@ -712,16 +896,21 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     def plant_setup(p, o):
         loop = dead_time_plant(p, o, cfg.has_filter, cfg.load)
         observe = dead_time_signals(loop, cfg.has_filter)
+        signals = observe
         if trajectory_slope:
             # The output's slope at each node, for the control signal's regular part.
             observe = jnp.concatenate([observe, (loop.cy @ loop.f_matrix)[None]])
+        step_rows = None
+        if cfg.integrals:
+            observe, step_rows = _dead_time_step_rows(loop, signals, observe, level, h)
         slope_terms = (loop.cy @ loop.g_matrix, loop.cy @ loop.g_setpoint)
-        return loop, observe, slope_terms, _foh_discretisation(loop.f_matrix, loop.g_matrix, loop.g_setpoint, h)
+        foh = _foh_discretisation(loop.f_matrix, loop.g_matrix, loop.g_setpoint, h)
+        return loop, observe, slope_terms, foh, step_rows
 
     # The discretisation does not involve the delay, so a delay sweep of one
     # plant shares it.
     delay_free = plant._replace(delay=jnp.zeros((), plant.delay.dtype))
-    loop, observe, (cy_g, cy_r), (phi, gamma1, gamma2, gamma_r) = _map(plant_setup, delay_free, opts)
+    loop, observe, (cy_g, cy_r), (phi, gamma1, gamma2, gamma_r), step_rows = _map(plant_setup, delay_free, opts)
     shared_plant = phi.ndim == 2
     n_observed = observe.shape[0]
     transfer = _observed_transfer(_block_transfer(phi, size), _lifted(observe, 2), size)
@@ -800,7 +989,7 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
 
     observed_rows = (size + 1) * n_observed
 
-    def block_step(carry: _BlockCarry, index, rows_used, rows_inside=size, after=None):
+    def block_step(carry: _BlockCarry, index, rows_used, rows_inside=size, after=None, steps_inside=size):
         if cfg.slots == 1:
             # A delay of one block: the previous block's map output holds this
             # block's first state and the delayed continuous signals.
@@ -840,7 +1029,7 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
                 y_nodes = y_nodes + ctrl.echo * fetched[0][0] + ctrl.echo_constant * after_start
             y_nodes = jnp.clip(y_nodes, -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
             stored = [y_nodes] + others
-            y_start = y_nodes[:size]
+            y_start, y_end = y_nodes[:size], y_nodes[1:]
         else:
             y_start, y_end = seen[0, :size], seen[0, 1:]
             if not cfg.has_filter:
@@ -869,16 +1058,27 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         sample_time = (index // blocks_per_sample).astype(dtype) * (cfg.dt * size * blocks_per_sample / cfg.substeps)
         weight = 1.0 if blocks_per_sample == 1 else (index % blocks_per_sample == 0).astype(dtype)
         errors = [level - y[j] for j in rows_used]
-        times = [sample_time + j // cfg.substeps * cfg.dt for j in rows_used]
-        sums = carry.sums + jnp.stack(
-            [
+        if cfg.integrals:
+            nodes = [level - v for v in (y_start, y_end)]
+            step_sums = _dead_time_step_sums(
+                step_rows,
+                seen,
+                nodes,
+                (sig_start, sig_end, after_start, after_end),
+                (mix, constant),
+                index.astype(dtype) * (size * h),
+                h,
+                steps_inside,
+            )
+        else:
+            times = [sample_time + j // cfg.substeps * cfg.dt for j in rows_used]
+            step_sums = [
                 weight * sum(e * e for e in errors),
                 weight * sum(jnp.abs(e) for e in errors),
                 weight * sum(t * jnp.abs(e) for t, e in zip(times, errors, strict=True)),
                 weight * sum(t * e * e for t, e in zip(times, errors, strict=True)),
-                beyond,
             ]
-        )
+        sums = carry.sums + jnp.stack([*step_sums, beyond])
         # Bounded instead of frozen: a state this large has long taken y past
         # the divergence bound, and a clip costs no pass over the block's outputs.
         if cfg.slots == 1:
@@ -944,7 +1144,9 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
                 first, stop, lambda index, c, after=after: block_step(c, index, sample_rows, after=after)[0], init
             )
     final_after = None if not cfg.slots else float(full_blocks >= cfg.slots)
-    carry, last = block_step(init, jnp.asarray(full_blocks, jnp.int32), final_rows, last_node % size + 1, final_after)
+    carry, last = block_step(
+        init, jnp.asarray(full_blocks, jnp.int32), final_rows, last_node % size + 1, final_after, last_node % size
+    )
     if cfg.with_trajectory:
 
         def samples(full, tail):
@@ -971,6 +1173,18 @@ class _DigitalCarry(NamedTuple):
     derivative: jnp.ndarray
     previous_error_c: jnp.ndarray
     diverged: jnp.ndarray
+    sums: tuple = ()  # with integrals: running ISE, IAE, ITAE, ITSE (batch,) each
+
+
+def _output_integrals(a, b, c, tau):
+    """Rows of ``int_0^tau c x`` and ``int_0^tau s c x`` in ``(x0, u)`` for
+    ``x' = A x + B u`` with ``u`` constant: ``(n + 1,)`` each."""
+    n = a.shape[0]
+    z = jnp.zeros((n + 3, n + 3), a.dtype)
+    z = z.at[:n, :n].set(a * tau).at[:n, n].set(b * tau).at[n + 1, :n].set(c * tau).at[n + 2, n + 1].set(tau)
+    e = dense_expm(z)
+    first, second = e[n + 1, : n + 1], e[n + 2, : n + 1]
+    return first, tau * first - second
 
 
 def _zoh(a, b, tau):
@@ -999,9 +1213,18 @@ def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         phi, _ = _zoh(a_p, b_p, h)
         _, gamma_first = _zoh(a_p, b_p, fraction * h)
         phi_second, gamma_second = _zoh(a_p, b_p, (1.0 - fraction) * h)
-        return phi, phi_second @ gamma_first, gamma_second, c_p, whole.astype(jnp.int32)
+        rows = None
+        if cfg.integrals:
+            # int y and int s y over a step in (x0, v_old, v_new - v_old):
+            # the input is v_old throughout, plus the change from fraction h on.
+            whole_first, whole_moment = _output_integrals(a_p, b_p, c_p, h)
+            tau = (1.0 - fraction) * h
+            late_first, late_moment = _output_integrals(a_p, b_p, c_p, tau)
+            late = jnp.stack([late_first[-1], fraction * h * late_first[-1] + late_moment[-1]])
+            rows = (jnp.stack([whole_first, whole_moment]), late)
+        return phi, phi_second @ gamma_first, gamma_second, c_p, whole.astype(jnp.int32), rows
 
-    phi, gamma_old, gamma_new, c_p, whole = _map(plant_setup, plant)
+    phi, gamma_old, gamma_new, c_p, whole, rows = _map(plant_setup, plant)
     dtype = gains.dtype
     kp, ki, kd = gains[:, 0], gains[:, 1], gains[:, 2]
     b, c = _options(opts, dtype)
@@ -1040,7 +1263,13 @@ def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
             integral = carry.integral + jnp.where(pushing, 0.0, h * ki * error)
         else:
             integral = carry.integral + h * (ki * error + (u - unsaturated) / tracking)
-        return _DigitalCarry(state, buffer, k + 1, integral, derivative, error_c, diverged), (y, u)
+        sums = carry.sums
+        if cfg.integrals:
+            # The last sample's steps run past the horizon: not integrated.
+            inside = k < (cfg.n_samples - 1) * cfg.substeps
+            step_sums = _digital_step_sums(rows, carry.state, state, (v_old, v_new), c_p, level, k, h)
+            sums = tuple(s + jnp.where(inside, v, 0.0) for s, v in zip(sums, step_sums, strict=True))
+        return _DigitalCarry(state, buffer, k + 1, integral, derivative, error_c, diverged, sums), (y, u)
 
     zero = jnp.zeros(batch, dtype)
     init = _DigitalCarry(
@@ -1051,9 +1280,39 @@ def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         zero,
         zero,
         jnp.zeros(batch, bool),
+        (zero, zero, zero, zero) if cfg.integrals else (),
     )
     final, sums, output, control, errors = _sample_loop(fine_step, init, batch, dtype, cfg)
+    if cfg.integrals:
+        sums = Sums(*final.sums)
     return _result(sums, errors[0], errors[-1], final.diverged, output, control, cfg)
+
+
+def _digital_step_sums(rows, state, next_state, inputs, c_p, level, k, h):
+    """ISE, IAE, ITAE and ITSE over one step of the sampled-data kernel: the
+    plant is exact under the held inputs, so ``int e`` and ``int s e`` are
+    exact, the rest from those (see ``_quadrature``)."""
+    (whole, late), (v_old, v_new) = rows, inputs
+    n = state.shape[0]
+    change = v_new - v_old
+
+    def output_integral(i, scale):
+        return (
+            sum(_lifted(whole[i], 1)[j] * state[j] for j in range(n))
+            + _lifted(whole[i], 1)[n] * v_old
+            + late[i] * change
+            - level * scale
+        )
+
+    # e = level - y: int e = level h - int y, int s e = level h^2 / 2 - int s y.
+    integral = -output_integral(0, h)
+    moment = -output_integral(1, 0.5 * h * h)
+    e0 = level - jnp.clip(dot(c_p, state), -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
+    e1 = level - jnp.clip(dot(c_p, next_state), -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
+    start = k.astype(e0.dtype) * h
+    iae, itae = absolute_integrals(e0, e1, integral, moment, start, h)
+    ise, itse = squared_integrals(e0, e1, integral, moment, start, h)
+    return ise, iae, itae, itse
 
 
 SIMULATORS = {

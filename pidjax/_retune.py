@@ -11,12 +11,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._api import (
-    POINTS_PER_DELAY,
     UNALIGNED_REFINEMENT,
     _check_choice,
     _check_integer,
     _check_pade_order,
     _check_sampling,
+    points_per_delay,
 )
 from ._delay import DELAY_MODELS
 from ._ga import GAConfig, GAParams, _check_config, _evolve
@@ -126,7 +126,7 @@ class Retuner:
                 # Enough internal steps for a delay that drifts down to half
                 # the first, refined as the evaluator refines a delay that is
                 # not a whole number of steps: a drifting one rarely is.
-                substeps = UNALIGNED_REFINEMENT * math.ceil(POINTS_PER_DELAY * dt / (delay / 2))
+                substeps = UNALIGNED_REFINEMENT * math.ceil(points_per_delay(convention == "exact") * dt / (delay / 2))
             settings.update(substeps=_check_integer("substeps", substeps, 1), max_delay=self.max_delay)
         else:
             self.max_delay = None

@@ -61,3 +61,132 @@ def dead_time_reference(gains, gain, time_constant, delay, dt, n_samples, nodes_
         f_start, yd_start = forcing(i + 1 - m, "right")
         y_right[i + 1] = (v_right - k * kd * yd_start) / t
     return y_right[::nodes_per_step].T
+
+
+def dead_time_integrals(gains, gain, time_constant, delay, horizon, nodes_per_delay, load=False):
+    """ISE, IAE, ITAE and ITSE over ``[0, horizon]`` of the same loop, by the
+    trapezoidal rule on every internal step of the scheme above, with the
+    one-sided limits of ``y`` at each node (so that the jumps at multiples of
+    the delay are not smeared) and ``|e|`` split at the secant's root where
+    a step's ends differ in sign: second order in the step, for a Richardson
+    extrapolation over two steps (see :func:`extrapolated`). ``horizon`` must
+    be a whole number of internal steps ``delay / nodes_per_delay``.
+
+    Returns a dict of ``(batch,)`` arrays.
+    """
+    setpoint = 0.0 if load else 1.0
+    gains = np.atleast_2d(np.asarray(gains, float))
+    kp, ki, kd = gains[:, 0], gains[:, 1], gains[:, 2]
+    k, t = float(gain), float(time_constant)
+    m = int(nodes_per_delay)
+    h = delay / m
+    n_steps = int(round(horizon / h))
+    if abs(n_steps * h - horizon) > 1e-9 * horizon:
+        raise ValueError("horizon must be a whole number of internal steps")
+    batch = gains.shape[0]
+    # Ring of the last m + 1 nodes: (y_left, y_right, z), zero before t = 0.
+    ring_left = np.zeros((m + 1, batch))
+    ring_right = np.zeros((m + 1, batch))
+    ring_z = np.zeros((m + 1, batch))
+    v_right = np.zeros(batch)
+    y_right = np.zeros(batch)
+    z = np.zeros(batch)
+    sums = {name: np.zeros(batch) for name in ("ise", "iae", "itae", "itse")}
+
+    def delayed(j, side):
+        """(y, z, r) at node j (index into the past) on the given side."""
+        if j < 0 or (j == 0 and side == "left"):
+            return np.zeros(batch), np.zeros(batch), 0.0
+        slot = j % (m + 1)
+        return (ring_left if side == "left" else ring_right)[slot], ring_z[slot], 1.0
+
+    def forcing(j, side):
+        y_d, z_d, r_d = delayed(j, side)
+        return k * (kp * (setpoint * r_d - y_d) + ki * z_d + (1.0 - setpoint) * r_d), y_d
+
+    def accumulate(e0, e1, t0):
+        t1 = t0 + h
+        sums["ise"] += 0.5 * h * (e0 * e0 + e1 * e1)
+        sums["itse"] += 0.5 * h * (t0 * e0 * e0 + t1 * e1 * e1)
+        crossing = e0 * e1 < 0
+        root = np.where(crossing, h * e0 / np.where(crossing, e0 - e1, 1.0), 0.0)
+        split_iae = 0.5 * (np.abs(e0) * root + np.abs(e1) * (h - root))
+        sums["iae"] += np.where(crossing, split_iae, 0.5 * h * (np.abs(e0) + np.abs(e1)))
+        split_itae = 0.5 * root * t0 * np.abs(e0) + 0.5 * (h - root) * t1 * np.abs(e1)
+        sums["itae"] += np.where(crossing, split_itae, 0.5 * h * (t0 * np.abs(e0) + t1 * np.abs(e1)))
+
+    ring_left[0] = 0.0
+    ring_right[0] = y_right
+    ring_z[0] = z
+    f_start, _ = forcing(-m, "right")
+    for i in range(n_steps):
+        f_end, yd_end = forcing(i + 1 - m, "left")
+        rhs_now = -y_right + f_start
+        v_left = (v_right + 0.5 * h * (rhs_now + f_end + k * kd * yd_end / t)) / (1.0 + 0.5 * h / t)
+        y_left = (v_left - k * kd * yd_end) / t
+        z_next = z + 0.5 * h * ((setpoint - y_right) + (setpoint - y_left))
+        accumulate(setpoint - y_right, setpoint - y_left, i * h)
+        v_right = v_left + (setpoint * k * kd if i + 1 == m else 0.0)
+        slot = (i + 1) % (m + 1)
+        ring_left[slot], ring_z[slot] = y_left, z_next
+        f_start, yd_start = forcing(i + 1 - m, "right")
+        y_right = (v_right - k * kd * yd_start) / t
+        ring_right[slot] = y_right
+        z = z_next
+    return sums
+
+
+def extrapolated(coarse, fine):
+    """Richardson extrapolation of second-order results at steps ``h`` and ``h / 2``."""
+    return {name: (4.0 * fine[name] - coarse[name]) / 3.0 for name in coarse}
+
+
+def rational_integrals(num, den, horizon, setpoint=1.0, panel=1e-3, fast=(0.0, 1e-3)):
+    """ISE, IAE, ITAE and ITSE over ``[0, horizon]`` of ``e = setpoint - y``,
+    ``y`` the step response of ``num / den`` (descending powers, proper).
+
+    ``y`` in closed form from the eigenvalues of a realisation (distinct
+    poles, as the loops of the tests have); ``|e|`` split at its roots, found
+    by bisection on a grid of ``panel`` (``fast = (until, panel)``: finer
+    panels before ``until``); each piece by 12-point Gauss-Legendre on
+    panels of at most the grid's. No time stepping at all.
+    """
+    import scipy.optimize
+    import scipy.signal
+
+    a, b, c, d = scipy.signal.tf2ss(num, den)
+    n = a.shape[0]
+    # x' = A x + B, x(0) = 0: x(t) = V (exp(w t) - 1) / w V^-1 B (w != 0).
+    w, v = np.linalg.eig(a)
+    coefficients = np.linalg.solve(v, b[:, 0])
+    row = (c[0] @ v) * coefficients
+
+    def error(t):
+        t = np.asarray(t, float)
+        growth = np.where(np.abs(w) > 0, np.expm1(np.multiply.outer(t, w)) / np.where(w == 0, 1, w), t[..., None])
+        return setpoint - (np.real(growth @ row) + d[0, 0])
+
+    del n
+    until = min(fast[0], horizon)
+    grid = np.concatenate(
+        [
+            np.linspace(0.0, until, int(np.ceil(until / fast[1])) + 1),
+            np.linspace(until, horizon, int(np.ceil((horizon - until) / panel)) + 1),
+        ]
+    )
+    grid = np.unique(grid)
+    values = error(grid)
+    changes = np.flatnonzero(values[:-1] * values[1:] < 0)
+    roots = [scipy.optimize.brentq(error, grid[i], grid[i + 1], xtol=1e-15, rtol=1e-15) for i in changes]
+    cuts = np.unique(np.concatenate([grid, roots]))
+    nodes, weights = np.polynomial.legendre.leggauss(12)
+    starts, widths = cuts[:-1], np.diff(cuts)
+    t = starts[:, None] + 0.5 * widths[:, None] * (nodes[None] + 1.0)
+    weight = 0.5 * widths[:, None] * weights[None]
+    e = error(t)
+    return {
+        "ise": float(np.sum(weight * e * e)),
+        "iae": float(np.sum(weight * np.abs(e))),
+        "itae": float(np.sum(weight * t * np.abs(e))),
+        "itse": float(np.sum(weight * t * e * e)),
+    }

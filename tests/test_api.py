@@ -107,7 +107,14 @@ def test_delay_groups_match_single_delay_calls():
     delays = np.array([0.01, 0.05, 0.5, 0.0])
     gains = np.array([[3.0, 2.0, 0.1], [5.0, 10.0, 0.2], [1.5, 1.0, 0.05]])
     plant = pidjax.FOPDT(1.0, 1.0, delays[:, None])
-    assert len(_api._delay_groups(pidjax.FOPDT(1.0, 1.0, np.repeat(delays, 3)), 0.01, "dead_time", None)) == 4
+    assert (
+        len(
+            _api._delay_groups(
+                pidjax.FOPDT(1.0, 1.0, np.repeat(delays, 3)), pidjax.PIDOptions(), 0.01, "dead_time", None
+            )
+        )
+        == 4
+    )
     together = pidjax.evaluate(gains, plant)
     response = pidjax.simulate(gains, plant).output
     for i, delay in enumerate(delays):

@@ -1,0 +1,273 @@
+"""Exact integrals of the error of a linear system over a time step.
+
+Between two nodes every kernel's error is ``e(s) = r . exp(M s) v`` for a
+constant matrix ``M`` (the closed loop, or the plant driven by an input that
+is constant or linear over the step) and the step's starting vector ``v``.
+Then, exactly,
+
+* ``integral e = i . v`` and ``integral s e = j . v`` with the rows
+  ``i = r int_0^h exp(M s) ds`` and ``j = r int_0^h s exp(M s) ds``;
+* ``integral e^2 = v^T Q0 v`` and ``integral s e^2 = v^T Q1 v`` with the
+  Gramians ``Q0 = int_0^h exp(M^T s) r r^T exp(M s) ds`` and
+  ``Q1 = int_0^h s exp(M^T s) r r^T exp(M s) ds``.
+
+They are computed by scaling and doubling, as the matrix exponential is:
+over a step ``delta = h / 2**q`` with ``||M delta|| <= 1/2`` by Taylor
+series and Gauss-Legendre quadrature (both exact to round-off there), then
+doubled ``q`` times with ``Q(2 d) = Q(d) + A^T Q(d) A``. Van Loan's block
+exponential gives the same Gramians in one exponential, but it holds
+``exp(-M^T h)``, which overflows for the fast modes of a stable loop over a
+sample; the doubling only ever multiplies decaying (or slowly growing) maps.
+
+``|e|`` has no such closed form: :func:`absolute_integrals` takes the exact
+``integral e`` and ``integral s e`` of a step as they are where ``e`` keeps
+its sign, and splits a step whose ends differ in sign at the root of the
+cubic that matches both ends and both moments.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from ._linalg import matmul
+
+# Taylor terms at a scaled norm of at most 1/2: the first omitted is below 1e-14.
+_TAYLOR_TERMS = 14
+_TARGET_NORM = 0.5
+# Doublings cover norms up to 2**_MAX_DOUBLINGS / 2 per step, as the matrix exponential's squarings.
+_MAX_DOUBLINGS = 22
+# Gauss-Legendre nodes on [0, 1]: exact for polynomials of degree 15, and the
+# integrands are entire functions of "frequency" at most 1 over the scaled step.
+# Python floats, which take the dtype of the arrays they meet (float32 stays float32).
+_GAUSS_NODES, _GAUSS_WEIGHTS = (
+    [float(v) for v in values]
+    for values in (0.5 * (np.polynomial.legendre.leggauss(8)[0] + 1.0), 0.5 * np.polynomial.legendre.leggauss(8)[1])
+)
+
+
+class StepIntegrals(NamedTuple):
+    """Exact maps of one step of length ``h`` (batch-last, see ``_linalg``)."""
+
+    transition: jnp.ndarray  # (N, N, ...) exp(M h)
+    integral: jnp.ndarray  # (N, ...) r int_0^h exp(M s) ds
+    moment: jnp.ndarray  # (N, ...) r int_0^h s exp(M s) ds
+    squares: jnp.ndarray  # (N, N, ...) int_0^h exp(M^T s) r r^T exp(M s) ds
+    timed_squares: jnp.ndarray  # (N, N, ...) int_0^h s exp(M^T s) r r^T exp(M s) ds
+    length: float
+
+
+def _row_times(row, matrix):
+    """``row @ matrix`` for (N, ...) and (N, N, ...)."""
+    return jnp.sum(row[:, None] * matrix, axis=0)
+
+
+def _congruence(a, q):
+    """``a^T q a``."""
+    return matmul(jnp.swapaxes(a, 0, 1), matmul(q, a))
+
+
+def _doubled(a, integral, moment, squares, timed, delta):
+    """The maps over ``2 delta`` from those over ``delta``."""
+    timed = timed + _congruence(a, timed + delta * squares)
+    squares = squares + _congruence(a, squares)
+    moment = moment + _row_times(moment + delta * integral, a)
+    integral = integral + _row_times(integral, a)
+    return matmul(a, a), integral, moment, squares, timed
+
+
+def _base(m, r, delta):
+    """The maps over ``delta`` (per member) with ``||M delta|| <= 1/2``."""
+    scaled = m * delta
+    n = m.shape[0]
+    eye = jnp.broadcast_to(jnp.eye(n, dtype=m.dtype).reshape((n, n) + (1,) * (m.ndim - 2)), scaled.shape)
+    transition = eye
+    for k in range(_TAYLOR_TERMS, 0, -1):
+        transition = eye + matmul(scaled, transition) / k
+    # r exp(M delta x) at the Gauss nodes x, from the rows r (M delta)^k / k!.
+    rows = [r]
+    for k in range(1, _TAYLOR_TERMS + 1):
+        rows.append(_row_times(rows[-1], scaled) / k)
+    values = [sum(x**k * row for k, row in enumerate(rows)) for x in _GAUSS_NODES]
+    integral = delta * sum(w * v for w, v in zip(_GAUSS_WEIGHTS, values, strict=True))
+    moment = delta**2 * sum(w * x * v for w, x, v in zip(_GAUSS_WEIGHTS, _GAUSS_NODES, values, strict=True))
+    outer = [v[:, None] * v[None, :] for v in values]
+    squares = delta * sum(w * o for w, o in zip(_GAUSS_WEIGHTS, outer, strict=True))
+    timed = delta**2 * sum(w * x * o for w, x, o in zip(_GAUSS_WEIGHTS, _GAUSS_NODES, outer, strict=True))
+    return transition, integral, moment, squares, timed
+
+
+def _doublings(m, h):
+    norm = jnp.max(jnp.sum(jnp.abs(m), axis=0), axis=0) * h
+    return jnp.clip(jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-300) / _TARGET_NORM)), 0, _MAX_DOUBLINGS)
+
+
+def _step_maps(m, r, h, bounded):
+    """The maps over ``h``; ``bounded`` loops a fixed ``_MAX_DOUBLINGS`` times
+    (masked), which reverse-mode differentiation needs, else only as often
+    as the batch's largest member needs."""
+    q = _doublings(m, h)
+    delta = h * 2.0**-q
+    state = _base(m, r, delta)
+
+    def body(i, carry):
+        maps, d = carry
+        more = i < q
+        doubled = _doubled(*maps, d)
+        maps = tuple(jnp.where(more, new, old) for new, old in zip(doubled, maps, strict=True))
+        return maps, jnp.where(more, 2.0 * d, d)
+
+    if bounded:
+        return lax.fori_loop(0, _MAX_DOUBLINGS, body, (state, delta))[0]
+    most = jnp.max(q).astype(jnp.int32)
+    return lax.fori_loop(0, most, body, (state, delta))[0]
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _maps(m, r, h):
+    return _step_maps(m, r, h, bounded=False)
+
+
+def _maps_forward(m, r, h):
+    return _step_maps(m, r, h, bounded=False), (m, r)
+
+
+def _maps_backward(h, saved, cotangent):
+    m, r = saved
+    _, pullback = jax.vjp(lambda m_, r_: _step_maps(m_, r_, h, bounded=True), m, r)
+    return pullback(cotangent)
+
+
+_maps.defvjp(_maps_forward, _maps_backward)
+
+
+def step_integrals(m, r, h: float, counts=(1,)) -> tuple[StepIntegrals, ...]:
+    """The exact maps of ``count`` consecutive steps of length ``h`` for each
+    count of ``counts`` (static positive integers).
+
+    ``m`` is ``(N, N, ...)`` and ``r`` ``(N, ...)``, batch-last; a count of
+    ``k`` steps is the step of length ``k h``.
+    """
+    one = StepIntegrals(*_maps(m, r, float(h)), length=float(h))
+    cache = {1: one}
+    out = []
+    for count in counts:
+        if count not in cache:
+            cache[count] = _composed(cache, count, one)
+        out.append(cache[count])
+    return tuple(out)
+
+
+def _join(first: StepIntegrals, second: StepIntegrals) -> StepIntegrals:
+    """The maps of ``first`` followed by ``second``."""
+    a = first.transition
+    t = first.length
+    return StepIntegrals(
+        matmul(second.transition, a),
+        first.integral + _row_times(second.integral, a),
+        first.moment + _row_times(second.moment + t * second.integral, a),
+        first.squares + _congruence(a, second.squares),
+        first.timed_squares + _congruence(a, second.timed_squares + t * second.squares),
+        first.length + second.length,
+    )
+
+
+def _composed(cache, count, one):
+    """``count`` steps by binary composition of powers of two."""
+    power, result, k = one, None, count
+    size = 1
+    while k:
+        if k & 1:
+            result = power if result is None else _join(result, power)
+        k >>= 1
+        if k:
+            size *= 2
+            if size not in cache:
+                cache[size] = _join(power, power)
+            power = cache[size]
+    return result
+
+
+# The cubic p(x) = e0 + a1 x + a2 x^2 + a3 x^3 on x in [0, 1] with p(1) = e1,
+# int p = m0 and int x p = m1: (a1, a2, a3) = _MOMENT_SOLVE @ (e1 - e0, m0 - e0, m1 - e0 / 2).
+_MOMENT_SOLVE = np.linalg.inv(np.array([[1.0, 1.0, 1.0], [1 / 2, 1 / 3, 1 / 4], [1 / 3, 1 / 4, 1 / 5]]))
+
+
+def absolute_integrals(e0, e1, integral, moment, start, h):
+    """``int |e|`` and ``int (start + s) |e|`` over a step of length ``h``.
+
+    Args:
+        e0, e1: the error at the step's ends (its one-sided limits there).
+        integral, moment: the exact ``int e`` and ``int s e`` over the step.
+        start: the step's start time.
+
+    Where the ends have one sign the error is taken to keep it, and the
+    exact integrals are the answer. Otherwise the step is split at the root
+    of the cubic matching ``e0``, ``e1`` and both moments (one Newton step
+    from the secant's root), and each part's ``int e`` is taken from that
+    cubic, the whole step's from the exact integrals: the split is accurate
+    to the fifth order in the step, the rest exact. A second sign change
+    inside one step is not seen, so steps must resolve the response (see
+    the README's discretisation section).
+    """
+    crossing = e0 * e1 < 0
+    m0 = integral / h
+    m1 = moment / (h * h)
+    rhs = (e1 - e0, m0 - e0, m1 - 0.5 * e0)
+    a1, a2, a3 = (sum(float(_MOMENT_SOLVE[i, k]) * rhs[k] for k in range(3)) for i in range(3))
+    gap = jnp.where(crossing, e0 - e1, 1.0)
+    x = jnp.clip(e0 / gap, 0.0, 1.0)
+    value = e0 + x * (a1 + x * (a2 + x * a3))
+    slope = a1 + x * (2.0 * a2 + 3.0 * a3 * x)
+    safe_slope = jnp.where(jnp.abs(slope) > 0, slope, 1.0)
+    x = jnp.where(crossing, jnp.clip(x - value / safe_slope, 0.0, 1.0), 0.0)
+    part = h * x * (e0 + x * (a1 / 2 + x * (a2 / 3 + x * a3 / 4)))
+    part_moment = h * h * x * x * (e0 / 2 + x * (a1 / 3 + x * (a2 / 4 + x * a3 / 5)))
+    rest, rest_moment = integral - part, moment - part_moment
+    iae = jnp.where(crossing, jnp.abs(part) + jnp.abs(rest), jnp.abs(integral))
+    timed_whole = jnp.abs(start * integral + moment)
+    timed_split = jnp.abs(start * part + part_moment) + jnp.abs(start * rest + rest_moment)
+    itae = jnp.where(crossing, timed_split, timed_whole)
+    return iae, itae
+
+
+def _moment_basis_gramians():
+    """``G[k, l] = int phi_k phi_l`` and ``H[k, l] = int x phi_k phi_l`` over
+    [0, 1] for the moment cubic ``p = sum_k c_k phi_k`` with
+    ``c = (e0, e1, m0, m1)`` (see :func:`absolute_integrals`)."""
+    # Coefficients (ascending powers) of each basis cubic: e0 enters a0 and,
+    # through the right-hand side, a1..a3; the others only a1..a3.
+    rhs = np.array([[-1.0, 1.0, 0.0, 0.0], [-1.0, 0.0, 1.0, 0.0], [-0.5, 0.0, 0.0, 1.0]])
+    coefficients = np.zeros((4, 4))
+    coefficients[0, 0] = 1.0
+    coefficients[:, 1:] = (_MOMENT_SOLVE @ rhs).T
+    power = np.array([[1.0 / (i + j + 1) for j in range(4)] for i in range(4)])
+    timed = np.array([[1.0 / (i + j + 2) for j in range(4)] for i in range(4)])
+    return coefficients @ power @ coefficients.T, coefficients @ timed @ coefficients.T
+
+
+_SQUARE_GRAMIAN, _TIMED_SQUARE_GRAMIAN = _moment_basis_gramians()
+
+
+def squared_integrals(e0, e1, integral, moment, start, h):
+    """``int e^2`` and ``int (start + s) e^2`` over a step of length ``h``
+    from the moment cubic of :func:`absolute_integrals` (fifth order in the
+    step): for kernels whose in-step model is itself only of second order,
+    where a Gramian per step would cost more than it buys."""
+    c = (e0, e1, integral / h, moment / (h * h))
+    square = h * quadratic_form(jnp.asarray(_SQUARE_GRAMIAN, e0.dtype), c)
+    timed = h * h * quadratic_form(jnp.asarray(_TIMED_SQUARE_GRAMIAN, e0.dtype), c)
+    return square, start * square + timed
+
+
+def quadratic_form(matrix, z):
+    """``z^T matrix z`` for a symmetric batch of matrices, unrolled: it runs
+    at every step of a scan, where a reduction over leading axes is slow."""
+    n = len(z)
+    diagonal = sum(matrix[i, i] * z[i] * z[i] for i in range(n))
+    return diagonal + 2.0 * sum(matrix[i, k] * z[i] * z[k] for i in range(n) for k in range(i + 1, n))

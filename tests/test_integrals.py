@@ -1,0 +1,175 @@
+"""The "exact" indices are the integrals of the continuous error.
+
+References share nothing with the kernels: for the rational delay models the
+closed-form step response of the loop's transfer function, integrated by
+Gauss-Legendre panels split at the roots of the error (``reference.
+rational_integrals``); for the true dead time a second-order scheme in
+output form on a much finer grid, Richardson-extrapolated over two steps
+(``reference.dead_time_integrals``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import PAPER_DELAYS
+from loops import closed_loop, delay_polynomials, load_loop, plant_polynomials
+from reference import dead_time_integrals, extrapolated, rational_integrals
+
+import pidjax
+from pidjax._measures import indices_from_response
+
+NAMES = ("ise", "iae", "itae", "itse")
+# The rational models' integrals are exact up to the split of |e| at its sign
+# changes (fifth order in the step): the tolerance of the issue.
+RATIONAL_TOLERANCE = 1e-5
+# The true dead time: the delayed signal is linear over each internal step.
+DEAD_TIME_TOLERANCE = 1e-3
+DELAYS = (0.001, *PAPER_DELAYS, 5.0)
+
+
+def ziegler_nichols(delay, delay_model="dfr2"):
+    ku, tu = (float(v) for v in pidjax.ultimate(pidjax.FOPDT(1.0, 1.0, delay), delay_model=delay_model))
+    return np.array([0.6 * ku, 1.2 * ku / tu, 0.075 * ku * tu])
+
+
+def controllers(delay):
+    """Ziegler-Nichols, two random detunings of it, and a large-derivative
+    one (a GA optimum's shape: Kd near 0.7 behind the delay), (4, 3); and
+    which of them are stable on the dfr2 loop."""
+    zn = ziegler_nichols(delay)
+    rng = np.random.default_rng(int(delay * 1e4))
+    random = zn * rng.uniform(0.4, 0.9, size=(2, 3))
+    strong = np.array([0.6 / delay**0.9, 1.0 / delay**0.8, min(0.68, 0.3 + delay)])
+    gains = np.vstack([zn, random, strong])
+    return gains, np.asarray(pidjax.is_stable(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model="dfr2"))
+
+
+def rational_reference(gains, delay, model, step, filter_time=None, horizon=15.0):
+    plant = plant_polynomials("fopdt")
+    delay_poly = delay_polynomials("pade" if model == "pade" else "dfr2", delay, order=4)
+    if step == "load":
+        num, den = load_loop(gains, plant, delay_poly, filter_time)
+        return rational_integrals(num, den, horizon, setpoint=0.0, panel=2e-3, fast=(1000 * delay, delay / 8))
+    num, den = closed_loop(gains, plant, delay_poly, filter_time)
+    return rational_integrals(num, den, horizon, panel=2e-3, fast=(1000 * delay, delay / 8))
+
+
+def relative(value, reference):
+    return abs(float(value) / reference - 1.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("step", ["setpoint", "load"])
+@pytest.mark.parametrize("filter_time", [None, 0.05])
+def test_rational_integrals_are_the_integrals_of_the_continuous_error(step, filter_time):
+    # dfr2 at every paper delay, 0.001 and 5, at dt = 0.01 and 0.001, in one
+    # batch (one compilation per sample time).
+    options = pidjax.PIDOptions(filter_time=filter_time)
+    sets = [controllers(delay) for delay in DELAYS]
+    gains = np.stack([g for g, _ in sets])
+    plant = pidjax.FOPDT(1.0, 1.0, np.array(DELAYS)[:, None])
+    references = {
+        (i, k): rational_reference(g, delay, "dfr2", step, filter_time)
+        for i, (delay, (controller_set, stable)) in enumerate(zip(DELAYS, sets, strict=True))
+        for k, g in enumerate(controller_set)
+        if stable[k]
+    }
+    for dt in (0.01, 0.001):
+        got = pidjax.evaluate(gains, plant, delay_model="dfr2", dt=dt, options=options, step=step, convention="exact")
+        for (i, k), reference in references.items():
+            assert bool(got.stable[i, k])
+            for name in NAMES:
+                error = relative(getattr(got, name)[i, k], reference[name])
+                assert error < RATIONAL_TOLERANCE, (DELAYS[i], dt, gains[i, k], name, error)
+
+
+def test_pade_integrals_and_mse():
+    delay = 0.05
+    gains, _ = controllers(delay)
+    gains = gains[:3]
+    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model="pade", pade_order=4, convention="exact")
+    for k, g in enumerate(gains):
+        reference = rational_reference(g, delay, "pade", "setpoint")
+        for name in NAMES:
+            assert relative(getattr(got, name)[k], reference[name]) < RATIONAL_TOLERANCE
+        assert relative(got.mse[k], reference["ise"] / 15.0) < RATIONAL_TOLERANCE
+
+
+def test_integral_convention_is_the_trapezoid_of_the_samples():
+    gains = ziegler_nichols(0.1)
+    plant = pidjax.FOPDT(1.0, 1.0, 0.1)
+    response = pidjax.simulate(gains, plant, delay_model="dfr2")
+    got = pidjax.evaluate(gains, plant, delay_model="dfr2", convention="integral")
+    error = np.asarray(response.error)
+    assert float(got.ise) == pytest.approx(np.trapezoid(error**2, dx=0.01), rel=1e-12)
+    assert float(got.itae) == pytest.approx(np.trapezoid(response.time * np.abs(error), dx=0.01), rel=1e-12)
+    with pytest.raises(ValueError, match="convention"):
+        indices_from_response(response.time, response.error, response.stable, "exact")
+
+
+def dead_time_reference(gains, delay, horizon, step="setpoint", nodes=100):
+    coarse = dead_time_integrals(gains, 1.0, 1.0, delay, horizon, nodes, load=step == "load")
+    fine = dead_time_integrals(gains, 1.0, 1.0, delay, horizon, 2 * nodes, load=step == "load")
+    return extrapolated(coarse, fine)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("delay", [0.01, 0.1, 1.0])
+def test_dead_time_integrals(delay):
+    # The horizon a whole number of reference steps and long enough to settle.
+    horizon = {0.01: 3.0, 0.1: 8.0, 1.0: 15.0}[delay]
+    gains, stable = controllers(delay)
+    gains = gains[stable & np.asarray(pidjax.is_stable(gains, pidjax.FOPDT(1.0, 1.0, delay)))]
+    reference = dead_time_reference(gains, delay, horizon)
+    plant = pidjax.FOPDT(1.0, 1.0, delay)
+    for dt in (0.01, 0.001):
+        got = pidjax.evaluate(gains, plant, dt=dt, horizon=horizon, convention="exact")
+        for name in NAMES:
+            errors = np.abs(np.asarray(getattr(got, name)) / reference[name] - 1.0)
+            assert np.all(errors < DEAD_TIME_TOLERANCE), (delay, dt, name, errors)
+
+
+@pytest.mark.slow
+def test_dead_time_load_integrals():
+    delay, horizon = 0.1, 8.0
+    gains = controllers(delay)[0][:2]
+    reference = dead_time_reference(gains, delay, horizon, step="load")
+    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), horizon=horizon, step="load", convention="exact")
+    for name in NAMES:
+        assert np.all(np.abs(np.asarray(getattr(got, name)) / reference[name] - 1.0) < DEAD_TIME_TOLERANCE)
+
+
+@pytest.mark.slow
+def test_dead_time_with_filter_against_a_high_order_pade_loop():
+    # A filtered loop has little high-frequency content: Pade 10 is its true
+    # dead time to far below the tolerance.
+    delay, filter_time = 0.1, 0.01
+    gains = controllers(delay)[0][:3]
+    options = pidjax.PIDOptions(filter_time=filter_time)
+    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), options=options, convention="exact")
+    for k, g in enumerate(gains):
+        num, den = closed_loop(g, plant_polynomials("fopdt"), delay_polynomials("pade", delay, order=10), filter_time)
+        reference = rational_integrals(num, den, 15.0)
+        for name in NAMES:
+            assert relative(getattr(got, name)[k], reference[name]) < DEAD_TIME_TOLERANCE, name
+
+
+def test_indices_do_not_depend_on_the_sample_time():
+    # dt sets the returned samples, not the integrals: halving it moves no
+    # index beyond the tolerance, in every kernel.
+    plant = pidjax.FOPDT(1.0, 1.0, 0.1)
+    gains = ziegler_nichols(0.1)
+    limits = pidjax.PIDOptions(output_limits=(-5.0, 5.0))
+    for kwargs, tolerance in (
+        ({"delay_model": "dfr2"}, RATIONAL_TOLERANCE),
+        ({"delay_model": "exact"}, DEAD_TIME_TOLERANCE),
+        ({"delay_model": "exact", "options": limits, "substeps": 10}, DEAD_TIME_TOLERANCE),
+    ):
+        coarse = pidjax.evaluate(gains, plant, dt=0.01, **kwargs, convention="exact")
+        fine_kwargs = dict(kwargs)
+        if "substeps" in fine_kwargs:
+            fine_kwargs["substeps"] = 5  # the same internal step
+        fine = pidjax.evaluate(gains, plant, dt=0.005, **fine_kwargs, convention="exact")
+        for name in NAMES:
+            assert relative(getattr(coarse, name), float(getattr(fine, name))) < tolerance, (kwargs, name)
