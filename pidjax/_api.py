@@ -78,7 +78,9 @@ class Trajectory(NamedTuple):
     """Sampled closed-loop step response.
 
     ``output``, ``control`` and ``error`` are ``(..., n_samples)``; the
-    control signal omits the impulses of an ideal derivative.
+    control signal omits the impulses of an ideal derivative. ``indices``:
+    the response's :class:`Indices` in the convention ``simulate`` was asked
+    for, from the same simulation, else None.
     """
 
     time: jnp.ndarray
@@ -86,6 +88,7 @@ class Trajectory(NamedTuple):
     control: jnp.ndarray
     error: jnp.ndarray
     stable: jnp.ndarray
+    indices: Indices | None = None
 
 
 # ---------------------------------------------------------------- validation
@@ -396,8 +399,10 @@ def _loop_config(
     else:
         path = "rational"
 
-    # Zero delays of the exact model take the rational path (see _run) on these phases.
-    phases = _rational_phases(None, plant, options, dt, n_samples, None) if integrals else ()
+    phases = ()
+    if integrals and path != "rational":
+        # Zero delays of the exact model take the rational path (see _run) on these phases.
+        phases = _rational_phases(None, plant, options, dt, n_samples, None)
     if path == "rational":
         n_sub = 1
         if integrals:
@@ -418,10 +423,8 @@ def _loop_config(
         scales = [smallest] if smallest > 0 else []
         if path == "digital":
             # Time scales that are traced cannot shape the step; the others do.
-            candidates = [getattr(plant, name) for name in plant.time_constant_fields]
-            if options.filter_time is not None:
-                candidates.append(options.filter_time)
-            scales += [float(np.min(v)) for v in map(_concrete, candidates) if v is not None]
+            time_scale = _time_scales(plant, options)
+            scales += [] if time_scale is None else [time_scale]
             n_sub = math.ceil(DIGITAL_POINTS * dt / min(scales)) if scales else 1
         else:
             n_sub = _exact_substeps(positive, dt, integrals, _time_scales(plant, options))
@@ -577,6 +580,17 @@ def _evaluate_flat(gains, plant, opts, cfg, mixed, convention):
 def _simulate_flat(gains, plant, opts, cfg, mixed):
     result, stable = _run(gains, plant, opts, cfg, mixed)
     return result.output, result.control, stable & ~result.diverged
+
+
+@partial(jax.jit, static_argnames=("cfg", "mixed", "convention"))
+def _simulate_indices_flat(gains, plant, opts, cfg, mixed, convention):
+    """The response and its indices, from one simulation."""
+    result, stable = _run(gains, plant, opts, cfg, mixed)
+    ok = stable & ~result.diverged
+    indices = indices_from_sums(
+        result.sums, result.first_error, result.last_error, cfg.n_samples, cfg.dt, convention, ok
+    )
+    return result.output, result.control, ok, indices
 
 
 def _final_value(gains, plant, opts):
@@ -916,19 +930,30 @@ def simulate(
     max_delay: float | None = None,
     threads: int | None = None,
     step: str = "setpoint",
+    convention: str | None = None,
 ) -> Trajectory:
     """Sampled step response (time, output, control, error) to the setpoint
     or, with ``step="load"``, to a unit load step; see :func:`evaluate`. The
-    control is the controller's output, without the load."""
+    control is the controller's output, without the load. With a
+    ``convention`` the trajectory also holds the indices of the same
+    simulation (for ``"exact"`` the integrals of the continuous response,
+    which its samples cannot give)."""
     _check_choice("step", step, STEP_INPUTS)
+    if convention is not None:
+        _check_choice("convention", convention, CONVENTIONS)
     dt, horizon, n_samples = _check_sampling(dt, horizon)
     threads = _check_threads(threads)
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
     args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True, threads, step == "load")
-    output, control, stable = _reshape(_dispatch(_simulate_flat, (), g, p, o, *args), batch_shape)
+    indices = None
+    if convention is None:
+        output, control, stable = _reshape(_dispatch(_simulate_flat, (), g, p, o, *args), batch_shape)
+    else:
+        flat = _dispatch(_simulate_indices_flat, (convention,), g, p, o, *args, convention == "exact")
+        output, control, stable, indices = _reshape(flat, batch_shape)
     time = jnp.arange(n_samples, dtype=output.dtype) * dt
     setpoint = 0.0 if step == "load" else 1.0
-    return Trajectory(time, output, control, setpoint - output, stable)
+    return Trajectory(time, output, control, setpoint - output, stable, indices)
 
 
 @_float64_unless_float32

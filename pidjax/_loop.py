@@ -27,6 +27,7 @@ whole flat batch (see ``_linalg`` for why):
 
 from __future__ import annotations
 
+import math
 from functools import partial
 from typing import NamedTuple
 
@@ -461,9 +462,12 @@ class _Integrated(NamedTuple):
 
 def _step_sums(z, start, rows, squares, timed_squares, count, step):
     """Exact integrals over ``count`` consecutive steps of length ``step``
-    from the state ``z`` at ``start``; the errors at the steps' ends."""
+    from the state ``z`` at ``start``; the errors at the steps' ends
+    (clipped to the divergence bound), and the first one as it is."""
     values, integral_rows, moment_rows = rows
-    errors = [jnp.clip(dot(values[j], z), -DIVERGENCE_BOUND, DIVERGENCE_BOUND) for j in range(count + 1)]
+    first = dot(values[0], z)
+    errors = [first] + [dot(values[j], z) for j in range(1, count + 1)]
+    errors = [jnp.clip(e, -DIVERGENCE_BOUND, DIVERGENCE_BOUND) for e in errors]
     iae = itae = 0.0
     for j in range(count):
         a, ta = absolute_integrals(
@@ -472,7 +476,7 @@ def _step_sums(z, start, rows, squares, timed_squares, count, step):
         iae, itae = iae + a, itae + ta
     ise = quadratic_form(squares, z)
     itse = start * ise + quadratic_form(timed_squares, z)
-    return Sums(ise, iae, itae, itse), errors
+    return Sums(ise, iae, itae, itse), errors, first
 
 
 def _integrated_stretch(carry: _Integrated, start, step, count, augmented, error_row, control_row, cfg):
@@ -491,11 +495,10 @@ def _integrated_stretch(carry: _Integrated, start, step, count, augmented, error
     control_rows = _block_rows(control_row, a, m) if cfg.with_trajectory else None
 
     def advance(c: _Integrated, t, maps_k, k):
-        block_sums, errors = _step_sums(c.z, t, rows, maps_k.squares, maps_k.timed_squares, k, step)
-        z0_error = dot(error_row, c.z)
+        block_sums, errors, first = _step_sums(c.z, t, rows, maps_k.squares, maps_k.timed_squares, k, step)
         # Beyond the bound (or NaN, from absurd gains) the state freezes and
         # the penalty replaces the sums.
-        frozen = ~(jnp.abs(z0_error) <= DIVERGENCE_BOUND)
+        frozen = ~(jnp.abs(first) <= DIVERGENCE_BOUND)
         sums = Sums(*(s + b for s, b in zip(c.sums, block_sums, strict=True)))
         z = jnp.where(frozen, c.z, matvec(maps_k.transition, c.z))
         outputs = None
@@ -527,22 +530,27 @@ def _rational_integrals(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     z0 = jnp.concatenate([loop.initial, jnp.ones((1, batch), dtype)])
     zero = jnp.zeros((batch,), dtype)
     carry = _Integrated(z0, Sums(zero, zero, zero, zero), jnp.zeros((batch,), bool))
-    start, samples, power = 0.0, [], None
+    start, samples = 0.0, []
     for count, substeps in cfg.phases:
         step = cfg.dt / substeps
         carry, pieces, block_power = _integrated_stretch(
             carry, start, step, count * substeps, augmented, error_row, control_row, cfg
         )
-        if substeps == 1:
-            power = block_power
         if cfg.with_trajectory:
             # The samples are every ``substeps``-th step start of the stretch.
             errors, controls = (jnp.concatenate([piece[k] for piece in pieces])[::substeps] for k in range(2))
             samples.append((errors, controls))
         start += count * cfg.dt
-    if power is None:
-        power = step_integrals(augmented, error_row, cfg.dt, (RATIONAL_BLOCK,))[0].transition
-    stable = loop_verdict(lax.stop_gradient(loop), lax.stop_gradient(power[:n, :n]), _BLOCK_DOUBLINGS)
+    # The last stretch's block map is exp(F dt)**(8 / substeps): the verdict
+    # squares it on (see _rational_phases: powers of two unless substeps is given).
+    last_substeps = cfg.phases[-1][1]
+    power = block_power
+    done = _BLOCK_DOUBLINGS - math.log2(last_substeps)
+    if not done.is_integer():
+        for _ in range(last_substeps - 1):
+            power = matmul(power, block_power)
+        done = _BLOCK_DOUBLINGS
+    stable = loop_verdict(lax.stop_gradient(loop), lax.stop_gradient(power[:n, :n]), int(done))
     last_error = jnp.clip(dot(error_row, carry.z), -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
     diverged = carry.diverged | ~(jnp.abs(last_error) < DIVERGENCE_BOUND)
     if cfg.with_trajectory:
@@ -792,6 +800,26 @@ class _BlockCarry(NamedTuple):
     sums: jnp.ndarray
 
 
+def _integral_rows(dynamics, row, tau):
+    """Rows of ``int_0^tau row . exp(D s) ds`` and ``int_0^tau s row . exp(D s) ds``
+    for one system ``v' = D v`` (in ``v(0)``), from one dense exponential that
+    integrates ``row . v`` twice."""
+    n = dynamics.shape[0]
+    z = jnp.zeros((n + 2, n + 2), dynamics.dtype)
+    z = z.at[:n, :n].set(dynamics * tau).at[n, :n].set(row * tau).at[n + 1, n].set(tau)
+    e = dense_expm(z)
+    first, second = e[n, :n], e[n + 1, :n]
+    return first, tau * first - second
+
+
+def _output_integrals(a, b, c, tau):
+    """:func:`_integral_rows` of ``y = c x`` for ``x' = A x + B u`` with ``u``
+    constant: rows in ``(x0, u)``."""
+    n = a.shape[0]
+    dynamics = jnp.zeros((n + 1, n + 1), a.dtype).at[:n, :n].set(a).at[:n, n].set(b)
+    return _integral_rows(dynamics, jnp.concatenate([c, jnp.zeros(1, a.dtype)]), tau)
+
+
 class _DeadTimeStepRows(NamedTuple):
     """``int e`` (``[0]``) and ``int s e`` (``[1]``) over one internal step of
     the dead-time loop as linear maps of the observed signals at the step's
@@ -825,37 +853,29 @@ def _dead_time_step_rows(loop: DeadTimeLoop, signals, observe, level, h):
     dynamics = dynamics.at[:n, -1].set(loop.g_setpoint)
     dynamics = dynamics.at[n : n + m, n + m : n + 2 * m].set(jnp.eye(m, dtype=dtype) / h)
     error_row = jnp.concatenate([-loop.cy, -loop.dy, jnp.zeros(m, dtype), jnp.full(1, level, dtype)])
-    maps = step_integrals(dynamics, error_row, h)[0]
-    rows = jnp.stack([maps.integral, maps.moment])
+    rows = jnp.stack(_integral_rows(dynamics, error_row, h))
     # The state part in the observed signals: xi = state_rows^-1 (observed).
-    in_signals = rows[:, :n] @ jnp.linalg.inv(state_rows)
+    in_signals = jnp.linalg.solve(state_rows.T, rows[:, :n].T).T
     zeros = jnp.zeros((2, observe.shape[0] - state_rows.shape[0]), dtype)
     by_signal = jnp.concatenate([in_signals[:, : signals.shape[0]], zeros, in_signals[:, signals.shape[0] :]], axis=1)
     return observe, _DeadTimeStepRows(by_signal, rows[:, n : n + m], rows[:, n + m : n + 2 * m], rows[:, -1])
 
 
-def _dead_time_step_sums(rows: _DeadTimeStepRows, seen, nodes, delayed, controller, start_time, h, steps):
+def _dead_time_step_sums(rows: _DeadTimeStepRows, seen, nodes, delayed, start_time, h, steps):
     """ISE, IAE, ITAE and ITSE over the first ``steps`` steps of a block of the
     dead-time kernel starting at ``start_time``: ``int e`` and ``int s e``
     exact for the in-step model, from the observed signals ``seen`` at the
-    block's nodes and the delayed signals; the error's one-sided limits
-    ``nodes`` at both ends of each step; the rest from those (see
-    ``_quadrature``)."""
-    sig_start, sig_end, after_start, after_end = delayed
-    mix, constant = controller
-    m, p = mix.shape[:2]
+    block's nodes and the delayed controller signal ``w`` at both ends of
+    each step; the error's one-sided limits ``nodes`` there; the rest from
+    those (see ``_quadrature``)."""
+    w_start, w_end = delayed
+    m = len(w_start)
     size = nodes[0].shape[0]
-
-    def w(k, sig, after):
-        return sum(mix[k, q] * sig[q] for q in range(p)) + constant[k] * after
-
-    w_start = [w(k, sig_start, after_start) for k in range(m)]
-    w_change = [w(k, sig_end, after_end) - w_start[k] for k in range(m)]
 
     def linear(i):
         return (
             sum(rows.signals[i, q] * seen[q, :size] for q in range(seen.shape[0]))
-            + sum(rows.start[i, k] * w_start[k] + rows.change[i, k] * w_change[k] for k in range(m))
+            + sum(rows.start[i, k] * w_start[k] + rows.change[i, k] * (w_end[k] - w_start[k]) for k in range(m))
             + rows.constant[i]
         )
 
@@ -989,6 +1009,10 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
 
     observed_rows = (size + 1) * n_observed
 
+    def delayed_w(k, signals, after):
+        """Component ``k`` of ``w = mix sigma + constant r`` from delayed signals."""
+        return sum(mix[k, q] * signals[q] for q in range(p)) + constant[k] * after
+
     def block_step(carry: _BlockCarry, index, rows_used, rows_inside=size, after=None, steps_inside=size):
         if cfg.slots == 1:
             # A delay of one block: the previous block's map output holds this
@@ -1003,6 +1027,10 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         else:
             state, fetched = carry.state, carry.fetched
         sig_start, sig_end, after_start, after_end = delayed(fetched, index, after)
+        if cfg.integrals or trajectory_slope:
+            # The delayed controller signal at both ends of each step.
+            w_start = [delayed_w(k, sig_start, after_start) for k in range(m)]
+            w_end = [delayed_w(k, sig_end, after_end) for k in range(m)]
         drive = [
             sum(from_start[i, q] * sig_start[q] + from_end[i, q] * sig_end[q] for q in range(p))
             + constant_start[i] * after_start
@@ -1060,16 +1088,8 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         errors = [level - y[j] for j in rows_used]
         if cfg.integrals:
             nodes = [level - v for v in (y_start, y_end)]
-            step_sums = _dead_time_step_sums(
-                step_rows,
-                seen,
-                nodes,
-                (sig_start, sig_end, after_start, after_end),
-                (mix, constant),
-                index.astype(dtype) * (size * h),
-                h,
-                steps_inside,
-            )
+            start_time = index.astype(dtype) * (size * h)
+            step_sums = _dead_time_step_sums(step_rows, seen, nodes, (w_start, w_end), start_time, h, steps_inside)
         else:
             times = [sample_time + j // cfg.substeps * cfg.dt for j in rows_used]
             step_sums = [
@@ -1094,11 +1114,6 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         if trajectory_slope:
             # The regular part of the control signal: the impulses of an ideal
             # derivative at the jumps of the error are not representable.
-            def delayed_w(k, signals, after):
-                return sum(mix[k, q] * signals[q] for q in range(p)) + constant[k] * after
-
-            w_start = [delayed_w(k, sig_start, after_start) for k in range(m)]
-            w_end = [delayed_w(k, sig_end, after_end) for k in range(m)]
             dy, slope_g = _lifted(loop.dy, 1), _lifted(cy_g, 1)
             slope = (
                 seen[p, :size]
@@ -1174,17 +1189,6 @@ class _DigitalCarry(NamedTuple):
     previous_error_c: jnp.ndarray
     diverged: jnp.ndarray
     sums: tuple = ()  # with integrals: running ISE, IAE, ITAE, ITSE (batch,) each
-
-
-def _output_integrals(a, b, c, tau):
-    """Rows of ``int_0^tau c x`` and ``int_0^tau s c x`` in ``(x0, u)`` for
-    ``x' = A x + B u`` with ``u`` constant: ``(n + 1,)`` each."""
-    n = a.shape[0]
-    z = jnp.zeros((n + 3, n + 3), a.dtype)
-    z = z.at[:n, :n].set(a * tau).at[:n, n].set(b * tau).at[n + 1, :n].set(c * tau).at[n + 2, n + 1].set(tau)
-    e = dense_expm(z)
-    first, second = e[n + 1, : n + 1], e[n + 2, : n + 1]
-    return first, tau * first - second
 
 
 def _zoh(a, b, tau):

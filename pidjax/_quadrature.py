@@ -35,8 +35,6 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from ._linalg import matmul
-
 # Taylor terms at a scaled norm of at most 1/2: the first omitted is below 1e-14.
 _TAYLOR_TERMS = 14
 _TARGET_NORM = 0.5
@@ -62,6 +60,13 @@ class StepIntegrals(NamedTuple):
     length: float
 
 
+def _product(a, b):
+    """``a @ b`` for (N, N, ...) batches as one broadcast product: these
+    maps are differentiated, and chains of unrolled products take XLA
+    minutes to compile."""
+    return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
+
+
 def _row_times(row, matrix):
     """``row @ matrix`` for (N, ...) and (N, N, ...)."""
     return jnp.sum(row[:, None] * matrix, axis=0)
@@ -69,16 +74,7 @@ def _row_times(row, matrix):
 
 def _congruence(a, q):
     """``a^T q a``."""
-    return matmul(jnp.swapaxes(a, 0, 1), matmul(q, a))
-
-
-def _doubled(a, integral, moment, squares, timed, delta):
-    """The maps over ``2 delta`` from those over ``delta``."""
-    timed = timed + _congruence(a, timed + delta * squares)
-    squares = squares + _congruence(a, squares)
-    moment = moment + _row_times(moment + delta * integral, a)
-    integral = integral + _row_times(integral, a)
-    return matmul(a, a), integral, moment, squares, timed
+    return _product(jnp.swapaxes(a, 0, 1), _product(q, a))
 
 
 def _base(m, r, delta):
@@ -88,7 +84,7 @@ def _base(m, r, delta):
     eye = jnp.broadcast_to(jnp.eye(n, dtype=m.dtype).reshape((n, n) + (1,) * (m.ndim - 2)), scaled.shape)
     transition = eye
     for k in range(_TAYLOR_TERMS, 0, -1):
-        transition = eye + matmul(scaled, transition) / k
+        transition = eye + _product(scaled, transition) / k
     # r exp(M delta x) at the Gauss nodes x, from the rows r (M delta)^k / k!.
     rows = [r]
     for k in range(1, _TAYLOR_TERMS + 1):
@@ -118,7 +114,8 @@ def _step_maps(m, r, h, bounded):
     def body(i, carry):
         maps, d = carry
         more = i < q
-        doubled = _doubled(*maps, d)
+        half = StepIntegrals(*maps, length=d)
+        doubled = _join(half, half)[:5]
         maps = tuple(jnp.where(more, new, old) for new, old in zip(doubled, maps, strict=True))
         return maps, jnp.where(more, 2.0 * d, d)
 
@@ -168,7 +165,7 @@ def _join(first: StepIntegrals, second: StepIntegrals) -> StepIntegrals:
     a = first.transition
     t = first.length
     return StepIntegrals(
-        matmul(second.transition, a),
+        _product(second.transition, a),
         first.integral + _row_times(second.integral, a),
         first.moment + _row_times(second.moment + t * second.integral, a),
         first.squares + _congruence(a, second.squares),

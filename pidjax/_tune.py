@@ -42,14 +42,7 @@ from ._controller import PIDOptions
 from ._delay import DELAY_MODELS
 from ._distributed import check_same_sweep, gather_chunks, share
 from ._ga import GAConfig, GAParams, GATrace, _check, _check_config, _evolve
-from ._measures import (
-    CONVENTIONS,
-    INDEX_NAMES,
-    SAMPLE_CONVENTIONS,
-    UNSTABLE_PENALTY,
-    StepMetrics,
-    indices_from_response,
-)
+from ._measures import CONVENTIONS, INDEX_NAMES, UNSTABLE_PENALTY, StepMetrics
 from ._plants import FOPDT, IPDT, SOPDT
 from ._refine import check_settings
 from ._refine import refine as _refine
@@ -470,14 +463,11 @@ def _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds, goal
         options = goal.options._replace(setpoint_weight=genes[..., 3]) if goal.tune_setpoint_weight else goal.options
         response = None
         if with_response:
-            response = simulate(gains, members, options=options, **sampling)
+            response = simulate(gains, members, options=options, convention=settings["convention"], **sampling)
         if goal.objective == "load":
             objective = None
-        elif with_response and settings["convention"] in SAMPLE_CONVENTIONS:
-            # Sums of samples come from the response already simulated; the
-            # exact integrals need the kernel's continuous response (evaluate).
-            ok = response.stable
-            objective = pick(indices_from_response(response.time, response.error, ok, settings["convention"]))
+        elif with_response:
+            objective = pick(response.indices)
         else:
             objective = pick(evaluate(gains, members, options=options, **settings))
         if goal.objective != "setpoint":
@@ -792,14 +782,6 @@ def _padded(gains, plant):
 _StepReport = collections.namedtuple("_StepReport", StepMetrics._fields + ("peak_control",))
 
 
-def _response_indices(response, gains, plant, convention, common, step="setpoint"):
-    """The indices of a simulated response: from its samples in a convention
-    of samples, else the exact integrals of the continuous response."""
-    if convention in SAMPLE_CONVENTIONS:
-        return indices_from_response(response.time, response.error, response.stable, convention)
-    return evaluate(gains, plant, convention=convention, step=step, **common)
-
-
 def measure(gains, plant, *, delay_model, convention, pade_order, dt, horizon, options=None, setpoint_weight=None):
     """Indices, step measures (with the control effort ``peak_control``, see
     :func:`pidjax._constraints.peak_control`) and margins of ``gains (n, 3)``
@@ -812,9 +794,9 @@ def measure(gains, plant, *, delay_model, convention, pade_order, dt, horizon, o
         options = options._replace(setpoint_weight=pad(setpoint_weight))
     common = {"delay_model": delay_model, "pade_order": pade_order, "dt": dt, "horizon": horizon, "options": options}
     # One simulation for the indices and the step measures, as the fitness.
-    response = simulate(gains, plant, **common)
+    response = simulate(gains, plant, convention=convention, **common)
     groups = (
-        _response_indices(response, gains, plant, convention, common),
+        response.indices,
         _StepReport(**response_measures(response, jnp.asarray(gains), plant, options)),
         margins(gains, plant, delay_model=delay_model, pade_order=pade_order, options=options),
     )
@@ -827,8 +809,8 @@ def measure_load(gains, plant, *, delay_model, convention, pade_order, dt, horiz
     n = gains.shape[0]
     gains, plant, _ = _padded(gains, plant)
     common = {"delay_model": delay_model, "pade_order": pade_order, "dt": dt, "horizon": horizon, "options": options}
-    response = simulate(gains, plant, step="load", **common)
-    indices = _response_indices(response, gains, plant, convention, common, step="load")
+    response = simulate(gains, plant, step="load", convention=convention, **common)
+    indices = response.indices
     out = {name: np.asarray(getattr(indices, name))[:n] for name in INDEX_NAMES}
     out["peak"] = np.asarray(jnp.max(jnp.abs(response.output), axis=-1))[:n]
     return out

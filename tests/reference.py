@@ -15,6 +15,47 @@ from __future__ import annotations
 import numpy as np
 
 
+def _dead_time_steps(gains, gain, time_constant, delay, h, n_steps, load):
+    """The scheme, step by step: yields ``(y_right(t_i), y_left(t_{i+1}))``
+    for i = 0 ... n_steps - 1, ``(batch,)`` each; ``delay`` a whole number of
+    steps ``h``. Only the last delay's nodes are kept."""
+    setpoint = 0.0 if load else 1.0
+    kp, ki, kd = gains[:, 0], gains[:, 1], gains[:, 2]
+    k, t = float(gain), float(time_constant)
+    m = int(round(delay / h))
+    if abs(m * h - delay) > 1e-12 or m < 1:
+        raise ValueError("delay must be a whole number of internal steps")
+    batch = gains.shape[0]
+    # Rings of the last m + 1 nodes: y's one-sided limits and the integral z.
+    ring_left, ring_right, ring_z = (np.zeros((m + 1, batch)) for _ in range(3))
+    v_right = np.zeros(batch)
+
+    def forcing(j, side):
+        """The delayed drive at node j on the given side; zero before t = 0."""
+        if j < 0 or (j == 0 and side == "left"):
+            y_d, z_d, r_d = np.zeros(batch), np.zeros(batch), 0.0
+        else:
+            slot = j % (m + 1)
+            y_d, z_d, r_d = (ring_left if side == "left" else ring_right)[slot], ring_z[slot], 1.0
+        return k * (kp * (setpoint * r_d - y_d) + ki * z_d + (1.0 - setpoint) * r_d), y_d
+
+    f_start, _ = forcing(-m, "right")
+    for i in range(n_steps):
+        f_end, yd_end = forcing(i + 1 - m, "left")
+        y_now = ring_right[i % (m + 1)]
+        rhs_now = -y_now + f_start
+        # Trapezoid for v with y(t_{i+1}) = (v - K Kd y_d) / T solved exactly.
+        v_left = (v_right + 0.5 * h * (rhs_now + f_end + k * kd * yd_end / t)) / (1.0 + 0.5 * h / t)
+        y_left = (v_left - k * kd * yd_end) / t
+        z_next = ring_z[i % (m + 1)] + 0.5 * h * ((setpoint - y_now) + (setpoint - y_left))
+        v_right = v_left + (setpoint * k * kd if i + 1 == m else 0.0)
+        slot = (i + 1) % (m + 1)
+        ring_left[slot], ring_z[slot] = y_left, z_next
+        f_start, yd_start = forcing(i + 1 - m, "right")
+        yield y_now, y_left
+        ring_right[slot] = (v_right - k * kd * yd_start) / t
+
+
 def dead_time_reference(gains, gain, time_constant, delay, dt, n_samples, nodes_per_step, load=False):
     """Sampled right-continuous outputs ``y(k dt)`` of a batch of controllers.
 
@@ -23,44 +64,11 @@ def dead_time_reference(gains, gain, time_constant, delay, dt, n_samples, nodes_
     added to the controller output ahead of the delay, the setpoint at 0:
     the forcing gains ``K d(t - L)`` and there is no setpoint impulse.
     """
-    setpoint = 0.0 if load else 1.0
     gains = np.atleast_2d(np.asarray(gains, float))
-    kp, ki, kd = gains[:, 0], gains[:, 1], gains[:, 2]
-    k, t = float(gain), float(time_constant)
-    h = dt / nodes_per_step
-    m = int(round(delay / h))
-    if abs(m * h - delay) > 1e-12 or m < 1:
-        raise ValueError("delay must be a whole number of internal steps")
-    n_nodes = (n_samples - 1) * nodes_per_step + 1
-    batch = gains.shape[0]
-    y_left = np.zeros((n_nodes, batch))
-    y_right = np.zeros((n_nodes, batch))
-    z = np.zeros((n_nodes, batch))
-    v_right = np.zeros(batch)
-
-    def delayed(j, side):
-        """(y, z, setpoint) at node j on the given side; zero before t = 0."""
-        if j < 0 or (j == 0 and side == "left"):
-            return np.zeros(batch), np.zeros(batch), 0.0
-        return (y_left if side == "left" else y_right)[j], z[j], 1.0
-
-    def forcing(j, side):
-        y_d, z_d, r_d = delayed(j, side)
-        return k * (kp * (setpoint * r_d - y_d) + ki * z_d + (1.0 - setpoint) * r_d), y_d
-
-    f_start, yd_start = forcing(-m, "right")
-    for i in range(n_nodes - 1):
-        f_end, yd_end = forcing(i + 1 - m, "left")
-        y_now = y_right[i]
-        rhs_now = -y_now + f_start
-        # Trapezoid for v with y(t_{i+1}) = (v - K Kd y_d) / T solved exactly.
-        v_left = (v_right + 0.5 * h * (rhs_now + f_end + k * kd * yd_end / t)) / (1.0 + 0.5 * h / t)
-        y_left[i + 1] = (v_left - k * kd * yd_end) / t
-        z[i + 1] = z[i] + 0.5 * h * ((setpoint - y_now) + (setpoint - y_left[i + 1]))
-        v_right = v_left + (setpoint * k * kd if i + 1 == m else 0.0)
-        f_start, yd_start = forcing(i + 1 - m, "right")
-        y_right[i + 1] = (v_right - k * kd * yd_start) / t
-    return y_right[::nodes_per_step].T
+    n_steps = (n_samples - 1) * nodes_per_step
+    steps = _dead_time_steps(gains, gain, time_constant, delay, dt / nodes_per_step, n_steps + 1, load)
+    right = [y_right.copy() for i, (y_right, _) in enumerate(steps) if i % nodes_per_step == 0]
+    return np.stack(right, axis=1)
 
 
 def dead_time_integrals(gains, gain, time_constant, delay, horizon, nodes_per_delay, load=False):
@@ -76,36 +84,14 @@ def dead_time_integrals(gains, gain, time_constant, delay, horizon, nodes_per_de
     """
     setpoint = 0.0 if load else 1.0
     gains = np.atleast_2d(np.asarray(gains, float))
-    kp, ki, kd = gains[:, 0], gains[:, 1], gains[:, 2]
-    k, t = float(gain), float(time_constant)
-    m = int(nodes_per_delay)
-    h = delay / m
+    h = delay / int(nodes_per_delay)
     n_steps = int(round(horizon / h))
     if abs(n_steps * h - horizon) > 1e-9 * horizon:
         raise ValueError("horizon must be a whole number of internal steps")
-    batch = gains.shape[0]
-    # Ring of the last m + 1 nodes: (y_left, y_right, z), zero before t = 0.
-    ring_left = np.zeros((m + 1, batch))
-    ring_right = np.zeros((m + 1, batch))
-    ring_z = np.zeros((m + 1, batch))
-    v_right = np.zeros(batch)
-    y_right = np.zeros(batch)
-    z = np.zeros(batch)
-    sums = {name: np.zeros(batch) for name in ("ise", "iae", "itae", "itse")}
-
-    def delayed(j, side):
-        """(y, z, r) at node j (index into the past) on the given side."""
-        if j < 0 or (j == 0 and side == "left"):
-            return np.zeros(batch), np.zeros(batch), 0.0
-        slot = j % (m + 1)
-        return (ring_left if side == "left" else ring_right)[slot], ring_z[slot], 1.0
-
-    def forcing(j, side):
-        y_d, z_d, r_d = delayed(j, side)
-        return k * (kp * (setpoint * r_d - y_d) + ki * z_d + (1.0 - setpoint) * r_d), y_d
-
-    def accumulate(e0, e1, t0):
-        t1 = t0 + h
+    sums = {name: np.zeros(gains.shape[0]) for name in ("ise", "iae", "itae", "itse")}
+    for i, (y_right, y_left) in enumerate(_dead_time_steps(gains, gain, time_constant, delay, h, n_steps, load)):
+        e0, e1 = setpoint - y_right, setpoint - y_left
+        t0, t1 = i * h, (i + 1) * h
         sums["ise"] += 0.5 * h * (e0 * e0 + e1 * e1)
         sums["itse"] += 0.5 * h * (t0 * e0 * e0 + t1 * e1 * e1)
         crossing = e0 * e1 < 0
@@ -114,25 +100,6 @@ def dead_time_integrals(gains, gain, time_constant, delay, horizon, nodes_per_de
         sums["iae"] += np.where(crossing, split_iae, 0.5 * h * (np.abs(e0) + np.abs(e1)))
         split_itae = 0.5 * root * t0 * np.abs(e0) + 0.5 * (h - root) * t1 * np.abs(e1)
         sums["itae"] += np.where(crossing, split_itae, 0.5 * h * (t0 * np.abs(e0) + t1 * np.abs(e1)))
-
-    ring_left[0] = 0.0
-    ring_right[0] = y_right
-    ring_z[0] = z
-    f_start, _ = forcing(-m, "right")
-    for i in range(n_steps):
-        f_end, yd_end = forcing(i + 1 - m, "left")
-        rhs_now = -y_right + f_start
-        v_left = (v_right + 0.5 * h * (rhs_now + f_end + k * kd * yd_end / t)) / (1.0 + 0.5 * h / t)
-        y_left = (v_left - k * kd * yd_end) / t
-        z_next = z + 0.5 * h * ((setpoint - y_right) + (setpoint - y_left))
-        accumulate(setpoint - y_right, setpoint - y_left, i * h)
-        v_right = v_left + (setpoint * k * kd if i + 1 == m else 0.0)
-        slot = (i + 1) % (m + 1)
-        ring_left[slot], ring_z[slot] = y_left, z_next
-        f_start, yd_start = forcing(i + 1 - m, "right")
-        y_right = (v_right - k * kd * yd_start) / t
-        ring_right[slot] = y_right
-        z = z_next
     return sums
 
 
@@ -155,7 +122,6 @@ def rational_integrals(num, den, horizon, setpoint=1.0, panel=1e-3, fast=(0.0, 1
     import scipy.signal
 
     a, b, c, d = scipy.signal.tf2ss(num, den)
-    n = a.shape[0]
     # x' = A x + B, x(0) = 0: x(t) = V (exp(w t) - 1) / w V^-1 B (w != 0).
     w, v = np.linalg.eig(a)
     coefficients = np.linalg.solve(v, b[:, 0])
@@ -166,7 +132,6 @@ def rational_integrals(num, den, horizon, setpoint=1.0, panel=1e-3, fast=(0.0, 1
         growth = np.where(np.abs(w) > 0, np.expm1(np.multiply.outer(t, w)) / np.where(w == 0, 1, w), t[..., None])
         return setpoint - (np.real(growth @ row) + d[0, 0])
 
-    del n
     until = min(fast[0], horizon)
     grid = np.concatenate(
         [
