@@ -3,13 +3,18 @@
 Controllers are the Ziegler-Nichols gains of ``exp(-L s) / (s + 1)`` (from the
 dfr2 approximant, as in the paper), each gain scaled by its own factor drawn
 uniformly from [0.5, 1.2]; 1501 samples (dt = 0.01 s, horizon 15 s), default
-("integral") convention. Throughput counts every (controller, delay) pair.
+("integral") convention, the integrals of the continuous error; the
+baselines compute the trapezoid of their samples, so their agreement with
+pidjax includes the sampled indices' own error. Throughput counts every
+(controller, delay) pair. ``--conventions-only`` times only the integral
+convention against the sampled one.
 
-    python experiments/bench_evaluator.py [--quick] [--float32]
+    python experiments/bench_evaluator.py [--quick] [--float32] [--conventions-only]
 """
 
 from __future__ import annotations
 
+import argparse
 import pathlib
 import statistics
 import sys
@@ -19,7 +24,7 @@ import control
 import jax
 import numpy as np
 import scipy.linalg
-from _bench import alternated, check_repeats, fmt, load_average, parser, table, timed, write_report
+from _bench import alternated, check_repeats, fmt, load_average, parser, table, timed, timed_once, write_report
 
 import pidjax
 
@@ -71,8 +76,8 @@ def pairs(setting, n):
     return g.reshape(-1, 3), delays
 
 
-def integral_indices(error, dt):
-    """The five indices in the "integral" convention from sampled errors ``(..., n)``."""
+def sampled_indices(error, dt):
+    """The five indices by the trapezoid of sampled errors ``(..., n)`` (pidjax's "sampled" convention)."""
     t = np.arange(error.shape[-1]) * dt
     ise = np.trapezoid(error**2, dx=dt, axis=-1)
     return {
@@ -115,7 +120,7 @@ def python_control_indices(g, delays, model):
         1.0 - control.step_response(control_loop(kp, ki, kd, delay, model), T=time).outputs
         for (kp, ki, kd), delay in zip(g, delays, strict=True)
     ]
-    return integral_indices(np.stack(errors), DT)
+    return sampled_indices(np.stack(errors), DT)
 
 
 def polymul(a, b):
@@ -180,15 +185,15 @@ def numpy_exact_indices(g, delay, nodes):
     from reference import dead_time_reference
 
     output = dead_time_reference(g, 1.0, 1.0, delay, DT, N_SAMPLES, nodes)
-    return integral_indices(1.0 - output, DT)
+    return sampled_indices(1.0 - output, DT)
 
 
 # ------------------------------------------------------------------ pidjax
 
 
-def evaluator(g, p, model, threads=None):
+def evaluator(g, p, model, threads=None, convention="integral"):
     def run():
-        result = pidjax.evaluate(g, p, delay_model=model, threads=threads)
+        result = pidjax.evaluate(g, p, delay_model=model, threads=threads, convention=convention)
         result.ise.block_until_ready()
         return result
 
@@ -361,6 +366,39 @@ def bench_alternating(n, n_control, rounds):
         print(
             f"  alternating {model:5} L=0.1 N={n}: pidjax/python-control {out[model]['ratio_python_control']:,.0f} x, "
             f"pidjax/numpy {out[model]['ratio_numpy']:.1f} x"
+        )
+    return out
+
+
+# ------------------------------------------------------------------ conventions
+
+
+def bench_conventions(n, rounds):
+    """What the integrals of the continuous error (the default ``"integral"``
+    convention) cost against the trapezoid of the samples (``"sampled"``):
+    both conventions alternate call by call, warm, on every case; the cost is
+    the median over ``rounds`` of the per-round ratios of times."""
+    out = {}
+    for model, setting in CASES:
+        g, p = gains(setting, n), plant(setting)
+        runs = {c: evaluator(g, p, model, convention=c) for c in ("sampled", "integral")}
+        compile_s = {c: timed_once(run)[1] for c, run in runs.items()}
+        times = alternated(tuple(runs.values()), rounds)
+        evaluations = g[..., 0].size
+        sampled_s, integral_s = (statistics.median(t) for t in zip(*times, strict=True))
+        row = {
+            "evaluations": evaluations,
+            "first_call_s": compile_s,
+            "times_s": times,
+            "sampled_ctrl_per_s": evaluations / sampled_s,
+            "integral_ctrl_per_s": evaluations / integral_s,
+            "cost_ratio": statistics.median(b / a for a, b in times),
+        }
+        out[f"{model} {setting}"] = row
+        print(
+            f"  conventions {model:5} {setting:8} N={n}: sampled {row['sampled_ctrl_per_s']:,.0f} ctrl/s, "
+            f"integral {row['integral_ctrl_per_s']:,.0f} ctrl/s, cost x{row['cost_ratio']:.2f} "
+            f"(first calls {compile_s['sampled']:.1f} s / {compile_s['integral']:.1f} s)"
         )
     return out
 
@@ -609,10 +647,31 @@ def print_report(summary, pc_rows, np_rows, accuracy, checks, float32, threads, 
 def main():
     p = parser(__doc__.split("\n\n")[0], NAME)
     p.add_argument("--case-budget", type=float, default=60.0, help="skip a size whose estimated cost exceeds this (s)")
+    p.add_argument(
+        "--conventions-only",
+        action="store_true",
+        help="only the cost of the integral convention against the sampled one, at N=10000 (or 20 with --quick)",
+    )
     args = p.parse_args()
     check_repeats(p, args)
     if not args.float32:
         jax.config.update("jax_enable_x64", True)
+    if args.conventions_only:
+        load = load_average()
+        n = 20 if args.quick else 10_000
+        print(f"load average at start (1, 5, 15 min): {load}")
+        conventions = bench_conventions(n, ALTERNATING_ROUNDS)
+        output = args.output.with_name(f"{NAME}_conventions.json")
+        write_report(
+            argparse.Namespace(**{**vars(args), "output": output}),
+            NAME,
+            load,
+            "float32" if args.float32 else "float64",
+            {"dt": DT, "horizon": HORIZON, "n": n, "rounds": ALTERNATING_ROUNDS},
+            conventions=conventions,
+            targets={m: {"goal": goal, **conventions[f"{m} L=0.1"]} for m, goal in TARGETS.items()},
+        )
+        return
     if args.quick:
         sizes, dfr2_numpy, exact_numpy, n_control = (20,), (20,), 20, 2
         n_error, n_time, n_accuracy, fine_nodes = 20, 20, 5, 20

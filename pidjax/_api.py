@@ -55,8 +55,17 @@ MAX_SUBSTEPS = 2000
 # delay (over the first FAST_DELAYS largest delays) and per smallest time
 # constant; see _rational_phases.
 INTEGRAL_POINTS = 4
+# The true dead time's integrals: internal steps per smallest time constant
+# or filter time, which its second-order in-step model must resolve (at 4 per
+# filter time of 0.01 s, L = 0.1, ITSE was 3e-3 off against a Pade-10 loop;
+# the error falls with the square of the step).
+DEAD_TIME_POINTS = 10
 FAST_DELAYS = 100
 SLOW_DELAYS = 5
+# At most this many steps per sample: a delay or time constant below
+# 4 dt / 1024 (4e-5 s at dt = 0.01) is not resolved. The squares stay exact;
+# |e| may then miss sign changes inside a step.
+MAX_RATIONAL_STEPS = 1024
 # Internal steps per scan step of the exact model, at most: enough to hide the
 # fixed cost of a scan step, few enough that the unrolled block compiles fast.
 MAX_BLOCK = 10
@@ -303,13 +312,13 @@ def _aligned_substeps(delays, dt, minimum, tolerance):
 
 def _exact_substeps(positive_delays, dt, integrals=False, time_scale=None):
     """Default substeps of the exact model for these (positive) delays; for
-    the integrals also ``INTEGRAL_POINTS`` per ``time_scale`` (the smallest
+    the integrals also ``DEAD_TIME_POINTS`` per ``time_scale`` (the smallest
     time constant or filter time), which the delayed signal, linear over a
     step, must resolve."""
     smallest = float(np.min(positive_delays))
     minimum = max(1, math.ceil(points_per_delay(integrals) * dt / smallest))
     if integrals and time_scale is not None:
-        minimum = max(minimum, math.ceil(INTEGRAL_POINTS * dt / time_scale))
+        minimum = max(minimum, math.ceil(DEAD_TIME_POINTS * dt / time_scale))
     return _aligned_substeps(positive_delays, dt, minimum, whole_steps_tolerance(positive_delays.dtype))
 
 
@@ -327,6 +336,12 @@ def _time_scales(plant, options):
     return min(scales) if scales else None
 
 
+def _steps_per_sample(points_per_sample):
+    """The least power of two at least ``points_per_sample`` (and 1), at most
+    ``MAX_RATIONAL_STEPS``."""
+    return _power_of_two_steps(min(points_per_sample, MAX_RATIONAL_STEPS))
+
+
 def _rational_phases(delays, plant, options, dt, n_samples, substeps):
     """The stretches of the rational kernel's integration grid, as
     ``((samples, steps per sample), ...)``.
@@ -336,15 +351,15 @@ def _rational_phases(delays, plant, options, dt, n_samples, substeps):
     at least ``INTEGRAL_POINTS`` steps per smallest time constant and per
     ``SLOW_DELAYS`` smallest delays throughout, and per smallest delay over
     the first ``FAST_DELAYS`` largest delays, where the delay's own fast
-    dynamics live. Powers of two, so that a batch
-    of many delays falls into few groups (see :func:`_delay_groups`).
-    ``substeps`` given: that many steps per sample throughout.
+    dynamics live. Powers of two, so that a batch of many delays falls into
+    few groups (see :func:`_delay_groups`). ``substeps`` given: that many
+    steps per sample throughout.
     """
     intervals = n_samples - 1
     if substeps is not None:
         return ((intervals, _check_integer("substeps", substeps, 1)),)
     scale = _time_scales(plant, options)
-    base = 1 if scale is None else _power_of_two_steps(INTEGRAL_POINTS * dt / scale)
+    base = 1 if scale is None else _steps_per_sample(INTEGRAL_POINTS * dt / scale)
     positive = delays[delays > 0] if delays is not None else np.zeros(0)
     if not positive.size:
         return ((intervals, base),)
@@ -352,8 +367,8 @@ def _rational_phases(delays, plant, options, dt, n_samples, substeps):
     # After the fast stretch a loop behind a short delay can still ring at a
     # period of a few delays (measured: 11 delays at L = 0.001, decaying over
     # 160): at least INTEGRAL_POINTS steps per SLOW_DELAYS delays throughout.
-    base = max(base, _power_of_two_steps(INTEGRAL_POINTS * dt / (SLOW_DELAYS * smallest)))
-    fast = _power_of_two_steps(INTEGRAL_POINTS * dt / smallest)
+    base = max(base, _steps_per_sample(INTEGRAL_POINTS * dt / (SLOW_DELAYS * smallest)))
+    fast = _steps_per_sample(INTEGRAL_POINTS * dt / smallest)
     fast_samples = min(intervals, math.ceil(FAST_DELAYS * float(np.max(positive)) / dt - 1e-9))
     if fast <= base or fast_samples == 0:
         return ((intervals, base),)
@@ -407,12 +422,6 @@ def _loop_config(
         n_sub = 1
         if integrals:
             phases = _rational_phases(delays, plant, options, dt, n_samples, substeps)
-            most = max(k for _, k in phases)
-            if most > MAX_SUBSTEPS:
-                raise ValueError(
-                    f"dt = {dt} is too coarse for the smallest delay or time constant: the integrals would need "
-                    f"{most} steps per sample (at most {MAX_SUBSTEPS}); pass a smaller dt or substeps"
-                )
     elif substeps is not None:
         if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
             raise ValueError(f"substeps must be a positive integer; got {substeps!r}")
@@ -668,7 +677,7 @@ def _delay_groups(plant, options, dt, path, substeps, integrals=False):
         if v == 0:
             return 0
         if path == "rational":
-            return _power_of_two_steps(INTEGRAL_POINTS * dt / v)
+            return _steps_per_sample(INTEGRAL_POINTS * dt / v)
         return _exact_substeps(np.array([v]), dt, integrals, scale)
 
     scale = _time_scales(plant, options)
@@ -877,13 +886,17 @@ def evaluate(
             gains' batch shape.
         delay_model: ``"exact"`` (a true dead time), ``"dfr2"`` (the paper's
             eq. 7) or ``"pade"`` (order ``pade_order``, 1 to 6).
-        convention: ``"integral"`` (textbook integrals) or ``"paper"`` (the plain
-            sums of the paper's Table 2), see :class:`Indices`.
+        convention: ``"integral"`` (the integrals of the continuous error),
+            ``"sampled"`` (the trapezoid of the ``dt`` samples) or ``"paper"``
+            (the plain sums of the paper's Table 2), see :class:`Indices`.
         dt: sample time of the error signal (s). horizon: last sample time (s).
         options: derivative filter, setpoint weights, actuator limits.
-        substeps: internal steps per sample for the exact model and for limited
-            actuators; by default chosen from the smallest delay (10 internal
-            steps per dead time) and, with limits, the fastest time constant.
+        substeps: internal steps per sample for the exact model, for limited
+            actuators and for the rational models' integrals; by default chosen
+            from the smallest delay (10 internal steps per dead time, 20 for the
+            ``"integral"`` convention) and the fastest time constant (see the
+            README's discretisation section). More buys accuracy of the true
+            dead time's integrals.
         max_delay: upper bound on the delay, needed only when the delay is traced;
             then also pass ``substeps`` so that every delay spans at least one
             internal step (zero delays are only recognised when concrete).
@@ -911,7 +924,7 @@ def evaluate(
     dt, horizon, n_samples = _check_sampling(dt, horizon)
     threads = _check_threads(threads)
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
-    integrals = convention == "exact"
+    integrals = convention == "integral"
     args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, False, threads, step == "load")
     return _reshape(_dispatch(_evaluate_flat, (convention,), g, p, o, *args, integrals), batch_shape)
 
@@ -936,7 +949,7 @@ def simulate(
     or, with ``step="load"``, to a unit load step; see :func:`evaluate`. The
     control is the controller's output, without the load. With a
     ``convention`` the trajectory also holds the indices of the same
-    simulation (for ``"exact"`` the integrals of the continuous response,
+    simulation (for ``"integral"`` the integrals of the continuous response,
     which its samples cannot give)."""
     _check_choice("step", step, STEP_INPUTS)
     if convention is not None:
@@ -949,7 +962,7 @@ def simulate(
     if convention is None:
         output, control, stable = _reshape(_dispatch(_simulate_flat, (), g, p, o, *args), batch_shape)
     else:
-        flat = _dispatch(_simulate_indices_flat, (convention,), g, p, o, *args, convention == "exact")
+        flat = _dispatch(_simulate_indices_flat, (convention,), g, p, o, *args, convention == "integral")
         output, control, stable, indices = _reshape(flat, batch_shape)
     time = jnp.arange(n_samples, dtype=output.dtype) * dt
     setpoint = 0.0 if step == "load" else 1.0

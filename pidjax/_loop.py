@@ -38,7 +38,7 @@ from jax.scipy.linalg import expm as dense_expm
 
 from ._delay import approximant
 from ._linalg import batch_last, dot, expm, matmul, matvec
-from ._quadrature import absolute_integrals, quadratic_form, squared_integrals, step_integrals
+from ._quadrature import absolute_integrals, quadratic_form, repeated, squared_integrals, step_integrals
 
 # |y| beyond this (the setpoint is 1) counts as divergence, and the indices
 # take the penalty; the state then freezes (rational and digital kernels), or
@@ -408,9 +408,9 @@ def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     a = expm(augmented * cfg.dt)
     power = a
     for _ in range(_BLOCK_DOUBLINGS):
-        # One broadcast product, not an unrolled one: differentiated, chains of
-        # unrolled products take XLA minutes to compile.
-        power = jnp.sum(power[:, :, None] * power[None, :, :], axis=1)
+        # One batched contraction, not an unrolled product: differentiated,
+        # chains of unrolled products take XLA minutes to compile.
+        power = jnp.einsum("ij...,jk...->ik...", power, power)
 
     full_blocks = (cfg.n_samples - 1) // m
     tail = cfg.n_samples - full_blocks * m
@@ -479,13 +479,14 @@ def _step_sums(z, start, rows, squares, timed_squares, count, step):
     return Sums(ise, iae, itae, itse), errors, first
 
 
-def _integrated_stretch(carry: _Integrated, start, step, count, augmented, error_row, control_row, cfg):
-    """``count`` steps of length ``step`` from ``start``: the carry after them
-    and, with a trajectory, the error and control at each step's start."""
+def _integrated_stretch(carry: _Integrated, start, one, count, error_row, control_row, cfg):
+    """``count`` steps of the maps ``one`` from ``start``: the carry after
+    them and, with a trajectory, the error and control at each step's start."""
     m = RATIONAL_BLOCK
+    step = one.length
     full, rest = divmod(count, m)
-    maps = step_integrals(augmented, error_row, step, (1, m) + ((rest,) if rest else ()))
-    one, block = maps[0], maps[1]
+    maps = repeated(one, (1, m) + ((rest,) if rest else ()))
+    block = maps[1]
     a = one.transition
     rows = (
         _block_rows(error_row, a, m + 1),
@@ -506,7 +507,7 @@ def _integrated_stretch(carry: _Integrated, start, step, count, augmented, error
             outputs = (jnp.stack(errors[:k]), jnp.stack([dot(control_rows[j], c.z) for j in range(k)]))
         return _Integrated(z, sums, c.diverged | frozen), outputs
 
-    starts = start + jnp.arange(full, dtype=augmented.dtype) * (m * step)
+    starts = start + jnp.arange(full, dtype=error_row.dtype) * (m * step)
     carry, outputs = lax.scan(lambda c, t: advance(c, t, block, m), carry, starts)
     pieces = []
     if cfg.with_trajectory:
@@ -531,10 +532,16 @@ def _rational_integrals(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     zero = jnp.zeros((batch,), dtype)
     carry = _Integrated(z0, Sums(zero, zero, zero, zero), jnp.zeros((batch,), bool))
     start, samples = 0.0, []
+    # Every stretch's step is a power of two times the finest (see
+    # _rational_phases): their maps by composition from the finest step's,
+    # one exponential per controller.
+    finest = max(substeps for _, substeps in cfg.phases)
+    one = step_integrals(augmented, error_row, cfg.dt / finest)[0]
+    cache = {1: one}
     for count, substeps in cfg.phases:
-        step = cfg.dt / substeps
+        stretch_one = repeated(one, (round(finest / substeps),), cache)[0]
         carry, pieces, block_power = _integrated_stretch(
-            carry, start, step, count * substeps, augmented, error_row, control_row, cfg
+            carry, start, stretch_one, count * substeps, error_row, control_row, cfg
         )
         if cfg.with_trajectory:
             # The samples are every ``substeps``-th step start of the stretch.

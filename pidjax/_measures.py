@@ -7,9 +7,9 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 INDEX_NAMES = ("mse", "iae", "ise", "itae", "itse")
-CONVENTIONS = ("paper", "integral", "exact")
+CONVENTIONS = ("integral", "sampled", "paper")
 # The conventions computed from the samples alone.
-SAMPLE_CONVENTIONS = ("paper", "integral")
+SAMPLE_CONVENTIONS = ("sampled", "paper")
 
 # Every index of an unstable or diverging loop, and the cap on every other.
 UNSTABLE_PENALTY = 1e10
@@ -22,13 +22,13 @@ class Indices(NamedTuple):
     Convention ``"paper"`` (Table 2): plain sums over the samples
     ``e_k = 1 - y(k dt)``, k = 0 ... N - 1: ``ISE = sum e^2``, ``IAE = sum |e|``,
     ``ITAE = sum t |e|``, ``ITSE = sum t e^2``, ``MSE = ISE / N``.
-    Convention ``"integral"``: the textbook integrals over [0, T], ``T`` the
-    last sample time, by the trapezoidal rule on the same samples,
+    Convention ``"integral"`` (the default): the integrals of the continuous
+    error over [0, T], ``T`` the last sample time, whatever the sample time:
+    exact for the rational delay models and integrated over the dead-time
+    kernel's internal steps (see the README's discretisation section),
     ``MSE = ISE / T``.
-    Convention ``"exact"``: the integrals of the continuous error over
-    [0, T], whatever the sample time: exact for the rational delay models
-    and integrated over the dead-time kernel's internal steps (see the
-    README's discretisation section).
+    Convention ``"sampled"``: the trapezoidal rule on the samples, as a user
+    of sampled data would compute the integrals, ``MSE = ISE / T``.
 
     An unstable or diverging loop gets :data:`UNSTABLE_PENALTY` in every index
     and ``stable = False``; no value exceeds the penalty.
@@ -44,11 +44,11 @@ class Indices(NamedTuple):
 
 def indices_from_sums(sums, first_error, last_error, n_samples, dt, convention, ok) -> Indices:
     """The indices of one response from its running sums: sums of the
-    samples for ``"paper"`` and ``"integral"``, integrals for ``"exact"``."""
+    samples for ``"paper"`` and ``"sampled"``, integrals for ``"integral"``."""
     if convention == "paper":
         ise, iae, itae, itse = sums.ise, sums.iae, sums.itae, sums.itse
         mse = ise / n_samples
-    elif convention == "exact":
+    elif convention == "integral":
         ise, iae, itae, itse = sums.ise, sums.iae, sums.itae, sums.itse
         mse = ise / ((n_samples - 1) * dt)
     else:
@@ -71,8 +71,8 @@ def indices_from_sums(sums, first_error, last_error, n_samples, dt, convention, 
 def indices_from_response(time, error, ok, convention) -> Indices:
     """The five indices of sampled errors ``error[..., k]`` at ``time[k]``
     (a :class:`pidjax.Trajectory`'s) in a convention of samples,
-    ``"paper"`` or ``"integral"``, as :func:`pidjax.evaluate` gives them;
-    ``ok`` False takes the penalty. The ``"exact"`` convention needs the
+    ``"paper"`` or ``"sampled"``, as :func:`pidjax.evaluate` gives them;
+    ``ok`` False takes the penalty. The ``"integral"`` convention needs the
     continuous response: :func:`pidjax.evaluate`."""
     if convention not in SAMPLE_CONVENTIONS:
         raise ValueError(

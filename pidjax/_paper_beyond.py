@@ -9,8 +9,7 @@ import numpy as np
 
 from . import paper
 from ._api import margins, simulate
-from ._loop import DIVERGENCE_BOUND
-from ._measures import INDEX_NAMES, UNSTABLE_PENALTY, Indices, indices_from_response, step_metrics_from_response
+from ._measures import INDEX_NAMES, UNSTABLE_PENALTY, Indices, step_metrics_from_response
 from ._plants import FOPDT
 from ._tune import sweep
 
@@ -30,14 +29,6 @@ ARMS = (
     ("pidjax default", "bounds='auto', encoding='log-time', warm_start=True"),
 )
 _STEP_FIELDS = ("overshoot_percent", "settling_time", "rise_time", "peak_time")
-
-
-def _integral_indices(response):
-    """The five indices as integrals (the library's convention) of sampled
-    responses; an unstable or diverged one is marked ``stable = False``."""
-    ok = np.asarray(response.stable) & np.all(np.abs(np.asarray(response.output)) < DIVERGENCE_BOUND, axis=-1)
-    indices = indices_from_response(np.asarray(response.time), np.asarray(response.error), ok, "integral")
-    return Indices(*(np.asarray(v) for v in indices))
 
 
 def _value(value, stable):
@@ -86,14 +77,15 @@ def true_delay_check(gains: dict, labels: dict, dfr_margins=None) -> dict:
     plant = FOPDT(1.0, 1.0, delays)
     reports, trajectories = {}, {}
     for model, mode in (("dfr", DFR_MODE), ("true", TRUE_MODE)):
-        response = simulate(stacked, plant, delay_model=mode["delay_model"], dt=mode["dt"], horizon=mode["horizon"])
+        sampling = {k: mode[k] for k in ("delay_model", "dt", "horizon")}
+        response = simulate(stacked, plant, convention="integral", **sampling)
         if model == "dfr" and dfr_margins is not None:
             margin = dfr_margins
         else:
             margin = margins(stacked.reshape(-1, 3), flat, delay_model=mode["delay_model"])
-        # Indices and step measures from the response already simulated
-        # (integral action makes every final value 1), not a second simulation.
-        indices = _integral_indices(response)
+        # Indices and step measures from the one simulation (integral action
+        # makes every final value 1).
+        indices = Indices(*(np.asarray(v) for v in response.indices))
         steps = step_metrics_from_response(response.time, response.output, np.ones(shape), stable=indices.stable)
         reports[model] = [
             {k: np.asarray(v).reshape(shape) for k, v in group._asdict().items()} for group in (indices, steps, margin)

@@ -61,10 +61,11 @@ class StepIntegrals(NamedTuple):
 
 
 def _product(a, b):
-    """``a @ b`` for (N, N, ...) batches as one broadcast product: these
+    """``a @ b`` for (N, N, batch) batches as one batched contraction: these
     maps are differentiated, and chains of unrolled products take XLA
-    minutes to compile."""
-    return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
+    minutes to compile (a broadcast product compiles as fast but runs 3
+    times slower)."""
+    return jnp.einsum("ij...,jk...->ik...", a, b)
 
 
 def _row_times(row, matrix):
@@ -150,8 +151,14 @@ def step_integrals(m, r, h: float, counts=(1,)) -> tuple[StepIntegrals, ...]:
     ``m`` is ``(N, N, ...)`` and ``r`` ``(N, ...)``, batch-last; a count of
     ``k`` steps is the step of length ``k h``.
     """
-    one = StepIntegrals(*_maps(m, r, float(h)), length=float(h))
-    cache = {1: one}
+    return repeated(StepIntegrals(*_maps(m, r, float(h)), length=float(h)), counts)
+
+
+def repeated(one: StepIntegrals, counts, cache=None) -> tuple[StepIntegrals, ...]:
+    """The maps of ``count`` consecutive steps of ``one`` for each count of
+    ``counts``, by binary composition; ``cache`` (powers of two of ``one``
+    by count) is shared between calls."""
+    cache = {1: one} if cache is None else cache
     out = []
     for count in counts:
         if count not in cache:

@@ -126,7 +126,8 @@ class Retuner:
                 # Enough internal steps for a delay that drifts down to half
                 # the first, refined as the evaluator refines a delay that is
                 # not a whole number of steps: a drifting one rarely is.
-                substeps = UNALIGNED_REFINEMENT * math.ceil(points_per_delay(convention == "exact") * dt / (delay / 2))
+                nodes = points_per_delay(convention == "integral")
+                substeps = UNALIGNED_REFINEMENT * math.ceil(nodes * dt / (delay / 2))
             settings.update(substeps=_check_integer("substeps", substeps, 1), max_delay=self.max_delay)
         else:
             self.max_delay = None

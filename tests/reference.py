@@ -142,7 +142,10 @@ def rational_integrals(num, den, horizon, setpoint=1.0, panel=1e-3, fast=(0.0, 1
     grid = np.unique(grid)
     values = error(grid)
     changes = np.flatnonzero(values[:-1] * values[1:] < 0)
-    roots = [scipy.optimize.brentq(error, grid[i], grid[i + 1], xtol=1e-15, rtol=1e-15) for i in changes]
+    # A change of sign within round-off of a grid point (the load error
+    # starts at 0) may not survive a scalar evaluation: that root is a cut.
+    brackets = [(grid[i], grid[i + 1]) for i in changes if error(grid[i]) * error(grid[i + 1]) < 0]
+    roots = [scipy.optimize.brentq(error, lo, hi, xtol=1e-15, rtol=1e-15) for lo, hi in brackets]
     cuts = np.unique(np.concatenate([grid, roots]))
     nodes, weights = np.polynomial.legendre.leggauss(12)
     starts, widths = cuts[:-1], np.diff(cuts)

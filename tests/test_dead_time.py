@@ -34,7 +34,9 @@ def test_indices_agree_with_reference(delay):
     zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant))
     rng = np.random.default_rng(int(1000 * delay))
     gains = np.concatenate([zn[None], zn * rng.uniform(0.4, 1.0, size=(3, 3))])
-    ours = pidjax.evaluate(gains, plant)
+    # The trapezoid of the samples (the reference's samples); the integrals
+    # of the continuous error are tested in test_integrals.py.
+    ours = pidjax.evaluate(gains, plant, convention="sampled")
     assert bool(np.all(ours.stable))
     y = dead_time_reference(gains, 1.0, 1.0, delay, DT, N, reference_nodes(delay))
     expected = integral_indices(1.0 - y, DT)
@@ -66,8 +68,8 @@ def test_fractional_delay_converges(delay):
     is within the 0.5 % requirement of the converged value."""
     plant = pidjax.FOPDT(1.0, 1.0, delay)
     gains = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant))
-    default = pidjax.evaluate(gains, plant)
-    converged = pidjax.evaluate(gains, plant, substeps=128)
+    default = pidjax.evaluate(gains, plant, convention="sampled")
+    converged = pidjax.evaluate(gains, plant, substeps=128, convention="sampled")
     for name in pidjax.INDEX_NAMES:
         np.testing.assert_allclose(float(getattr(default, name)), float(getattr(converged, name)), rtol=INDEX_RTOL)
 

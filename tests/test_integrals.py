@@ -1,4 +1,4 @@
-"""The "exact" indices are the integrals of the continuous error.
+"""The "integral" indices are the integrals of the continuous error.
 
 References share nothing with the kernels: for the rational delay models the
 closed-form step response of the loop's transfer function, integrated by
@@ -33,16 +33,17 @@ def ziegler_nichols(delay, delay_model="dfr2"):
     return np.array([0.6 * ku, 1.2 * ku / tu, 0.075 * ku * tu])
 
 
-def controllers(delay):
+def controllers(delay, options=None):
     """Ziegler-Nichols, two random detunings of it, and a large-derivative
     one (a GA optimum's shape: Kd near 0.7 behind the delay), (4, 3); and
-    which of them are stable on the dfr2 loop."""
+    which of them are stable on the dfr2 loop (with these options)."""
     zn = ziegler_nichols(delay)
     rng = np.random.default_rng(int(delay * 1e4))
     random = zn * rng.uniform(0.4, 0.9, size=(2, 3))
     strong = np.array([0.6 / delay**0.9, 1.0 / delay**0.8, min(0.68, 0.3 + delay)])
     gains = np.vstack([zn, random, strong])
-    return gains, np.asarray(pidjax.is_stable(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model="dfr2"))
+    plant = pidjax.FOPDT(1.0, 1.0, delay)
+    return gains, np.asarray(pidjax.is_stable(gains, plant, delay_model="dfr2", options=options))
 
 
 def rational_reference(gains, delay, model, step, filter_time=None, horizon=15.0):
@@ -66,7 +67,7 @@ def test_rational_integrals_are_the_integrals_of_the_continuous_error(step, filt
     # dfr2 at every paper delay, 0.001 and 5, at dt = 0.01 and 0.001, in one
     # batch (one compilation per sample time).
     options = pidjax.PIDOptions(filter_time=filter_time)
-    sets = [controllers(delay) for delay in DELAYS]
+    sets = [controllers(delay, options) for delay in DELAYS]
     gains = np.stack([g for g, _ in sets])
     plant = pidjax.FOPDT(1.0, 1.0, np.array(DELAYS)[:, None])
     references = {
@@ -76,7 +77,9 @@ def test_rational_integrals_are_the_integrals_of_the_continuous_error(step, filt
         if stable[k]
     }
     for dt in (0.01, 0.001):
-        got = pidjax.evaluate(gains, plant, delay_model="dfr2", dt=dt, options=options, step=step, convention="exact")
+        got = pidjax.evaluate(
+            gains, plant, delay_model="dfr2", dt=dt, options=options, step=step, convention="integral"
+        )
         for (i, k), reference in references.items():
             assert bool(got.stable[i, k])
             for name in NAMES:
@@ -88,7 +91,7 @@ def test_pade_integrals_and_mse():
     delay = 0.05
     gains, _ = controllers(delay)
     gains = gains[:3]
-    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model="pade", pade_order=4, convention="exact")
+    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model="pade", pade_order=4, convention="integral")
     for k, g in enumerate(gains):
         reference = rational_reference(g, delay, "pade", "setpoint")
         for name in NAMES:
@@ -96,16 +99,16 @@ def test_pade_integrals_and_mse():
         assert relative(got.mse[k], reference["ise"] / 15.0) < RATIONAL_TOLERANCE
 
 
-def test_integral_convention_is_the_trapezoid_of_the_samples():
+def test_sampled_convention_is_the_trapezoid_of_the_samples():
     gains = ziegler_nichols(0.1)
     plant = pidjax.FOPDT(1.0, 1.0, 0.1)
     response = pidjax.simulate(gains, plant, delay_model="dfr2")
-    got = pidjax.evaluate(gains, plant, delay_model="dfr2", convention="integral")
+    got = pidjax.evaluate(gains, plant, delay_model="dfr2", convention="sampled")
     error = np.asarray(response.error)
     assert float(got.ise) == pytest.approx(np.trapezoid(error**2, dx=0.01), rel=1e-12)
     assert float(got.itae) == pytest.approx(np.trapezoid(response.time * np.abs(error), dx=0.01), rel=1e-12)
     with pytest.raises(ValueError, match="convention"):
-        indices_from_response(response.time, response.error, response.stable, "exact")
+        indices_from_response(response.time, response.error, response.stable, "integral")
 
 
 def dead_time_reference(gains, delay, horizon, step="setpoint", nodes=100):
@@ -124,7 +127,7 @@ def test_dead_time_integrals(delay):
     reference = dead_time_reference(gains, delay, horizon)
     plant = pidjax.FOPDT(1.0, 1.0, delay)
     for dt in (0.01, 0.001):
-        got = pidjax.evaluate(gains, plant, dt=dt, horizon=horizon, convention="exact")
+        got = pidjax.evaluate(gains, plant, dt=dt, horizon=horizon, convention="integral")
         for name in NAMES:
             errors = np.abs(np.asarray(getattr(got, name)) / reference[name] - 1.0)
             assert np.all(errors < DEAD_TIME_TOLERANCE), (delay, dt, name, errors)
@@ -135,7 +138,7 @@ def test_dead_time_load_integrals():
     delay, horizon = 0.1, 8.0
     gains = controllers(delay)[0][:2]
     reference = dead_time_reference(gains, delay, horizon, step="load")
-    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), horizon=horizon, step="load", convention="exact")
+    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), horizon=horizon, step="load", convention="integral")
     for name in NAMES:
         assert np.all(np.abs(np.asarray(getattr(got, name)) / reference[name] - 1.0) < DEAD_TIME_TOLERANCE)
 
@@ -147,7 +150,7 @@ def test_dead_time_with_filter_against_a_high_order_pade_loop():
     delay, filter_time = 0.1, 0.01
     gains = controllers(delay)[0][:3]
     options = pidjax.PIDOptions(filter_time=filter_time)
-    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), options=options, convention="exact")
+    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), options=options, convention="integral")
     for k, g in enumerate(gains):
         num, den = closed_loop(g, plant_polynomials("fopdt"), delay_polynomials("pade", delay, order=10), filter_time)
         reference = rational_integrals(num, den, 15.0)
@@ -166,10 +169,10 @@ def test_indices_do_not_depend_on_the_sample_time():
         ({"delay_model": "exact"}, DEAD_TIME_TOLERANCE),
         ({"delay_model": "exact", "options": limits, "substeps": 10}, DEAD_TIME_TOLERANCE),
     ):
-        coarse = pidjax.evaluate(gains, plant, dt=0.01, **kwargs, convention="exact")
+        coarse = pidjax.evaluate(gains, plant, dt=0.01, **kwargs, convention="integral")
         fine_kwargs = dict(kwargs)
         if "substeps" in fine_kwargs:
             fine_kwargs["substeps"] = 5  # the same internal step
-        fine = pidjax.evaluate(gains, plant, dt=0.005, **fine_kwargs, convention="exact")
+        fine = pidjax.evaluate(gains, plant, dt=0.005, **fine_kwargs, convention="integral")
         for name in NAMES:
             assert relative(getattr(coarse, name), float(getattr(fine, name))) < tolerance, (kwargs, name)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.signal
 from loops import controller_polynomials, delay_polynomials, load_loop, plant_of, plant_polynomials
-from reference import dead_time_reference
+from reference import dead_time_reference, rational_integrals
 
 import pidjax
 from pidjax import _api, _tune
@@ -129,8 +129,8 @@ def test_bad_step_and_goal_arguments():
 
 def test_combined_objective_with_the_setpoint_weight_tuned():
     """objective='combined', b a fourth gene: ``value`` is the setpoint IAE
-    (at the tuned b) plus twice the load IAE, each of which matches scipy's
-    continuous responses of the same Pade loop to 1e-6 relative; b lies in
+    (at the tuned b) plus twice the load IAE, each of which matches the
+    closed-form integrals of the same Pade loop to 1e-5 relative; b lies in
     [0, 1]; a second call with the same shapes does not recompile. (The
     refinement through the load response runs in the Zhuang-Atherton test.)"""
     settings = {**SMALL, "objective": "combined", "load_weight": 2.0, "tune_setpoint_weight": True, "refine": False}
@@ -142,11 +142,13 @@ def test_combined_objective_with_the_setpoint_weight_tuned():
     delay = delay_polynomials("pade", PLANT.delay, 6)
     n_c, n_r, d_c = controller_polynomials(result.gains, b=b)
     n_p, d_p = np.polymul([1.0], delay[0]), np.polymul([1.0, 1.0], delay[1])
-    setpoint = _scipy_step(np.polymul(n_r, n_p), np.polyadd(np.polymul(d_c, d_p), np.polymul(n_c, n_p)))
-    load = _scipy_step(*load_loop(result.gains, plant_polynomials("fopdt"), delay))
-    np.testing.assert_allclose(result.indices["iae"], np.trapezoid(np.abs(1.0 - setpoint), TIME), rtol=1e-6)
-    np.testing.assert_allclose(result.load["iae"], np.trapezoid(np.abs(load), TIME), rtol=1e-6)
-    np.testing.assert_allclose(result.load["peak"], np.max(np.abs(load)), rtol=1e-6)
+    setpoint_loop = (np.polymul(n_r, n_p), np.polyadd(np.polymul(d_c, d_p), np.polymul(n_c, n_p)))
+    load_polynomials = load_loop(result.gains, plant_polynomials("fopdt"), delay)
+    setpoint_iae = rational_integrals(*setpoint_loop, HORIZON)["iae"]
+    load_iae = rational_integrals(*load_polynomials, HORIZON, setpoint=0.0)["iae"]
+    np.testing.assert_allclose(result.indices["iae"], setpoint_iae, rtol=1e-5)
+    np.testing.assert_allclose(result.load["iae"], load_iae, rtol=1e-5)
+    np.testing.assert_allclose(result.load["peak"], np.max(np.abs(_scipy_step(*load_polynomials))), rtol=1e-6)
     row = result.row()
     assert row["setpoint_weight"] == b and row["load_iae"] == result.load["iae"] and row["objective"] == "combined"
     cached = _tune._compiled.cache_info().currsize

@@ -60,7 +60,7 @@ def test_marginal_and_unstable_simple_loops():
     assert float(result.itae[1]) == pidjax.UNSTABLE_PENALTY
 
 
-@pytest.mark.parametrize("convention", ["integral", "paper"])
+@pytest.mark.parametrize("convention", ["integral", "sampled", "paper"])
 def test_indices_never_below_zero(convention):
     """Huge gains on a delay-free integrator: the error vanishes after the
     first samples, and the sums' round-off once left ISE, MSE and ITSE at

@@ -37,7 +37,7 @@ def test_conventions_relate_by_dt():
     plant = pidjax.FOPDT(1.0, 1.0, 0.1)
     gains = np.array([9.0, 45.0, 0.45])
     paper = pidjax.evaluate(gains, plant, delay_model="dfr2", convention="paper")
-    integral = pidjax.evaluate(gains, plant, delay_model="dfr2", convention="integral")
+    integral = pidjax.evaluate(gains, plant, delay_model="dfr2", convention="sampled")
     y = np.asarray(pidjax.simulate(gains, plant, delay_model="dfr2").output)
     e = 1 - y
     t = np.arange(e.size) * 0.01
