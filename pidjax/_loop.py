@@ -38,7 +38,7 @@ from jax.scipy.linalg import expm as dense_expm
 
 from ._delay import approximant
 from ._linalg import batch_last, dot, expm, matmul, matvec
-from ._quadrature import absolute_integrals, quadratic_form, repeated, squared_integrals, step_integrals
+from ._quadrature import absolute_integrals, product, quadratic_form, repeated, squared_integrals, step_integrals
 
 # |y| beyond this (the setpoint is 1) counts as divergence, and the indices
 # take the penalty; the state then freezes (rational and digital kernels), or
@@ -408,9 +408,7 @@ def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     a = expm(augmented * cfg.dt)
     power = a
     for _ in range(_BLOCK_DOUBLINGS):
-        # One batched contraction, not an unrolled product: differentiated,
-        # chains of unrolled products take XLA minutes to compile.
-        power = jnp.einsum("ij...,jk...->ik...", power, power)
+        power = product(power, power)
 
     full_blocks = (cfg.n_samples - 1) // m
     tail = cfg.n_samples - full_blocks * m
@@ -554,8 +552,14 @@ def _rational_integrals(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     power = block_power
     done = _BLOCK_DOUBLINGS - math.log2(last_substeps)
     if not done.is_integer():
-        for _ in range(last_substeps - 1):
-            power = matmul(power, block_power)
+        # exp(F dt)**8 = block_power**substeps, by binary powering.
+        power, square, k = None, block_power, last_substeps
+        while k:
+            if k & 1:
+                power = square if power is None else product(power, square)
+            k >>= 1
+            if k:
+                square = product(square, square)
         done = _BLOCK_DOUBLINGS
     stable = loop_verdict(lax.stop_gradient(loop), lax.stop_gradient(power[:n, :n]), int(done))
     last_error = jnp.clip(dot(error_row, carry.z), -DIVERGENCE_BOUND, DIVERGENCE_BOUND)

@@ -60,7 +60,7 @@ class StepIntegrals(NamedTuple):
     length: float
 
 
-def _product(a, b):
+def product(a, b):
     """``a @ b`` for (N, N, batch) batches as one batched contraction: these
     maps are differentiated, and chains of unrolled products take XLA
     minutes to compile (a broadcast product compiles as fast but runs 3
@@ -75,7 +75,7 @@ def _row_times(row, matrix):
 
 def _congruence(a, q):
     """``a^T q a``."""
-    return _product(jnp.swapaxes(a, 0, 1), _product(q, a))
+    return product(jnp.swapaxes(a, 0, 1), product(q, a))
 
 
 def _base(m, r, delta):
@@ -85,7 +85,7 @@ def _base(m, r, delta):
     eye = jnp.broadcast_to(jnp.eye(n, dtype=m.dtype).reshape((n, n) + (1,) * (m.ndim - 2)), scaled.shape)
     transition = eye
     for k in range(_TAYLOR_TERMS, 0, -1):
-        transition = eye + _product(scaled, transition) / k
+        transition = eye + product(scaled, transition) / k
     # r exp(M delta x) at the Gauss nodes x, from the rows r (M delta)^k / k!.
     rows = [r]
     for k in range(1, _TAYLOR_TERMS + 1):
@@ -172,7 +172,7 @@ def _join(first: StepIntegrals, second: StepIntegrals) -> StepIntegrals:
     a = first.transition
     t = first.length
     return StepIntegrals(
-        _product(second.transition, a),
+        product(second.transition, a),
         first.integral + _row_times(second.integral, a),
         first.moment + _row_times(second.moment + t * second.integral, a),
         first.squares + _congruence(a, second.squares),
