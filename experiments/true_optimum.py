@@ -7,15 +7,17 @@ defaults for ISE, IAE, ITAE and ITSE. Each tuned controller is then measured,
 and a reference optimum found, on an independent integration of the same
 continuous loop: the trapezoidal output-form scheme of ``tests/reference.py``
 (no code shared with pidjax), at 10 and 20 nodes per delay and
-Richardson-extrapolated. The reference optimum is the best of compass searches
-on that reference, run in lockstep and started from the tuned controller and from the
-Ziegler-Nichols gains scaled by 0.5, 0.75 and 1 (log-gain steps of 0.3, 0.1,
-0.03, 0.01 and 0.005), the best end kept. Reported per index:
+Richardson-extrapolated. The reference optimum is the best end of compass
+searches on that reference, run in lockstep, started from the tuned
+controller and from the Ziegler-Nichols gains scaled by 0.5, 0.75 and 1
+(log-gain steps of 0.3, 0.1, 0.03, 0.01 and 0.005). Reported per index:
 
 * ``reported_vs_true``: the tuned ``value`` against the reference integral of
-  its gains (the done-when bound: 1e-3);
+  its gains (bound: 1e-3);
 * ``above_optimum``: the reference integral of the tuned gains against the
-  reference optimum (bound: 0.5 %; negative when the GA did better).
+  reference optimum (bound: 0.5 %; never negative, as the tuned gains start
+  one of the searches: the Ziegler-Nichols starts look for a better optimum
+  elsewhere).
 
     python experiments/true_optimum.py [--delay 0.01] [--quick]
 """
@@ -82,7 +84,7 @@ def compass(starts, delay, index):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--delay", type=float, default=0.01)
+    p.add_argument("--delay", type=float, default=0.01, help="one that makes 15 s whole reference steps (delay / 20)")
     p.add_argument("--quick", action="store_true", help="one index, fewer generations (smoke run)")
     p.add_argument("--output", type=pathlib.Path, default=RESULTS / "true_optimum.json")
     args = p.parse_args()

@@ -3,6 +3,7 @@
 import gc
 import os
 import pathlib
+import shutil
 import sys
 import tempfile
 
@@ -12,15 +13,21 @@ import tempfile
 # inherit the flag, so runs compared bit for bit are compiled alike.
 os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
+# The same programs compile in many modules (each module drops its
+# executables, see below), in both test workers and in the command-line
+# tests' subprocesses: one on-disk cache for the whole run serves the
+# repeats. Set before jax is imported, so that subprocesses inherit it.
+# The workers inherit the first process's environment, so it owns the cache.
+_OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ
+if _OWN_CACHE:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="pidjax-tests-xla-")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+
 import jax  # noqa: E402
 import pytest  # noqa: E402
 from hypothesis import settings  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
-# The same programs compile in many modules (each module drops its
-# executables, see below): an on-disk cache for this run serves the repeats.
-jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp(prefix="pidjax-tests-xla-"))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 # Property-based tests: a few examples each by default (every new shape
 # compiles); --hypothesis-profile=thorough for 25, heavy for the full search.
@@ -43,3 +50,8 @@ def _fresh_compilation_caches():
     yield
     jax.clear_caches()
     gc.collect()
+
+
+def pytest_unconfigure(config):
+    if _OWN_CACHE:
+        shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
