@@ -19,7 +19,7 @@ controller and from the Ziegler-Nichols gains scaled by 0.5, 0.75 and 1
   one of the searches: the Ziegler-Nichols starts look for a better optimum
   elsewhere).
 
-    python experiments/true_optimum.py [--delay 0.01] [--quick]
+    python experiments/true_optimum.py [--delay 0.01] [--indices ISE IAE ITAE ITSE] [--quick]
 """
 
 from __future__ import annotations
@@ -85,6 +85,7 @@ def compass(starts, delay, index):
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--delay", type=float, default=0.01, help="one that makes 15 s whole reference steps (delay / 20)")
+    p.add_argument("--indices", nargs="+", default=list(INDICES), choices=INDICES, help="which to tune")
     p.add_argument("--quick", action="store_true", help="one index, fewer generations (smoke run)")
     p.add_argument("--output", type=pathlib.Path, default=RESULTS / "true_optimum.json")
     args = p.parse_args()
@@ -92,7 +93,7 @@ def main():
     plant = pidjax.FOPDT(1.0, 1.0, delay)
     zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant), float)
     rows = []
-    for index in INDICES[:1] if args.quick else INDICES:
+    for index in args.indices[:1] if args.quick else args.indices:
         start = time.perf_counter()
         tuned = pidjax.tune(plant, index, generations=30 if args.quick else 300)
         tune_s = time.perf_counter() - start
@@ -114,6 +115,9 @@ def main():
         }
         row["ok"] = abs(row["reported_vs_true"]) <= REPORT_BOUND and row["above_optimum"] <= OPTIMUM_BOUND
         rows.append(row)
+        # Written after every index: each takes many minutes at the smallest delays.
+        args.output.parent.mkdir(exist_ok=True)
+        args.output.write_text(json.dumps({"delay": delay, "rows": rows}, indent=2))
         print(
             f"{index:5s} reported {row['reported']:.6g}  true {true_value:.6g}  "
             f"({row['reported_vs_true']:+.2e})  reference optimum {optimum:.6g}  "
@@ -121,8 +125,6 @@ def main():
             f"vs {np.round(gains, 4)}  {'ok' if row['ok'] else 'FAIL'}",
             flush=True,
         )
-    args.output.parent.mkdir(exist_ok=True)
-    args.output.write_text(json.dumps({"delay": delay, "rows": rows}, indent=2))
     return 0 if all(r["ok"] for r in rows) else 1
 
 
