@@ -342,6 +342,12 @@ def _steps_per_sample(points_per_sample):
     return _power_of_two_steps(min(points_per_sample, MAX_RATIONAL_STEPS))
 
 
+def _fast_steps(delay, dt):
+    """Rational integration steps per sample that resolve a delay's own fast
+    dynamics: ``INTEGRAL_POINTS`` per delay."""
+    return _steps_per_sample(INTEGRAL_POINTS * dt / delay)
+
+
 def _rational_phases(delays, plant, options, dt, n_samples, substeps):
     """The stretches of the rational kernel's integration grid, as
     ``((samples, steps per sample), ...)``.
@@ -368,7 +374,7 @@ def _rational_phases(delays, plant, options, dt, n_samples, substeps):
     # period of a few delays (measured: 11 delays at L = 0.001, decaying over
     # 160): at least INTEGRAL_POINTS steps per SLOW_DELAYS delays throughout.
     base = max(base, _steps_per_sample(INTEGRAL_POINTS * dt / (SLOW_DELAYS * smallest)))
-    fast = _steps_per_sample(INTEGRAL_POINTS * dt / smallest)
+    fast = _fast_steps(smallest, dt)
     fast_samples = min(intervals, math.ceil(FAST_DELAYS * float(np.max(positive)) / dt - 1e-9))
     if fast <= base or fast_samples == 0:
         return ((intervals, base),)
@@ -677,7 +683,7 @@ def _delay_groups(plant, options, dt, path, substeps, integrals=False):
         if v == 0:
             return 0
         if path == "rational":
-            return _steps_per_sample(INTEGRAL_POINTS * dt / v)
+            return _fast_steps(v, dt)
         return _exact_substeps(np.array([v]), dt, integrals, scale)
 
     scale = _time_scales(plant, options)

@@ -38,7 +38,15 @@ from jax.scipy.linalg import expm as dense_expm
 
 from ._delay import approximant
 from ._linalg import batch_last, dot, expm, matmul, matvec
-from ._quadrature import absolute_integrals, product, quadratic_form, repeated, squared_integrals, step_integrals
+from ._quadrature import (
+    absolute_integrals,
+    binary_power,
+    product,
+    quadratic_form,
+    repeated,
+    squared_integrals,
+    step_integrals,
+)
 
 # |y| beyond this (the setpoint is 1) counts as divergence, and the indices
 # take the penalty; the state then freezes (rational and digital kernels), or
@@ -477,14 +485,16 @@ def _step_sums(z, start, rows, squares, timed_squares, count, step):
     return Sums(ise, iae, itae, itse), errors, first
 
 
-def _integrated_stretch(carry: _Integrated, start, one, count, error_row, control_row, cfg):
-    """``count`` steps of the maps ``one`` from ``start``: the carry after
-    them and, with a trajectory, the error and control at each step's start."""
+def _integrated_stretch(carry: _Integrated, start, finest, ratio, cache, count, error_row, control_row, cfg):
+    """``count`` steps of ``ratio`` finest steps each (the maps ``finest``,
+    their compositions in ``cache``, shared by the stretches) from ``start``:
+    the carry after them and, with a trajectory, the error and control at
+    each step's start."""
     m = RATIONAL_BLOCK
-    step = one.length
     full, rest = divmod(count, m)
-    maps = repeated(one, (1, m) + ((rest,) if rest else ()))
-    block = maps[1]
+    maps = repeated(finest, tuple(ratio * k for k in (1, m) + ((rest,) if rest else ())), cache)
+    one, block = maps[0], maps[1]
+    step = one.length
     a = one.transition
     rows = (
         _block_rows(error_row, a, m + 1),
@@ -537,9 +547,8 @@ def _rational_integrals(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     one = step_integrals(augmented, error_row, cfg.dt / finest)[0]
     cache = {1: one}
     for count, substeps in cfg.phases:
-        stretch_one = repeated(one, (round(finest / substeps),), cache)[0]
         carry, pieces, block_power = _integrated_stretch(
-            carry, start, stretch_one, count * substeps, error_row, control_row, cfg
+            carry, start, one, round(finest / substeps), cache, count * substeps, error_row, control_row, cfg
         )
         if cfg.with_trajectory:
             # The samples are every ``substeps``-th step start of the stretch.
@@ -552,14 +561,8 @@ def _rational_integrals(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     power = block_power
     done = _BLOCK_DOUBLINGS - math.log2(last_substeps)
     if not done.is_integer():
-        # exp(F dt)**8 = block_power**substeps, by binary powering.
-        power, square, k = None, block_power, last_substeps
-        while k:
-            if k & 1:
-                power = square if power is None else product(power, square)
-            k >>= 1
-            if k:
-                square = product(square, square)
+        # exp(F dt)**8 = block_power**substeps.
+        power = binary_power(block_power, last_substeps, product)
         done = _BLOCK_DOUBLINGS
     stable = loop_verdict(lax.stop_gradient(loop), lax.stop_gradient(power[:n, :n]), int(done))
     last_error = jnp.clip(dot(error_row, carry.z), -DIVERGENCE_BOUND, DIVERGENCE_BOUND)

@@ -162,7 +162,7 @@ def repeated(one: StepIntegrals, counts, cache=None) -> tuple[StepIntegrals, ...
     out = []
     for count in counts:
         if count not in cache:
-            cache[count] = _composed(cache, count, one)
+            cache[count] = binary_power(one, count, _join, cache)
         out.append(cache[count])
     return tuple(out)
 
@@ -181,18 +181,21 @@ def _join(first: StepIntegrals, second: StepIntegrals) -> StepIntegrals:
     )
 
 
-def _composed(cache, count, one):
-    """``count`` steps by binary composition of powers of two."""
+def binary_power(one, count, join, cache=None):
+    """``one`` joined with itself ``count`` times by binary powering, for an
+    associative ``join`` (``_join`` for step maps, ``product`` for
+    matrices); ``cache`` holds powers of two by count and keeps those made."""
+    cache = {1: one} if cache is None else cache
     power, result, k = one, None, count
     size = 1
     while k:
         if k & 1:
-            result = power if result is None else _join(result, power)
+            result = power if result is None else join(result, power)
         k >>= 1
         if k:
             size *= 2
             if size not in cache:
-                cache[size] = _join(power, power)
+                cache[size] = join(power, power)
             power = cache[size]
     return result
 

@@ -37,11 +37,11 @@ def test_conventions_relate_by_dt():
     plant = pidjax.FOPDT(1.0, 1.0, 0.1)
     gains = np.array([9.0, 45.0, 0.45])
     paper = pidjax.evaluate(gains, plant, delay_model="dfr2", convention="paper")
-    integral = pidjax.evaluate(gains, plant, delay_model="dfr2", convention="sampled")
+    sampled = pidjax.evaluate(gains, plant, delay_model="dfr2", convention="sampled")
     y = np.asarray(pidjax.simulate(gains, plant, delay_model="dfr2").output)
     e = 1 - y
     t = np.arange(e.size) * 0.01
     np.testing.assert_allclose(float(paper.ise), np.sum(e**2), rtol=1e-12)
     np.testing.assert_allclose(float(paper.mse), np.sum(e**2) / e.size, rtol=1e-12)
-    np.testing.assert_allclose(float(integral.itae), np.trapezoid(t * np.abs(e), t), rtol=1e-12)
-    np.testing.assert_allclose(float(integral.mse), np.trapezoid(e**2, t) / 15.0, rtol=1e-12)
+    np.testing.assert_allclose(float(sampled.itae), np.trapezoid(t * np.abs(e), t), rtol=1e-12)
+    np.testing.assert_allclose(float(sampled.mse), np.trapezoid(e**2, t) / 15.0, rtol=1e-12)
