@@ -34,10 +34,14 @@ from ._measures import CONVENTIONS, Indices, StepMetrics, indices_from_sums, ste
 from ._plants import PLANT_TYPES
 
 # Internal nodes per dead time for the exact model: the default accuracy. The
-# integrals take twice as many: the in-step model (the delayed signal linear
-# over a step) is second order, and at ten nodes the time-weighted integrals
-# are about 1.5e-3 off (ITAE, Ziegler-Nichols at L = 0.1), at twenty 4e-4.
+# integrals of a loop whose delays are whole numbers of steps take the cubic
+# Hermite in-step model (fourth order): at 5 nodes per delay and per smallest
+# time constant or filter time the worst index is 3e-5 off (ITAE at L = 0.01,
+# Ziegler-Nichols, detuned, large-derivative and an ITAE-tuned controller), at
+# 10 2e-7. Other delays keep the linear one (second order), which at 10 nodes
+# leaves ITAE about 1.5e-3 off (Ziegler-Nichols at L = 0.1) and at 20 4e-4.
 POINTS_PER_DELAY = 10
+HERMITE_POINTS = 5
 INTEGRAL_POINTS_PER_DELAY = 20
 
 
@@ -46,7 +50,13 @@ def points_per_delay(integrals: bool) -> int:
     return INTEGRAL_POINTS_PER_DELAY if integrals else POINTS_PER_DELAY
 
 
-ALIGNMENT_SEARCH = 4
+# Substeps up to this many times the (linear model's) minimum are searched
+# for one that makes every delay a whole number of internal steps: a delay
+# with one more decimal than dt (0.337 s at dt = 0.01) is then aligned, at
+# most 2.5 times the cost of the unaligned refinement and far more accurate
+# (Ziegler-Nichols at L = 0.337, integrals: 6e-3 off at 4 substeps,
+# unaligned; 2e-7 at 10, aligned, even with the linear in-step model).
+ALIGNMENT_SEARCH = 10
 UNALIGNED_REFINEMENT = 4
 # Internal steps per fastest time scale for the sampled-data (limited) PID.
 DIGITAL_POINTS = 20
@@ -294,17 +304,19 @@ def _whole(ratios, tolerance) -> bool:
     return bool(np.all(np.abs(ratios - np.round(ratios)) <= tolerance * np.maximum(1.0, ratios)))
 
 
-def _aligned_substeps(delays, dt, minimum, tolerance):
-    """Substeps for the exact model: at least ``minimum``, and if possible such
-    that every delay is a whole number of internal steps.
+def _aligned_substeps(delays, dt, aligned_minimum, minimum, tolerance):
+    """Substeps for the exact model: if possible at least ``aligned_minimum``
+    and such that every delay is a whole number of internal steps, else at
+    least ``minimum``.
 
     Then the jumps of an ideal derivative's echoes fall on internal nodes and
-    the scheme is second order; inside a step they are smeared over it (first
-    order), so without such a choice within ``ALIGNMENT_SEARCH`` times the
-    minimum the step is made ``UNALIGNED_REFINEMENT`` times finer instead.
+    the scheme is second order (fourth with the integrals' Hermite model);
+    inside a step they are smeared over it (first order), so without such a
+    choice within ``ALIGNMENT_SEARCH`` times ``minimum`` the step is made
+    ``UNALIGNED_REFINEMENT`` times finer than ``minimum`` instead.
     """
     ratios = np.unique(np.asarray(delays, float)) / dt
-    for n in range(minimum, ALIGNMENT_SEARCH * minimum + 1):
+    for n in range(aligned_minimum, ALIGNMENT_SEARCH * minimum + 1):
         if _whole(ratios * n, tolerance):
             return n
     return UNALIGNED_REFINEMENT * minimum
@@ -312,14 +324,22 @@ def _aligned_substeps(delays, dt, minimum, tolerance):
 
 def _exact_substeps(positive_delays, dt, integrals=False, time_scale=None):
     """Default substeps of the exact model for these (positive) delays; for
-    the integrals also ``DEAD_TIME_POINTS`` per ``time_scale`` (the smallest
-    time constant or filter time), which the delayed signal, linear over a
-    step, must resolve."""
+    the integrals also as many per ``time_scale`` (the smallest time constant
+    or filter time, which the delayed signal's in-step model must resolve):
+    ``HERMITE_POINTS`` where the delays can be whole numbers of steps,
+    ``INTEGRAL_POINTS_PER_DELAY`` and ``DEAD_TIME_POINTS`` where they cannot."""
     smallest = float(np.min(positive_delays))
-    minimum = max(1, math.ceil(points_per_delay(integrals) * dt / smallest))
-    if integrals and time_scale is not None:
-        minimum = max(minimum, math.ceil(DEAD_TIME_POINTS * dt / time_scale))
-    return _aligned_substeps(positive_delays, dt, minimum, whole_steps_tolerance(positive_delays.dtype))
+
+    def least(per_delay, per_scale):
+        n = math.ceil(per_delay * dt / smallest)
+        if integrals and time_scale is not None:
+            n = max(n, math.ceil(per_scale * dt / time_scale))
+        return max(1, n)
+
+    minimum = least(points_per_delay(integrals), DEAD_TIME_POINTS)
+    aligned_minimum = least(HERMITE_POINTS, HERMITE_POINTS) if integrals else minimum
+    tolerance = whole_steps_tolerance(positive_delays.dtype)
+    return _aligned_substeps(positive_delays, dt, aligned_minimum, minimum, tolerance)
 
 
 def _power_of_two_steps(points_per_scale) -> int:

@@ -392,6 +392,31 @@ def _rational_setup(g, p, o, cfg: LoopConfig):
     return loop, augmented, error_row, control_row
 
 
+def _deviation_setup(g, p, o, cfg: LoopConfig):
+    """As :func:`_rational_setup`, with ``z = (xi - xi_eq, 1)``: the state's
+    deviation from the loop's equilibrium ``F xi_eq + f = 0``.
+
+    The same loop in another basis, but the state then decays with the
+    error instead of settling at the equilibrium: there the round-off of
+    every step's map, about 1e-16 of the state, accumulates over the
+    slowest mode's time constant and floors the settled error near 1e-13,
+    which the weight ``t`` makes ITAE's largest term when the error itself
+    is small (a load step at L = 0.001: ITAE about 1e-8). Without an
+    equilibrium (no integral action: ``F`` singular) the basis stays as it is.
+    """
+    loop, augmented, error_row, control_row = _rational_setup(g, p, o, cfg)
+    n = loop.f_matrix.shape[0]
+    equilibrium = jnp.linalg.solve(loop.f_matrix, -loop.f_vector)
+    residual = loop.f_matrix @ equilibrium + loop.f_vector
+    scale = jnp.max(jnp.abs(loop.f_matrix)) * jnp.max(jnp.abs(equilibrium)) + jnp.max(jnp.abs(loop.f_vector))
+    usable = jnp.all(jnp.isfinite(equilibrium)) & (jnp.max(jnp.abs(residual)) <= 1e-10 * scale)
+    equilibrium = jnp.where(usable, equilibrium, 0.0)
+    augmented = augmented.at[:n, n].set(jnp.where(usable, 0.0, loop.f_vector))
+    error_row = error_row.at[n].add(dot(error_row[:n], equilibrium))
+    control_row = control_row.at[n].add(dot(control_row[:n], equilibrium))
+    return loop._replace(initial=loop.initial - equilibrium), augmented, error_row, control_row
+
+
 def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     """Exact sampled step response of the linear loop with a rational delay.
 
@@ -533,7 +558,7 @@ def _rational_integrals(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     ``cfg.phases``, each advanced 8 steps per scan step."""
     batch = gains.shape[0]
     level = setpoint_level(cfg)
-    loop, augmented, error_row, control_row = _map(partial(_rational_setup, cfg=cfg), gains, plant, opts)
+    loop, augmented, error_row, control_row = _map(partial(_deviation_setup, cfg=cfg), gains, plant, opts)
     dtype = augmented.dtype
     n = loop.f_matrix.shape[0]
     z0 = jnp.concatenate([loop.initial, jnp.ones((1, batch), dtype)])
@@ -591,22 +616,59 @@ def _fractional_delay(delay, h, dtype):
     return jnp.where(close, nearest, ratio)
 
 
-def _foh_discretisation(f_matrix, g_matrix, g_setpoint, h):
-    """Exact step for ``xi' = F xi + G w(t) + g r`` with ``w`` linear in the step.
+def _hold_data(h, hermite: bool):
+    """``H`` with ``b = H d``: the coefficients of the in-step model of a
+    delayed signal, ``w(s) = sum_k b_k s^k / k!`` over a step of length ``h``,
+    from its data ``d``: linear (first-order hold) from the values at both
+    ends, ``d = (w0, w1)``; a cubic Hermite from the values and slopes at
+    both ends, ``d = (w0, w1, w0', w1')``, fourth order in the step."""
+    if not hermite:
+        return ((1.0, 0.0), (-1.0 / h, 1.0 / h))
+    return (
+        (1.0, 0.0, 0.0, 0.0),
+        (0.0, 0.0, 1.0, 0.0),
+        (-6.0 / h**2, 6.0 / h**2, -4.0 / h, -2.0 / h),
+        (12.0 / h**3, -12.0 / h**3, 6.0 / h**2, 6.0 / h**2),
+    )
 
-    Returns ``(Phi, Gamma1, Gamma2, gamma_r)`` with
-    ``xi1 = Phi xi0 + Gamma1 w0 + Gamma2 (w1 - w0) + gamma_r r``.
-    """
-    n, m = g_matrix.shape
-    dtype = f_matrix.dtype
-    size = n + 1 + 2 * m
-    z = jnp.zeros((size, size), dtype)
-    z = z.at[:n, :n].set(f_matrix * h)
-    z = z.at[:n, n : n + m].set(g_matrix * h)
-    z = z.at[:n, n + m].set(g_setpoint * h)
-    z = z.at[n : n + m, n + m + 1 :].set(jnp.eye(m, dtype=dtype))
-    e = dense_expm(z)
-    return e[:n, :n], e[:n, n : n + m], e[:n, n + m + 1 :], e[:n, n + m]
+
+def _held_dynamics(loop, h, hermite: bool, level=None):
+    """The dynamics ``D`` over ``v = (xi, b_0, ..., b_k, 1)`` of one internal
+    step: ``xi' = F xi + G w + g r`` with the delayed signal ``w`` a
+    polynomial (``b_j' = b_(j+1)``, see :func:`_hold_data`); with ``level``
+    also the error's row ``level - cy xi - dy w`` in ``v``."""
+    dtype = loop.f_matrix.dtype
+    n, m = loop.g_matrix.shape
+    terms = len(_hold_data(h, hermite))
+    size = n + terms * m + 1
+    dynamics = jnp.zeros((size, size), dtype)
+    dynamics = dynamics.at[:n, :n].set(loop.f_matrix).at[:n, n : n + m].set(loop.g_matrix)
+    dynamics = dynamics.at[:n, -1].set(loop.g_setpoint)
+    for j in range(terms - 1):
+        block = slice(n + j * m, n + (j + 1) * m)
+        dynamics = dynamics.at[block, n + (j + 1) * m : n + (j + 2) * m].set(jnp.eye(m, dtype=dtype))
+    if level is None:
+        return dynamics
+    error_row = jnp.concatenate([-loop.cy, -loop.dy, jnp.zeros((terms - 1) * m, dtype), jnp.full(1, level, dtype)])
+    return dynamics, error_row
+
+
+def _on_data(coefficients, h, hermite: bool, m: int):
+    """Coefficients on the polynomial's ``b_j`` (``(..., terms * m)``, ``j``
+    major) turned into coefficients on each datum of :func:`_hold_data`: a
+    list of ``(..., m)``."""
+    data = _hold_data(h, hermite)
+    parts = [coefficients[..., j * m : (j + 1) * m] for j in range(len(data))]
+    return [sum(data[j][d] * parts[j] for j in range(len(data)) if data[j][d] != 0.0) for d in range(len(data[0]))]
+
+
+def _hold_discretisation(loop, h, hermite: bool):
+    """The exact step of ``xi' = F xi + G w(s) + g r`` with ``w`` as in
+    :func:`_hold_data`: ``(Phi, on_data, gamma_r)`` with
+    ``xi1 = Phi xi0 + sum_d on_data[d] d + gamma_r r``."""
+    n, m = loop.g_matrix.shape
+    e = dense_expm(_held_dynamics(loop, h, hermite) * h)
+    return e[:n, :n], _on_data(e[:n, n:-1], h, hermite, m), e[:n, -1]
 
 
 class DeadTimeLoop(NamedTuple):
@@ -837,17 +899,16 @@ def _output_integrals(a, b, c, tau):
 class _DeadTimeStepRows(NamedTuple):
     """``int e`` (``[0]``) and ``int s e`` (``[1]``) over one internal step of
     the dead-time loop as linear maps of the observed signals at the step's
-    start, the delayed controller signal ``w`` at its start and its change
-    over the step, and a constant; exact for the kernel's in-step model (the
-    plant integrated exactly, ``w`` linear)."""
+    start, the data of the delayed controller signal ``w`` over the step
+    (:func:`_hold_data`) and a constant; exact for the kernel's in-step model
+    (the plant integrated exactly, ``w`` that polynomial)."""
 
     signals: jnp.ndarray  # (2, observed)
-    start: jnp.ndarray  # (2, m)
-    change: jnp.ndarray  # (2, m)
+    on_data: list  # (2, m) per datum
     constant: jnp.ndarray  # (2,)
 
 
-def _dead_time_step_rows(loop: DeadTimeLoop, signals, observe, level, h):
+def _dead_time_step_rows(loop: DeadTimeLoop, signals, observe, level, h, hermite: bool):
     """The observed rows completed to the whole state, and the step's rows.
 
     The stored signals and the output already determine a first-order plant's
@@ -860,36 +921,30 @@ def _dead_time_step_rows(loop: DeadTimeLoop, signals, observe, level, h):
     completion = jnp.eye(n, dtype=dtype)[: n_plant - 1]
     state_rows = jnp.concatenate([signals, completion])
     observe = jnp.concatenate([observe, completion])
-    # v = (xi, w, dw, 1) over the step: xi' = F xi + G w + g, w' = dw / h.
-    size = n + 2 * m + 1
-    dynamics = jnp.zeros((size, size), dtype)
-    dynamics = dynamics.at[:n, :n].set(loop.f_matrix).at[:n, n : n + m].set(loop.g_matrix)
-    dynamics = dynamics.at[:n, -1].set(loop.g_setpoint)
-    dynamics = dynamics.at[n : n + m, n + m : n + 2 * m].set(jnp.eye(m, dtype=dtype) / h)
-    error_row = jnp.concatenate([-loop.cy, -loop.dy, jnp.zeros(m, dtype), jnp.full(1, level, dtype)])
+    dynamics, error_row = _held_dynamics(loop, h, hermite, level)
     rows = jnp.stack(_integral_rows(dynamics, error_row, h))
     # The state part in the observed signals: xi = state_rows^-1 (observed).
     in_signals = jnp.linalg.solve(state_rows.T, rows[:, :n].T).T
     zeros = jnp.zeros((2, observe.shape[0] - state_rows.shape[0]), dtype)
     by_signal = jnp.concatenate([in_signals[:, : signals.shape[0]], zeros, in_signals[:, signals.shape[0] :]], axis=1)
-    return observe, _DeadTimeStepRows(by_signal, rows[:, n : n + m], rows[:, n + m : n + 2 * m], rows[:, -1])
+    return observe, _DeadTimeStepRows(by_signal, _on_data(rows[:, n:-1], h, hermite, m), rows[:, -1])
 
 
 def _dead_time_step_sums(rows: _DeadTimeStepRows, seen, nodes, delayed, start_time, h, steps):
     """ISE, IAE, ITAE and ITSE over the first ``steps`` steps of a block of the
     dead-time kernel starting at ``start_time``: ``int e`` and ``int s e``
     exact for the in-step model, from the observed signals ``seen`` at the
-    block's nodes and the delayed controller signal ``w`` at both ends of
-    each step; the error's one-sided limits ``nodes`` there; the rest from
-    those (see ``_quadrature``)."""
-    w_start, w_end = delayed
-    m = len(w_start)
+    block's nodes and the data of the delayed controller signal ``w`` over
+    each step (``delayed``, see :func:`_hold_data`); the error's one-sided
+    limits ``nodes`` there; the rest from those (see ``_quadrature``)."""
     size = nodes[0].shape[0]
 
     def linear(i):
         return (
             sum(rows.signals[i, q] * seen[q, :size] for q in range(seen.shape[0]))
-            + sum(rows.start[i, k] * w_start[k] + rows.change[i, k] * (w_end[k] - w_start[k]) for k in range(m))
+            + sum(
+                on[i, k] * datum[k] for on, datum in zip(rows.on_data, delayed, strict=True) for k in range(len(datum))
+            )
             + rows.constant[i]
         )
 
@@ -926,32 +981,41 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     level = setpoint_level(cfg)
 
     trajectory_slope = cfg.with_trajectory and not cfg.has_filter
+    # The integrals' in-step model of the delayed signal: a cubic Hermite
+    # from the stored signals' values and slopes at both ends (fourth order),
+    # where the echoes' jumps fall on nodes; linear otherwise.
+    hermite = cfg.integrals and cfg.aligned
 
     def plant_setup(p, o):
         loop = dead_time_plant(p, o, cfg.has_filter, cfg.load)
         observe = dead_time_signals(loop, cfg.has_filter)
         signals = observe
-        if trajectory_slope:
+        if hermite:
+            # The stored signals' slopes at each node, less the delayed drive's part.
+            observe = jnp.concatenate([observe, signals @ loop.f_matrix])
+        elif trajectory_slope:
             # The output's slope at each node, for the control signal's regular part.
             observe = jnp.concatenate([observe, (loop.cy @ loop.f_matrix)[None]])
         step_rows = None
         if cfg.integrals:
-            observe, step_rows = _dead_time_step_rows(loop, signals, observe, level, h)
-        slope_terms = (loop.cy @ loop.g_matrix, loop.cy @ loop.g_setpoint)
-        foh = _foh_discretisation(loop.f_matrix, loop.g_matrix, loop.g_setpoint, h)
-        return loop, observe, slope_terms, foh, step_rows
+            observe, step_rows = _dead_time_step_rows(loop, signals, observe, level, h, hermite)
+        # What the delayed drive and the setpoint add to the stored signals' slopes.
+        slope_terms = (signals @ loop.g_matrix, signals @ loop.g_setpoint)
+        hold = _hold_discretisation(loop, h, hermite)
+        return loop, observe, slope_terms, hold, step_rows
 
     # The discretisation does not involve the delay, so a delay sweep of one
     # plant shares it.
     delay_free = plant._replace(delay=jnp.zeros((), plant.delay.dtype))
-    loop, observe, (cy_g, cy_r), (phi, gamma1, gamma2, gamma_r), step_rows = _map(plant_setup, delay_free, opts)
+    loop, observe, (slope_g, slope_r), (phi, on_data, gamma_r), step_rows = _map(plant_setup, delay_free, opts)
     shared_plant = phi.ndim == 2
     n_observed = observe.shape[0]
     transfer = _observed_transfer(_block_transfer(phi, size), _lifted(observe, 2), size)
-    gamma1, gamma2, gamma_r = _lifted(gamma1, 2), _lifted(gamma2, 2), _lifted(gamma_r, 1)
+    on_data, gamma_r = [_lifted(a, 2) for a in on_data], _lifted(gamma_r, 1)
+    slope_g, slope_r = _lifted(slope_g, 2), _lifted(slope_r, 1)
     ctrl = _map(partial(dead_time_controller, has_filter=cfg.has_filter, load=cfg.load), gains, plant, opts)
     dtype = ctrl.mix.dtype
-    n, m = gamma1.shape[:2]
+    n, m = on_data[0].shape[:2]
     p = 3 if cfg.has_filter else 2
     mix, constant = _lifted(ctrl.mix, 2), _lifted(ctrl.constant, 1)
 
@@ -961,10 +1025,11 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
             return sum(gamma[:, k] * constant[k] for k in range(m))
         return sum(gamma[:, k, None] * mix[k][None] for k in range(m))
 
-    # The plant's drive over a step, from the delayed signals at its two ends:
-    # gamma1 w_start + gamma2 (w_end - w_start) + gamma_r, w = mix sigma + constant r.
-    from_start, from_end = times_mix(gamma1 - gamma2), times_mix(gamma2)
-    constant_start, constant_end = times_mix(gamma1 - gamma2, True), times_mix(gamma2, True)
+    # The plant's drive over a step, from the data of the delayed signal
+    # (_hold_data): sum_d on_data[d] d + gamma_r, with w = mix sigma + constant r
+    # (whose slope is mix sigma').
+    from_data = [times_mix(a) for a in on_data]
+    constant_start, constant_end = times_mix(on_data[0], True), times_mix(on_data[1], True)
 
     ratio = _fractional_delay(plant.delay, h, dtype)
     if cfg.aligned:
@@ -1000,18 +1065,22 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
 
     def delayed(fetched, index, after):
         """The signals ``L`` before both ends of each step of the block,
-        (block, batch) each, and whether those times follow the setpoint step
-        (given, for a delay of whole blocks, as ``after``)."""
+        (block, batch) each, for the Hermite model their slopes there (else
+        empty), and whether those times follow the setpoint step (given, for
+        a delay of whole blocks, as ``after``)."""
         if cfg.slots:
-            return [v[:size] for v in fetched[0]], [v[1:] for v in fetched[0]], after, after
+            values, slopes = fetched[0][:p], fetched[0][p:]
+            ends = [[v[:size] for v in group] for group in (values, slopes)]
+            return ends[0], [v[1:] for v in values], ends[1], [v[1:] for v in slopes], after, after
         _, after_start = rows_of(index * size, whole_up)
         _, after_end = rows_of(index * size, whole_down)
         if cfg.aligned:
-            return fetched[0][:p], fetched[0][p:], after_start, after_end
+            f = fetched[0]
+            return f[:p], f[p : 2 * p], f[2 * p : 3 * p], f[3 * p :], after_start, after_end
         first, second = fetched
         starts = [a + theta_start * (b - a) for a, b in zip(first[:p], first[p:], strict=True)]
         ends = [a + theta_end * (b - a) for a, b in zip(second[:p], second[p:], strict=True)]
-        return starts, ends, after_start, after_end
+        return starts, ends, [], [], after_start, after_end
 
     if size % cfg.substeps == 0:
         sample_rows, blocks_per_sample = list(range(0, size, cfg.substeps)), 1
@@ -1027,6 +1096,28 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         """Component ``k`` of ``w = mix sigma + constant r`` from delayed signals."""
         return sum(mix[k, q] * signals[q] for q in range(p)) + constant[k] * after
 
+    def delayed_slope(k, slopes):
+        """Component ``k`` of ``w' = mix sigma'`` from delayed slopes."""
+        return sum(mix[k, q] * slopes[q] for q in range(p))
+
+    def node_slopes(observed, w, echoed):
+        """The stored signals' slopes at some of the block's nodes from their
+        ``observed`` part ``P F xi``, the delayed signal ``w`` and the delayed
+        output slope ``echoed`` there."""
+        return [
+            jnp.clip(
+                observed[q]
+                + sum(slope_g[q, k] * w[k] for k in range(m))
+                + slope_r[q]
+                + (ctrl.echo * echoed if q == 0 else 0.0),
+                -slope_bound,
+                slope_bound,
+            )
+            for q in range(p)
+        ]
+
+    slope_bound = STATE_BOUND / h
+
     def block_step(carry: _BlockCarry, index, rows_used, rows_inside=size, after=None, steps_inside=size):
         if cfg.slots == 1:
             # A delay of one block: the previous block's map output holds this
@@ -1037,16 +1128,17 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
                 jnp.clip(previous[q * (size + 1) : (q + 1) * (size + 1)], -STATE_BOUND, STATE_BOUND)
                 for q in range(1, p)
             ]
-            fetched = ((y_nodes, *nodes),)
+            fetched = ((y_nodes, *nodes, *carry.fetched[0][1:]),)
         else:
             state, fetched = carry.state, carry.fetched
-        sig_start, sig_end, after_start, after_end = delayed(fetched, index, after)
+        sig_start, sig_end, dsig_start, dsig_end, after_start, after_end = delayed(fetched, index, after)
         if cfg.integrals or trajectory_slope:
             # The delayed controller signal at both ends of each step.
             w_start = [delayed_w(k, sig_start, after_start) for k in range(m)]
             w_end = [delayed_w(k, sig_end, after_end) for k in range(m)]
+        data = [sig_start, sig_end, dsig_start, dsig_end][: len(from_data)]
         drive = [
-            sum(from_start[i, q] * sig_start[q] + from_end[i, q] * sig_end[q] for q in range(p))
+            sum(f[i, q] * d[q] for f, d in zip(from_data, data, strict=True) for q in range(p))
             + constant_start[i] * after_start
             + constant_end[i] * after_end
             + gamma_r[i]
@@ -1058,6 +1150,9 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         else:
             out = sum(transfer[:, c] * inputs[c] for c in range(inputs.shape[0]))
         seen = jnp.reshape(out[:observed_rows], (n_observed, size + 1, batch))
+        if hermite:
+            slope_start = node_slopes(seen[p : 2 * p, :size], w_start, dsig_start[0])
+            slope_end = node_slopes(seen[p : 2 * p, 1:], w_end, dsig_end[0])
         # The output is held within the divergence bound (which it reaches only
         # when the response diverges), the other signals within STATE_BOUND.
         others = [jnp.clip(seen[q], -STATE_BOUND, STATE_BOUND) for q in range(1, p)]
@@ -1071,6 +1166,9 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
                 y_nodes = y_nodes + ctrl.echo * fetched[0][0] + ctrl.echo_constant * after_start
             y_nodes = jnp.clip(y_nodes, -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
             stored = [y_nodes] + others
+            if hermite:
+                # Once per node as the output: right limits, the last node's left one.
+                stored += [jnp.concatenate([a, b[-1:]]) for a, b in zip(slope_start, slope_end, strict=True)]
             y_start, y_end = y_nodes[:size], y_nodes[1:]
         else:
             y_start, y_end = seen[0, :size], seen[0, 1:]
@@ -1079,9 +1177,11 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
                 y_end = y_end + ctrl.echo * sig_end[0] + ctrl.echo_constant * after_end
             y_start, y_end = (jnp.clip(v, -DIVERGENCE_BOUND, DIVERGENCE_BOUND) for v in (y_start, y_end))
             stored = [y_start] + [v[:size] for v in others] + [y_end] + [v[1:] for v in others]
+            if hermite:
+                stored += slope_start + slope_end
         signals_now = [y_start] + [v[:size] for v in others]
         if cfg.slots == 1:
-            line, fetched = carry.line, ((stored[0],),)
+            line, fetched = carry.line, ((stored[0], *stored[p:]),)
         elif cfg.slots:
             slot = index % cfg.slots
             line = tuple(
@@ -1103,7 +1203,10 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         if cfg.integrals:
             nodes = [level - v for v in (y_start, y_end)]
             start_time = index.astype(dtype) * (size * h)
-            step_sums = _dead_time_step_sums(step_rows, seen, nodes, (w_start, w_end), start_time, h, steps_inside)
+            data = [w_start, w_end]
+            if hermite:
+                data += [[delayed_slope(k, slopes) for k in range(m)] for slopes in (dsig_start, dsig_end)]
+            step_sums = _dead_time_step_sums(step_rows, seen, nodes, data, start_time, h, steps_inside)
         else:
             times = [sample_time + j // cfg.substeps * cfg.dt for j in rows_used]
             step_sums = [
@@ -1128,26 +1231,29 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         if trajectory_slope:
             # The regular part of the control signal: the impulses of an ideal
             # derivative at the jumps of the error are not representable.
-            dy, slope_g = _lifted(loop.dy, 1), _lifted(cy_g, 1)
-            slope = (
-                seen[p, :size]
-                + sum(slope_g[k] * w_start[k] for k in range(m))
-                + cy_r
-                + sum(dy[k] * (w_end[k] - w_start[k]) for k in range(m)) / h
-            )
+            if hermite:
+                slope = slope_start[0]
+            else:
+                dy = _lifted(loop.dy, 1)
+                slope = (
+                    seen[p, :size]
+                    + sum(slope_g[0, k] * w_start[k] for k in range(m))
+                    + slope_r[0]
+                    + sum(dy[k] * (w_end[k] - w_start[k]) for k in range(m)) / h
+                )
             u = u - gains[:, 2] * slope
         return carry, (jnp.stack([y[j] for j in rows_used]), jnp.stack([u[j] for j in rows_used]))
 
     if cfg.slots == 1:
         state = jnp.zeros((observed_rows + n, batch), dtype)
-        line, fetched = (), ((jnp.zeros((size + 1, batch), dtype),),)
+        line, fetched = (), (tuple(jnp.zeros((size + 1, batch), dtype) for _ in range(1 + p * hermite)),)
     elif cfg.slots:
         state = jnp.zeros((n, batch), dtype)
-        line = tuple(jnp.zeros((cfg.slots, size + 1, batch), dtype) for _ in range(p))
+        line = tuple(jnp.zeros((cfg.slots, size + 1, batch), dtype) for _ in range(p * (1 + hermite)))
         fetched = (tuple(v[0] for v in line),)
     else:
         state = jnp.zeros((n, batch), dtype)
-        line = tuple(jnp.zeros((ring_rows, batch), dtype) for _ in range(2 * p))
+        line = tuple(jnp.zeros((ring_rows, batch), dtype) for _ in range(2 * p * (1 + hermite)))
         fetched = fetch(line, 0)
     init = _BlockCarry(state, line, fetched, jnp.zeros((5, batch), dtype))
 

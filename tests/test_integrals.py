@@ -23,8 +23,11 @@ NAMES = ("ise", "iae", "itae", "itse")
 # The rational models' integrals are exact up to the split of |e| at its sign
 # changes (fifth order in the step): the tolerance of the issue.
 RATIONAL_TOLERANCE = 1e-5
-# The true dead time: the delayed signal is linear over each internal step.
+# The true dead time: the issue's bound, for every delay.
 DEAD_TIME_TOLERANCE = 1e-3
+# Delays that are whole numbers of internal steps: the delayed signal a cubic
+# Hermite over each step, fourth order (3e-5 off at worst at the defaults).
+HERMITE_TOLERANCE = 1e-4
 DELAYS = (0.001, *PAPER_DELAYS, 5.0)
 
 
@@ -87,6 +90,18 @@ def test_rational_integrals_are_the_integrals_of_the_continuous_error(step, filt
                 assert error < RATIONAL_TOLERANCE, (DELAYS[i], dt, gains[i, k], name, error)
 
 
+def test_rational_load_integrals_at_the_smallest_delay():
+    # The load error at L = 0.001 is of order 1e-6 and ITAE about 1e-8: the
+    # settled error's round-off floor, weighted by t over 15 s, was 2.6e-3 of
+    # it before the kernel integrated the deviation from the equilibrium.
+    delay = 0.001
+    gains = ziegler_nichols(delay)
+    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model="dfr2", step="load", convention="integral")
+    reference = rational_reference(gains, delay, "dfr2", "load")
+    for name in NAMES:
+        assert relative(getattr(got, name), reference[name]) < RATIONAL_TOLERANCE, name
+
+
 def test_pade_integrals_and_mse():
     delay = 0.05
     gains, _ = controllers(delay)
@@ -130,7 +145,32 @@ def test_dead_time_integrals(delay):
         got = pidjax.evaluate(gains, plant, dt=dt, horizon=horizon, convention="integral")
         for name in NAMES:
             errors = np.abs(np.asarray(getattr(got, name)) / reference[name] - 1.0)
-            assert np.all(errors < DEAD_TIME_TOLERANCE), (delay, dt, name, errors)
+            assert np.all(errors < HERMITE_TOLERANCE), (delay, dt, name, errors)
+
+
+def test_dead_time_integrals_at_an_itae_optimum():
+    # The exact-delay GA's ITAE optimum at L = 0.01: it nearly cancels the
+    # plant's pole, and its slow mode (amplitude about 1e-6) decides ITAE's
+    # tail. The linear in-step model, second order, reported it 1.15 % low at
+    # 20 steps per delay; the Hermite model, at the default 5, within 1e-4.
+    delay, horizon = 0.01, 15.0
+    gains = np.array([[74.58911510771786, 74.29890203521276, 0.29682497312595923]])
+    reference = dead_time_reference(gains, delay, horizon, nodes=20)
+    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), convention="integral")
+    for name in NAMES:
+        assert relative(getattr(got, name)[0], reference[name][0]) < HERMITE_TOLERANCE, name
+
+
+def test_a_delay_between_samples_is_aligned_by_the_default():
+    # L = 0.337 at dt = 0.01 is a whole number of internal steps at 10
+    # substeps: the default finds them, and the scheme is second order there.
+    delay, horizon = 0.337, 8.0
+    plant = pidjax.FOPDT(1.0, 1.0, delay)
+    gains = ziegler_nichols(delay, "exact")
+    reference = dead_time_reference(gains, delay, horizon, nodes=337)
+    got = pidjax.evaluate(gains, plant, horizon=horizon, convention="integral")
+    for name in NAMES:
+        assert relative(getattr(got, name), reference[name][0]) < 1e-5, name
 
 
 @pytest.mark.slow

@@ -1,9 +1,11 @@
 """The default precision is the safe one: float64 unless float32 is asked for.
 
-In float32 the loop settles with a bias of about 1e-6 that the time-weighted
-indices integrate over the horizon: at L = 0.01 the ITAE of a float32
-simulation is off by several percent (experiments/float32_safety.py measures
-where float32 is safe). So pidjax computes in float64 even with
+In float32 a sampled loop settles with a bias of about 1e-6 that the
+time-weighted indices integrate over the horizon (at L = 0.01 the sampled
+ITAE of a float32 simulation is off by several percent); the integrals of
+the rational models, which integrate the deviation from the equilibrium,
+are off by about 1e-4 (experiments/float32_safety.py measures where float32
+is safe). So pidjax computes in float64 even with
 ``jax_enable_x64`` off, unless the gains are float32 (or the call is traced
 in float32), and tuning is float64 unless ``precision="float32"``.
 """
@@ -23,7 +25,8 @@ SMALL = {"population": 12, "generations": 5, "refine": False, "delay_model": "df
 def test_evaluate_without_x64_is_float64_arithmetic():
     """With x64 off, float64 (numpy) gains give JAX's float32 arrays holding
     the float64 results (within float32 rounding, 1e-6); float32 gains give
-    float32 arithmetic, whose ITAE here is more than 1 % off. A second call
+    float32 arithmetic, whose ITAE here is more than 1e-5 off (rounding
+    the float64 result to float32 would be 1e-7 off). A second call
     does not recompile."""
     reference = pidjax.evaluate(GAINS, PLANT, delay_model="dfr2")
     with jax.enable_x64(False):
@@ -38,7 +41,7 @@ def test_evaluate_without_x64_is_float64_arithmetic():
     assert default.itae.dtype == asked.itae.dtype == trajectory.output.dtype == margin.ms.dtype == jnp.float32
     for name in pidjax.INDEX_NAMES:
         np.testing.assert_allclose(getattr(default, name), getattr(reference, name), rtol=1e-6)
-    assert np.max(np.abs(np.asarray(asked.itae) / np.asarray(reference.itae) - 1)) > 1e-2
+    assert np.max(np.abs(np.asarray(asked.itae) / np.asarray(reference.itae) - 1)) > 1e-5
     np.testing.assert_allclose(margin.ms, pidjax.margins(GAINS, PLANT, delay_model="dfr2").ms, rtol=1e-6)
     full = pidjax.step_metrics(GAINS, PLANT, delay_model="dfr2")
     np.testing.assert_allclose(step.overshoot_percent, full.overshoot_percent, rtol=1e-6)
