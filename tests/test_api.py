@@ -31,14 +31,16 @@ def test_vmap_equals_loop(model):
 
 
 def test_jit_with_traced_gains_and_delay():
+    # A traced delay cannot be known to be a whole number of steps, so the
+    # integrals take the linear in-step model, as the sampled indices do:
+    # compared on those, the same numbers as a concrete delay.
     @jax.jit
     def itae(gains, delay):
         plant = pidjax.FOPDT(1.0, 1.0, delay)
-        return pidjax.evaluate(gains, plant, substeps=1, max_delay=0.2).itae
+        return pidjax.evaluate(gains, plant, substeps=1, max_delay=0.2, convention="sampled").itae
 
-    np.testing.assert_allclose(
-        np.asarray(itae(GAINS, 0.1)), np.asarray(pidjax.evaluate(GAINS, PLANT, substeps=1).itae), rtol=1e-12
-    )
+    concrete = pidjax.evaluate(GAINS, PLANT, substeps=1, convention="sampled").itae
+    np.testing.assert_allclose(np.asarray(itae(GAINS, 0.1)), np.asarray(concrete), rtol=1e-12)
 
 
 def test_second_call_does_not_recompile():
