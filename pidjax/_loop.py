@@ -1070,8 +1070,8 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         a delay of whole blocks, as ``after``)."""
         if cfg.slots:
             values, slopes = fetched[0][:p], fetched[0][p:]
-            ends = [[v[:size] for v in group] for group in (values, slopes)]
-            return ends[0], [v[1:] for v in values], ends[1], [v[1:] for v in slopes], after, after
+            starts, ends = [v[:size] for v in values], [v[1:] for v in values]
+            return starts, ends, [v[:size] for v in slopes], [v[1:] for v in slopes], after, after
         _, after_start = rows_of(index * size, whole_up)
         _, after_end = rows_of(index * size, whole_down)
         if cfg.aligned:
@@ -1092,13 +1092,13 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
 
     observed_rows = (size + 1) * n_observed
 
+    def mixed(k, values):
+        """Component ``k`` of ``mix values``: of ``w'`` for the signals' slopes."""
+        return sum(mix[k, q] * values[q] for q in range(p))
+
     def delayed_w(k, signals, after):
         """Component ``k`` of ``w = mix sigma + constant r`` from delayed signals."""
-        return sum(mix[k, q] * signals[q] for q in range(p)) + constant[k] * after
-
-    def delayed_slope(k, slopes):
-        """Component ``k`` of ``w' = mix sigma'`` from delayed slopes."""
-        return sum(mix[k, q] * slopes[q] for q in range(p))
+        return mixed(k, signals) + constant[k] * after
 
     def node_slopes(observed, w, echoed):
         """The stored signals' slopes at some of the block's nodes from their
@@ -1136,9 +1136,9 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
             # The delayed controller signal at both ends of each step.
             w_start = [delayed_w(k, sig_start, after_start) for k in range(m)]
             w_end = [delayed_w(k, sig_end, after_end) for k in range(m)]
-        data = [sig_start, sig_end, dsig_start, dsig_end][: len(from_data)]
+        drive_data = [sig_start, sig_end, dsig_start, dsig_end][: len(from_data)]
         drive = [
-            sum(f[i, q] * d[q] for f, d in zip(from_data, data, strict=True) for q in range(p))
+            sum(f[i, q] * d[q] for f, d in zip(from_data, drive_data, strict=True) for q in range(p))
             + constant_start[i] * after_start
             + constant_end[i] * after_end
             + gamma_r[i]
@@ -1203,10 +1203,10 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         if cfg.integrals:
             nodes = [level - v for v in (y_start, y_end)]
             start_time = index.astype(dtype) * (size * h)
-            data = [w_start, w_end]
+            w_data = [w_start, w_end]
             if hermite:
-                data += [[delayed_slope(k, slopes) for k in range(m)] for slopes in (dsig_start, dsig_end)]
-            step_sums = _dead_time_step_sums(step_rows, seen, nodes, data, start_time, h, steps_inside)
+                w_data += [[mixed(k, slopes) for k in range(m)] for slopes in (dsig_start, dsig_end)]
+            step_sums = _dead_time_step_sums(step_rows, seen, nodes, w_data, start_time, h, steps_inside)
         else:
             times = [sample_time + j // cfg.substeps * cfg.dt for j in rows_used]
             step_sums = [
