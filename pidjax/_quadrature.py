@@ -61,11 +61,17 @@ class StepIntegrals(NamedTuple):
 
 
 def product(a, b):
-    """``a @ b`` for (N, N, batch) batches as one batched contraction: these
-    maps are differentiated, and chains of unrolled products take XLA
-    minutes to compile (a broadcast product compiles as fast but runs 3
-    times slower)."""
-    return jnp.einsum("ij...,jk...->ik...", a, b)
+    """``a @ b`` for (N, N, batch) batches, as a sum over the inner index of
+    broadcast outer products: N elementwise operations on whole matrices.
+    Measured at 5 x 5 x 512 on a 2-core CPU, 5 times as fast as a batched
+    ``einsum`` (whose batch axes XLA moves to the front for tiny matrix
+    products) and a fraction of the compile time of the fully unrolled
+    N^3 scalar products (these maps are differentiated, and chains of
+    unrolled products take XLA minutes to compile). A matrix shared by the
+    batch against a batch goes to ``einsum``, which aligns the batch axes."""
+    if a.ndim != b.ndim:
+        return jnp.einsum("ij...,jk...->ik...", a, b)
+    return sum(a[:, k][:, None] * b[k][None, :] for k in range(a.shape[1]))
 
 
 def _row_times(row, matrix):
@@ -83,9 +89,10 @@ def _base(m, r, delta):
     scaled = m * delta
     n = m.shape[0]
     eye = jnp.broadcast_to(jnp.eye(n, dtype=m.dtype).reshape((n, n) + (1,) * (m.ndim - 2)), scaled.shape)
-    transition = eye
-    for k in range(_TAYLOR_TERMS, 0, -1):
-        transition = eye + product(scaled, transition) / k
+    # Horner's scheme as a loop: one product compiled, not fourteen.
+    transition = lax.fori_loop(
+        0, _TAYLOR_TERMS, lambda i, t: eye + product(scaled, t) / (_TAYLOR_TERMS - i).astype(m.dtype), eye
+    )
     # r exp(M delta x) at the Gauss nodes x, from the rows r (M delta)^k / k!.
     rows = [r]
     for k in range(1, _TAYLOR_TERMS + 1):
