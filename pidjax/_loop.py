@@ -491,23 +491,30 @@ class _Integrated(NamedTuple):
     diverged: jnp.ndarray
 
 
-def _step_sums(z, start, rows, squares, timed_squares, count, step):
+def _step_sums(seen, z, start, squares, timed_squares, count, step):
     """Exact integrals over ``count`` consecutive steps of length ``step``
     from the state ``z`` at ``start``; the errors at the steps' ends
-    (clipped to the divergence bound), and the first one as it is."""
-    values, integral_rows, moment_rows = rows
-    first = dot(values[0], z)
-    errors = [first] + [dot(values[j], z) for j in range(1, count + 1)]
-    errors = [jnp.clip(e, -DIVERGENCE_BOUND, DIVERGENCE_BOUND) for e in errors]
+    (clipped to the divergence bound), and the first one as it is.
+
+    ``seen`` (3 count + 1, batch) holds what the rows of :func:`_seen` read
+    off ``z``: the errors at the count + 1 step ends, then each step's
+    ``int e``, then each step's ``int s e``."""
+    first = seen[0]
+    errors = [jnp.clip(seen[j], -DIVERGENCE_BOUND, DIVERGENCE_BOUND) for j in range(count + 1)]
     iae = itae = 0.0
     for j in range(count):
         a, ta = absolute_integrals(
-            errors[j], errors[j + 1], dot(integral_rows[j], z), dot(moment_rows[j], z), start + j * step, step
+            errors[j], errors[j + 1], seen[count + 1 + j], seen[2 * count + 1 + j], start + j * step, step
         )
         iae, itae = iae + a, itae + ta
     ise = quadratic_form(squares, z)
     itse = start * ise + quadratic_form(timed_squares, z)
     return Sums(ise, iae, itae, itse), errors, first
+
+
+def _seen(rows, z):
+    """``rows[j] . z`` for stacked rows (k, n, batch): (k, batch)."""
+    return sum(rows[:, i] * z[i] for i in range(rows.shape[1]))
 
 
 def _integrated_stretch(carry: _Integrated, start, finest, ratio, cache, count, error_row, control_row, cfg):
@@ -521,15 +528,24 @@ def _integrated_stretch(carry: _Integrated, start, finest, ratio, cache, count, 
     one, block = maps[0], maps[1]
     step = one.length
     a = one.transition
-    rows = (
+    values, integrals, moments = (
         _block_rows(error_row, a, m + 1),
         _block_rows(one.integral, a, m),
         _block_rows(one.moment, a, m),
     )
+
+    def rows(k):
+        return jnp.concatenate([values[: k + 1], integrals[:k], moments[:k]])
+
+    # The scan carries the next block's values, read off this block's state
+    # through the rows times the block's map: a loop-carried array is
+    # computed once, where XLA would recompute these dot products inside
+    # every fused sum that reads them (measured: three times per step).
+    after = sum(rows(m)[:, i][:, None] * block.transition[i][None] for i in range(a.shape[0]))
     control_rows = _block_rows(control_row, a, m) if cfg.with_trajectory else None
 
-    def advance(c: _Integrated, t, maps_k, k):
-        block_sums, errors, first = _step_sums(c.z, t, rows, maps_k.squares, maps_k.timed_squares, k, step)
+    def advance(c: _Integrated, seen, t, maps_k, k):
+        block_sums, errors, first = _step_sums(seen, c.z, t, maps_k.squares, maps_k.timed_squares, k, step)
         # Beyond the bound (or NaN, from absurd gains) the state freezes and
         # the penalty replaces the sums.
         frozen = ~(jnp.abs(first) <= DIVERGENCE_BOUND)
@@ -538,15 +554,20 @@ def _integrated_stretch(carry: _Integrated, start, finest, ratio, cache, count, 
         outputs = None
         if cfg.with_trajectory:
             outputs = (jnp.stack(errors[:k]), jnp.stack([dot(control_rows[j], c.z) for j in range(k)]))
-        return _Integrated(z, sums, c.diverged | frozen), outputs
+        return _Integrated(z, sums, c.diverged | frozen), outputs, frozen
+
+    def block_step(state, t):
+        c, seen = state
+        following, outputs, frozen = advance(c, seen, t, block, m)
+        return (following, jnp.where(frozen, seen, _seen(after, c.z))), outputs
 
     starts = start + jnp.arange(full, dtype=error_row.dtype) * (m * step)
-    carry, outputs = lax.scan(lambda c, t: advance(c, t, block, m), carry, starts)
+    (carry, _), outputs = lax.scan(block_step, (carry, _seen(rows(m), carry.z)), starts)
     pieces = []
     if cfg.with_trajectory:
         pieces.append(tuple(jnp.reshape(o, (-1,) + o.shape[2:]) for o in outputs))
     if rest:
-        carry, tail = advance(carry, start + full * m * step, maps[2], rest)
+        carry, tail, _ = advance(carry, _seen(rows(rest), carry.z), start + full * m * step, maps[2], rest)
         if cfg.with_trajectory:
             pieces.append(tail)
     return carry, pieces, block.transition
