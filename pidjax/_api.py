@@ -919,9 +919,10 @@ def evaluate(
         options: derivative filter, setpoint weights, actuator limits.
         substeps: internal steps per sample for the exact model, for limited
             actuators and for the rational models' integrals; by default chosen
-            from the smallest delay (10 internal steps per dead time, 20 for the
-            ``"integral"`` convention) and the fastest time constant (see the
-            README's discretisation section). More buys accuracy of the true
+            from the smallest delay (10 internal steps per dead time; for the
+            ``"integral"`` convention 5 where the delays are whole numbers of
+            steps, else 20) and the fastest time constant (see the README's
+            discretisation section). More buys accuracy of the true
             dead time's integrals.
         max_delay: upper bound on the delay, needed only when the delay is traced;
             then also pass ``substeps`` so that every delay spans at least one

@@ -18,7 +18,6 @@ import math
 import jax
 import jax.numpy as jnp
 from jax import lax
-from jax.scipy.linalg import expm as dense_expm
 
 # Squarings cover scaled norms up to 2**_MAX_SQUARINGS * _TARGET_NORM: with
 # dt = 0.01 a closed-loop matrix norm of 4e7. Larger ones only come from absurd
@@ -27,6 +26,8 @@ _MAX_SQUARINGS = 22
 _TARGET_NORM = 0.5
 # With the scaled norm at most 0.5 the truncation error is below 0.5**11 / 11!.
 _TAYLOR_ORDER = 10
+# ... and 0.5**19 / 19! (2e-23) for the setup's exponentials.
+_ACCURATE_ORDER = 18
 
 
 # Products with more scalar multiplications than this are left to einsum:
@@ -55,16 +56,10 @@ def dot(v, x):
     return sum(v[j] * x[j] for j in range(v.shape[0]))
 
 
-@jax.custom_vjp
-def expm(a):
-    """Matrix exponential of a batch ``(n, n, ...)`` by scaling, Taylor and squaring.
-
-    Each member is scaled to norm at most 0.5; the degree-10 Taylor polynomial
-    is evaluated in the Paterson-Stockmeyer form (five products instead of
-    ten) and squared back only as often as the largest member of the batch
-    needs. Its gradient is the custom rule below, so the forward pass is free
-    to loop on data.
-    """
+def _exponential(a, order: int):
+    """Scaling, Taylor of degree ``order`` in the Paterson-Stockmeyer form
+    (a third of the products) and squaring, for one matrix or a batch-last
+    batch; squared back only as often as its largest member needs."""
     n = a.shape[0]
     norm = jnp.max(jnp.sum(jnp.abs(a), axis=1), axis=0)
     squarings = jnp.clip(jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-300) / _TARGET_NORM)), 0, _MAX_SQUARINGS)
@@ -73,15 +68,15 @@ def expm(a):
     eye = jnp.broadcast_to(eye, a.shape)
     square = matmul(scaled, scaled)
     cube = matmul(square, scaled)
-    coefficients = [1.0 / math.factorial(k) for k in range(_TAYLOR_ORDER + 1)]
+    coefficients = [1.0 / math.factorial(k) for k in range(order + 1)]
 
     def chunk(k):
         """``sum_{i<3} c[3k+i] scaled**i``, the k-th coefficient in powers of the cube."""
         terms = [eye, scaled, square]
-        return sum(coefficients[3 * k + i] * terms[i] for i in range(3) if 3 * k + i <= _TAYLOR_ORDER)
+        return sum(coefficients[3 * k + i] * terms[i] for i in range(3) if 3 * k + i <= order)
 
-    result = chunk(_TAYLOR_ORDER // 3)
-    for k in range(_TAYLOR_ORDER // 3 - 1, -1, -1):
+    result = chunk(order // 3)
+    for k in range(order // 3 - 1, -1, -1):
         result = chunk(k) + matmul(cube, result)
 
     def body(state):
@@ -92,33 +87,97 @@ def expm(a):
     return lax.while_loop(lambda state: state[0] < most, body, (jnp.zeros((), squarings.dtype), result))[1]
 
 
+@jax.custom_vjp
+def expm(a):
+    """Matrix exponential of a batch ``(n, n, ...)`` by scaling, Taylor and squaring.
+
+    Each member is scaled to norm at most 0.5; the degree-10 Taylor polynomial
+    is evaluated in the Paterson-Stockmeyer form (five products instead of
+    ten) and squared back only as often as the largest member of the batch
+    needs. Its gradient is the custom rule below, so the forward pass is free
+    to loop on data.
+    """
+    return _exponential(a, _TAYLOR_ORDER)
+
+
 def _expm_forward(a):
     return expm(a), a
 
 
-def _expm_backward(a, cotangent):
-    """Adjoint of the Frechet derivative: ``L(A, .)^T = L(A^T, .)``, read off
-    the upper right block of ``expm([[A^T, G], [0, A^T]])``.
-
-    Differentiating the unrolled forward pass instead makes XLA compile for
-    minutes; the block exponential is only needed when gradients are.
-    """
+def _frechet_adjoint(a, cotangent):
+    """Adjoint of the Frechet derivative of the exponential at ``a`` applied
+    to ``cotangent``: ``L(A, .)^T = L(A^T, .)``, read off the upper right
+    block of ``expm([[A^T, G], [0, A^T]])`` (of the accurate degree: a
+    gradient is compared with finite differences to 1e-6)."""
     n = a.shape[0]
     a_t = jnp.swapaxes(a, 0, 1)
     zeros = jnp.zeros_like(a)
     # The derivative is linear in G: scaled to unit size, G leaves the block
     # matrix's norm (and so its squarings) to A. A large G (an index summed
-    # without dt, say) would otherwise exceed jax's squaring limit: NaN.
+    # without dt, say) would otherwise exceed the squaring limit.
     scale = jnp.max(jnp.abs(cotangent), axis=(0, 1), keepdims=True)
     scale = jnp.where((scale > 0) & jnp.isfinite(scale), scale, 1.0)
     unit = cotangent / scale
     blocks = jnp.concatenate([jnp.concatenate([a_t, unit], axis=1), jnp.concatenate([zeros, a_t], axis=1)], axis=0)
-    flat = jnp.reshape(blocks, (2 * n, 2 * n, -1))
-    exponentials = jax.vmap(dense_expm, in_axes=2, out_axes=2)(flat)
-    return (jnp.reshape(exponentials[:n, n:], a.shape) * scale,)
+    return _exponential(blocks, _ACCURATE_ORDER)[:n, n:] * scale
+
+
+def _expm_backward(a, cotangent):
+    """Differentiating the unrolled forward pass instead makes XLA compile for
+    minutes; the block exponential is only needed when gradients are."""
+    return (_frechet_adjoint(a, cotangent),)
 
 
 expm.defvjp(_expm_forward, _expm_backward)
+
+
+@jax.custom_vjp
+def dense_expm(a):
+    """The matrix exponential to round-off, for the kernels' setup: as
+    :func:`expm` with the degree-18 Taylor polynomial (its first omitted term
+    at the scaled norm of 0.5 is 2e-23 of the result).
+
+    Used instead of ``jax.scipy.linalg.expm``, whose Pade form solves a
+    linear system with LAPACK: jaxlib's batched LU waits for the CPU thread
+    pool's workers inside one of them, and two such calls run at once on a
+    2-core machine wait for each other for ever (seen in a GA sweep of the
+    true dead time).
+    """
+    return _exponential(a, _ACCURATE_ORDER)
+
+
+def _dense_forward(a):
+    return dense_expm(a), a
+
+
+def _dense_backward(a, cotangent):
+    return (_frechet_adjoint(a, cotangent),)
+
+
+dense_expm.defvjp(_dense_forward, _dense_backward)
+
+
+def solve(a, b):
+    """``x`` with ``a x = b`` for one small system (``vmap`` it over a batch),
+    by Gaussian elimination with partial pivoting, unrolled; ``b`` is
+    ``(n,)`` or ``(n, k)``. Not ``jnp.linalg.solve``, for the reason given
+    in :func:`dense_expm`: its LAPACK LU can deadlock on a busy CPU pool."""
+    n = a.shape[0]
+    vector = b.ndim == 1
+    system = jnp.concatenate([a, b[:, None] if vector else b], axis=1)
+    for k in range(n - 1):
+        pivot = k + jnp.argmax(jnp.abs(system[k:, k]))
+        top, chosen = system[k], system[pivot]
+        system = system.at[pivot].set(top).at[k].set(chosen)
+        factors = system[k + 1 :, k] / system[k, k]
+        system = system.at[k + 1 :].add(-factors[:, None] * system[k][None, :])
+    rhs = system[:, n:]
+    rows = [None] * n
+    for k in reversed(range(n)):
+        known = sum((system[k, j] * rows[j] for j in range(k + 1, n)), jnp.zeros_like(rhs[k]))
+        rows[k] = (rhs[k] - known) / system[k, k]
+    x = jnp.stack(rows)
+    return x[:, 0] if vector else x
 
 
 def batch_last(x):

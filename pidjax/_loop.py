@@ -34,10 +34,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 from jax import lax
-from jax.scipy.linalg import expm as dense_expm
 
 from ._delay import approximant
-from ._linalg import batch_last, dot, expm, matmul, matvec
+from ._linalg import batch_last, dense_expm, dot, expm, matmul, matvec, solve
 from ._quadrature import (
     absolute_integrals,
     binary_power,
@@ -406,7 +405,7 @@ def _deviation_setup(g, p, o, cfg: LoopConfig):
     """
     loop, augmented, error_row, control_row = _rational_setup(g, p, o, cfg)
     n = loop.f_matrix.shape[0]
-    equilibrium = jnp.linalg.solve(loop.f_matrix, -loop.f_vector)
+    equilibrium = solve(loop.f_matrix, -loop.f_vector)
     residual = loop.f_matrix @ equilibrium + loop.f_vector
     scale = jnp.max(jnp.abs(loop.f_matrix)) * jnp.max(jnp.abs(equilibrium)) + jnp.max(jnp.abs(loop.f_vector))
     usable = jnp.all(jnp.isfinite(equilibrium)) & (jnp.max(jnp.abs(residual)) <= 1e-10 * scale)
@@ -945,7 +944,7 @@ def _dead_time_step_rows(loop: DeadTimeLoop, signals, observe, level, h, hermite
     dynamics, error_row = _held_dynamics(loop, h, hermite, level)
     rows = jnp.stack(_integral_rows(dynamics, error_row, h))
     # The state part in the observed signals: xi = state_rows^-1 (observed).
-    in_signals = jnp.linalg.solve(state_rows.T, rows[:, :n].T).T
+    in_signals = solve(state_rows.T, rows[:, :n].T).T
     zeros = jnp.zeros((2, observe.shape[0] - state_rows.shape[0]), dtype)
     by_signal = jnp.concatenate([in_signals[:, : signals.shape[0]], zeros, in_signals[:, signals.shape[0] :]], axis=1)
     return observe, _DeadTimeStepRows(by_signal, _on_data(rows[:, n:-1], h, hermite, m), rows[:, -1])

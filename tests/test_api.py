@@ -241,3 +241,36 @@ def test_float32_delays_count_as_whole_steps():
         *_, p, o, _ = _api._common(GAINS.astype(dtype), plant, "exact", 4, None)
         cfg, _ = _api._loop_config(p, pidjax.PIDOptions(), "exact", 4, 0.01, 1501, None, None, False)
         assert (cfg.substeps, cfg.aligned, cfg.common_steps) == (1, True, 10)
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        {"delay_model": "exact"},
+        {"delay_model": "exact", "options": pidjax.PIDOptions(filter_time=0.02), "step": "load"},
+        {"delay_model": "exact", "options": pidjax.PIDOptions(output_limits=(-20.0, 20.0))},
+        {"delay_model": "dfr2"},
+        {"delay_model": "pade", "step": "load"},
+    ],
+    ids=["exact", "exact-filter-load", "exact-limits", "dfr2", "pade-load"],
+)
+def test_kernels_and_their_gradients_call_no_lapack(settings):
+    # jaxlib's batched LAPACK LU (behind jnp.linalg.solve and jax.scipy's
+    # expm) waits for the CPU pool's workers from inside one of them: two at
+    # once on a 2-core machine waited for each other for ever in a GA sweep
+    # of the true dead time. The kernels use pidjax's own solve and exponential.
+    def ise(gains):
+        return jnp.sum(pidjax.evaluate(gains, PLANT, horizon=2.0, **settings).ise)
+
+    def primitives(jaxpr):
+        for equation in jaxpr.eqns:
+            yield equation.primitive.name
+            for param in equation.params.values():
+                for inner in param if isinstance(param, (list, tuple)) else [param]:
+                    inner = getattr(inner, "jaxpr", inner)
+                    if hasattr(inner, "eqns"):
+                        yield from primitives(inner)
+
+    for traced in (jax.make_jaxpr(ise), jax.make_jaxpr(jax.grad(ise))):
+        used = set(primitives(traced(jnp.asarray(GAINS)).jaxpr))
+        assert not used & {"lu", "triangular_solve", "eig", "qr", "cholesky"}, sorted(used)
