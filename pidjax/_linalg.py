@@ -87,23 +87,6 @@ def _exponential(a, order: int):
     return lax.while_loop(lambda state: state[0] < most, body, (jnp.zeros((), squarings.dtype), result))[1]
 
 
-@jax.custom_vjp
-def expm(a):
-    """Matrix exponential of a batch ``(n, n, ...)`` by scaling, Taylor and squaring.
-
-    Each member is scaled to norm at most 0.5; the degree-10 Taylor polynomial
-    is evaluated in the Paterson-Stockmeyer form (five products instead of
-    ten) and squared back only as often as the largest member of the batch
-    needs. Its gradient is the custom rule below, so the forward pass is free
-    to loop on data.
-    """
-    return _exponential(a, _TAYLOR_ORDER)
-
-
-def _expm_forward(a):
-    return expm(a), a
-
-
 def _frechet_adjoint(a, cotangent):
     """Adjoint of the Frechet derivative of the exponential at ``a`` applied
     to ``cotangent``: ``L(A, .)^T = L(A^T, .)``, read off the upper right
@@ -122,17 +105,33 @@ def _frechet_adjoint(a, cotangent):
     return _exponential(blocks, _ACCURATE_ORDER)[:n, n:] * scale
 
 
-def _expm_backward(a, cotangent):
-    """Differentiating the unrolled forward pass instead makes XLA compile for
-    minutes; the block exponential is only needed when gradients are."""
-    return (_frechet_adjoint(a, cotangent),)
+def _with_frechet_gradient(order: int, doc: str):
+    """:func:`_exponential` of degree ``order`` with the gradient of
+    :func:`_frechet_adjoint`: differentiating the unrolled forward pass
+    instead makes XLA compile for minutes, and the block exponential is only
+    needed when gradients are; the forward pass is then free to loop on data."""
+
+    @jax.custom_vjp
+    def exponential(a):
+        return _exponential(a, order)
+
+    exponential.defvjp(lambda a: (exponential(a), a), lambda a, cotangent: (_frechet_adjoint(a, cotangent),))
+    exponential.__doc__ = doc
+    return exponential
 
 
-expm.defvjp(_expm_forward, _expm_backward)
+expm = _with_frechet_gradient(
+    _TAYLOR_ORDER,
+    """Matrix exponential of a batch ``(n, n, ...)`` by scaling, Taylor and squaring.
 
-
-@jax.custom_vjp
-def dense_expm(a):
+    Each member is scaled to norm at most 0.5; the degree-10 Taylor polynomial
+    is evaluated in the Paterson-Stockmeyer form (five products instead of
+    ten) and squared back only as often as the largest member of the batch
+    needs.
+    """,
+)
+dense_expm = _with_frechet_gradient(
+    _ACCURATE_ORDER,
     """The matrix exponential to round-off, for the kernels' setup: as
     :func:`expm` with the degree-18 Taylor polynomial (its first omitted term
     at the scaled norm of 0.5 is 2e-23 of the result).
@@ -142,19 +141,8 @@ def dense_expm(a):
     pool's workers inside one of them, and two such calls run at once on a
     2-core machine wait for each other for ever (seen in a GA sweep of the
     true dead time).
-    """
-    return _exponential(a, _ACCURATE_ORDER)
-
-
-def _dense_forward(a):
-    return dense_expm(a), a
-
-
-def _dense_backward(a, cotangent):
-    return (_frechet_adjoint(a, cotangent),)
-
-
-dense_expm.defvjp(_dense_forward, _dense_backward)
+    """,
+)
 
 
 def solve(a, b):

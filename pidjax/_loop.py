@@ -540,7 +540,7 @@ def _integrated_stretch(carry: _Integrated, start, finest, ratio, cache, count, 
     # through the rows times the block's map: a loop-carried array is
     # computed once, where XLA would recompute these dot products inside
     # every fused sum that reads them (measured: three times per step).
-    after = sum(rows(m)[:, i][:, None] * block.transition[i][None] for i in range(a.shape[0]))
+    after = product(rows(m), block.transition)
     control_rows = _block_rows(control_row, a, m) if cfg.with_trajectory else None
 
     def advance(c: _Integrated, seen, t, maps_k, k):
