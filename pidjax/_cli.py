@@ -419,7 +419,7 @@ def _parser():
     pa.add_argument(
         "--true-delay",
         action="store_true",
-        help="also re-run the GA study on the true dead time (about 110 s more with one seed)",
+        help="also re-run the GA study on the true dead time (about 28 minutes more with one seed on 2 cores)",
     )
     pa.add_argument(
         "--bounds-study",
