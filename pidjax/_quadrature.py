@@ -61,7 +61,7 @@ class StepIntegrals(NamedTuple):
 
 
 def product(a, b):
-    """``a @ b`` for (N, N, batch) batches, as a sum over the inner index of
+    """``a @ b`` for (M, N, batch) and (N, K, batch) batches, as a sum over the inner index of
     broadcast outer products: N elementwise operations on whole matrices.
     Measured at 5 x 5 x 512 on a 2-core CPU, 5 times as fast as a batched
     ``einsum`` (whose batch axes XLA moves to the front for tiny matrix
