@@ -362,22 +362,33 @@ def _steps_per_sample(points_per_sample):
     return _power_of_two_steps(min(points_per_sample, MAX_RATIONAL_STEPS))
 
 
-def _fast_steps(delay, dt):
+def delay_points(delay_model: str, pade_order: int) -> int:
+    """Rational integration steps per delay in the fast stretch:
+    ``INTEGRAL_POINTS`` per order of the approximant. Its step response
+    changes sign up to about once per order within a delay, and each
+    returns at every pass around the loop (Pade 4, a load step, L = 0.01:
+    IAE 6e-4 off at 4 steps per delay, 3e-6 at 16; at L = 0.1 on a grid of
+    0.025 s, 8e-4 at 4, 7e-5 at 8, 1e-6 at 16; dfr2 at L = 1 on a grid of
+    0.25 s, 4e-4 at 4 and 2e-9 at 8)."""
+    return INTEGRAL_POINTS * (2 if delay_model == "dfr2" else pade_order)
+
+
+def _fast_steps(delay, dt, points):
     """Rational integration steps per sample that resolve a delay's own fast
-    dynamics: ``INTEGRAL_POINTS`` per delay."""
-    return _steps_per_sample(INTEGRAL_POINTS * dt / delay)
+    dynamics: ``points`` per delay (see :func:`delay_points`)."""
+    return _steps_per_sample(points * dt / delay)
 
 
-def _rational_phases(delays, plant, options, dt, n_samples, substeps):
+def _rational_phases(delays, plant, options, dt, n_samples, substeps, points):
     """The stretches of the rational kernel's integration grid, as
     ``((samples, steps per sample), ...)``.
 
     The exact integrals need no resolution, but splitting ``|e|`` at its sign
     changes needs steps that resolve the response (see ``_quadrature``):
     at least ``INTEGRAL_POINTS`` steps per smallest time constant and per
-    ``SLOW_DELAYS`` smallest delays throughout, and per smallest delay over
-    the first ``FAST_DELAYS`` largest delays, where the delay's own fast
-    dynamics live. Powers of two, so that a batch of many delays falls into
+    ``SLOW_DELAYS`` smallest delays throughout, and ``points`` per smallest
+    delay over the first ``FAST_DELAYS`` largest delays, where the delay's
+    own fast dynamics live. Powers of two, so that a batch of many delays falls into
     few groups (see :func:`_delay_groups`). ``substeps`` given: that many
     steps per sample throughout.
     """
@@ -394,7 +405,7 @@ def _rational_phases(delays, plant, options, dt, n_samples, substeps):
     # period of a few delays (measured: 11 delays at L = 0.001, decaying over
     # 160): at least INTEGRAL_POINTS steps per SLOW_DELAYS delays throughout.
     base = max(base, _steps_per_sample(INTEGRAL_POINTS * dt / (SLOW_DELAYS * smallest)))
-    fast = _fast_steps(smallest, dt)
+    fast = _fast_steps(smallest, dt, points)
     fast_samples = min(intervals, math.ceil(FAST_DELAYS * float(np.max(positive)) / dt - 1e-9))
     if fast <= base or fast_samples == 0:
         return ((intervals, base),)
@@ -443,11 +454,12 @@ def _loop_config(
     phases = ()
     if integrals and path != "rational":
         # Zero delays of the exact model take the rational path (see _run) on these phases.
-        phases = _rational_phases(None, plant, options, dt, n_samples, None)
+        phases = _rational_phases(None, plant, options, dt, n_samples, None, None)
     if path == "rational":
         n_sub = 1
         if integrals:
-            phases = _rational_phases(delays, plant, options, dt, n_samples, substeps)
+            points = delay_points(delay_model, pade_order)
+            phases = _rational_phases(delays, plant, options, dt, n_samples, substeps, points)
     elif substeps is not None:
         if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
             raise ValueError(f"substeps must be a positive integer; got {substeps!r}")
@@ -684,14 +696,15 @@ def _common(gains, plant, delay_model, pade_order, options):
     return pade_order, options, flat_gains, flat_plant, opts, batch_shape
 
 
-def _delay_groups(plant, options, dt, path, substeps, integrals=False):
+def _delay_groups(plant, options, dt, path, substeps, integrals=False, points=None):
     """Members that share an internal step, or None for a single kernel.
 
     One kernel must take the step of its smallest delay, so in a batch from
     0.01 s to 1 s every member would pay the ten substeps that 0.01 s needs.
     Grouped by the step each delay needs alone, the large delays run at one
     substep; all groups still trace into one compiled function. The rational
-    kernel's integrals are grouped alike, by their fine stretch's steps.
+    kernel's integrals are grouped alike, by their fine stretch's steps at
+    ``points`` per delay (see :func:`delay_points`).
     """
     delays = _concrete(plant.delay)
     grouped = path == "dead_time" or (path == "rational" and integrals)
@@ -703,7 +716,7 @@ def _delay_groups(plant, options, dt, path, substeps, integrals=False):
         if v == 0:
             return 0
         if path == "rational":
-            return _fast_steps(v, dt)
+            return _fast_steps(v, dt, points)
         return _exact_substeps(np.array([v]), dt, integrals, scale)
 
     scale = _time_scales(plant, options)
@@ -823,7 +836,8 @@ def _dispatch(
 
     size = g.shape[0]
     whole = configure(p)
-    groups = _delay_groups(p, options, dt, whole[0].path, substeps, integrals)
+    points = delay_points(delay_model, pade_order)
+    groups = _delay_groups(p, options, dt, whole[0].path, substeps, integrals, points)
     workers = 1 if _is_traced((g, p, o)) else min(threads, max(1, size // MIN_THREAD_BATCH))
     if groups is None and workers == 1:
         return flat_fn(g, p, o, *whole, *static)

@@ -56,6 +56,47 @@ def dot(v, x):
     return sum(v[j] * x[j] for j in range(v.shape[0]))
 
 
+# Sweeps of the balancing: for the closed loops of a delay approximant (one
+# state scaled by 1 / L^2 against another by 1) three bring the norm times a
+# sample from 2400 to about 2 at L = 0.01 (LAPACK's gebal, converged: 2).
+_BALANCE_SWEEPS = 3
+# A factor of at most 2**_BALANCE_STEP per state and sweep: no overflow.
+_BALANCE_STEP = 60
+
+
+def balancing(m, sweeps: int = _BALANCE_SWEEPS):
+    """The diagonal ``d`` (n, ...) of powers of two for which ``D^-1 m D``
+    has each state's row and column equal in norm (Parlett and Reinsch's
+    balancing, without permutations).
+
+    A similarity, so exponentials and their integrals carry over exactly,
+    and scaled by powers of two, so without round-off; but its norm, which
+    sets the scaling steps (see ``_quadrature``), can fall by orders of
+    magnitude. A state without other entries in its row or column keeps
+    its scale. ``m`` is taken as a constant (the result is the same matrix's
+    exponential whatever ``d``): callers differentiate through the scaled
+    matrix, not ``d``.
+    """
+    n = m.shape[0]
+    batch = m.shape[2:]
+    magnitude = [[jnp.abs(m[i, j]) for j in range(n)] for i in range(n)]
+    exponents = [jnp.zeros(batch, jnp.int32) for _ in range(n)]
+    for _ in range(sweeps):
+        for i in range(n):
+            column = sum(magnitude[j][i] for j in range(n) if j != i)
+            row = sum(magnitude[i][j] for j in range(n) if j != i)
+            usable = (column > 0) & (row > 0)
+            ratio = jnp.where(usable, row, 1.0) / jnp.where(usable, column, 1.0)
+            step = jnp.clip(jnp.round(0.5 * jnp.log2(ratio)), -_BALANCE_STEP, _BALANCE_STEP).astype(jnp.int32)
+            factor = jnp.ldexp(jnp.ones(batch, m.dtype), step)
+            for j in range(n):
+                if j != i:
+                    magnitude[j][i] = magnitude[j][i] * factor
+                    magnitude[i][j] = magnitude[i][j] / factor
+            exponents[i] = exponents[i] + step
+    return jnp.ldexp(jnp.ones((n, *batch), m.dtype), jnp.stack(exponents))
+
+
 def _exponential(a, order: int):
     """Scaling, Taylor of degree ``order`` in the Paterson-Stockmeyer form
     (a third of the products) and squaring, for one matrix or a batch-last

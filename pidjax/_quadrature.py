@@ -35,6 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from ._linalg import balancing
+
 # Taylor terms at a scaled norm of at most 1/2: the first omitted is below 1e-14.
 _TAYLOR_TERMS = 14
 _TARGET_NORM = 0.5
@@ -158,7 +160,20 @@ def step_integrals(m, r, h: float, counts=(1,)) -> tuple[StepIntegrals, ...]:
     ``m`` is ``(N, N, ...)`` and ``r`` ``(N, ...)``, batch-last; a count of
     ``k`` steps is the step of length ``k h``.
     """
-    return repeated(StepIntegrals(*_maps(m, r, float(h)), length=float(h)), counts)
+    # Balanced, the loop's norm and so the doublings fall (at L = 0.01 from
+    # 13 to 3 at a step of 0.0025 s); the maps come back by the same similarity.
+    d = balancing(lax.stop_gradient(m))
+    rows, columns = d[:, None], d[None, :]
+    transition, integral, moment, squares, timed = _maps(m * columns / rows, r * d, float(h))
+    maps = StepIntegrals(
+        transition * rows / columns,
+        integral / d,
+        moment / d,
+        squares / (rows * columns),
+        timed / (rows * columns),
+        length=float(h),
+    )
+    return repeated(maps, counts)
 
 
 def repeated(one: StepIntegrals, counts, cache=None) -> tuple[StepIntegrals, ...]:
@@ -223,23 +238,35 @@ def absolute_integrals(e0, e1, integral, moment, start, h):
     Where the ends have one sign the error is taken to keep it, and the
     exact integrals are the answer. Otherwise the step is split at the root
     of the cubic matching ``e0``, ``e1`` and both moments (one Newton step
-    from the secant's root), and each part's ``int e`` is taken from that
-    cubic, the whole step's from the exact integrals: the split is accurate
-    to the fifth order in the step, the rest exact. A second sign change
-    inside one step is not seen, so steps must resolve the response (see
-    the README's discretisation section).
+    from the root of the quadratic matching both ends and ``int e``, where
+    one from the secant's root had leapt out of the step near the cubic's
+    extremum: IAE 3e-3 off over a 0.25 s step), and each part's ``int e`` is
+    taken from that cubic, the whole step's from the exact integrals: the
+    split is accurate to the fifth order in the step, the rest exact. A
+    second sign change inside one step is not seen, so steps must resolve
+    the response (see the README's discretisation section).
     """
     crossing = e0 * e1 < 0
     m0 = integral / h
     m1 = moment / (h * h)
     rhs = (e1 - e0, m0 - e0, m1 - 0.5 * e0)
     a1, a2, a3 = (sum(float(_MOMENT_SOLVE[i, k]) * rhs[k] for k in range(3)) for i in range(3))
-    gap = jnp.where(crossing, e0 - e1, 1.0)
-    x = jnp.clip(e0 / gap, 0.0, 1.0)
+    # Start from the root of the quadratic matching both ends and int e
+    # (one root in [0, 1] where the ends differ in sign), then one Newton
+    # step on the cubic, kept if it stays in the step.
+    b2 = 3.0 * (e0 + e1) - 6.0 * m0
+    b1 = (e1 - e0) - b2
+    disc = jnp.maximum(b1 * b1 - 4.0 * b2 * e0, 0.0)
+    root_term = jnp.sqrt(jnp.where(crossing, disc, 1.0))
+    big = b1 + jnp.where(b1 < 0, -root_term, root_term)
+    first = -2.0 * e0 / jnp.where(big != 0, big, 1.0)
+    second = -big / jnp.where(b2 != 0, 2.0 * b2, 1.0)
+    inside = (first >= 0) & (first <= 1)
+    x = jnp.clip(jnp.where(inside, first, second), 0.0, 1.0)
     value = e0 + x * (a1 + x * (a2 + x * a3))
     slope = a1 + x * (2.0 * a2 + 3.0 * a3 * x)
-    safe_slope = jnp.where(jnp.abs(slope) > 0, slope, 1.0)
-    x = jnp.where(crossing, jnp.clip(x - value / safe_slope, 0.0, 1.0), 0.0)
+    newton = x - value / jnp.where(slope != 0, slope, 1.0)
+    x = jnp.where(crossing, jnp.where((newton >= 0) & (newton <= 1), newton, x), 0.0)
     part = h * x * (e0 + x * (a1 / 2 + x * (a2 / 3 + x * a3 / 4)))
     part_moment = h * h * x * x * (e0 / 2 + x * (a1 / 3 + x * (a2 / 4 + x * a3 / 5)))
     rest, rest_moment = integral - part, moment - part_moment

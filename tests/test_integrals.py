@@ -17,6 +17,7 @@ from loops import closed_loop, delay_polynomials, load_loop, plant_polynomials
 from reference import dead_time_integrals, extrapolated, rational_integrals
 
 import pidjax
+from pidjax import _api
 from pidjax._measures import indices_from_response
 
 NAMES = ("ise", "iae", "itae", "itse")
@@ -112,6 +113,39 @@ def test_pade_integrals_and_mse():
         for name in NAMES:
             assert relative(getattr(got, name)[k], reference[name]) < RATIONAL_TOLERANCE
         assert relative(got.mse[k], reference["ise"] / 15.0) < RATIONAL_TOLERANCE
+
+
+@pytest.mark.parametrize("delay", [0.01, 1.0])
+def test_pade_load_integrals_resolve_the_approximant(delay):
+    # Pade 4's step response changes sign about once per order within a
+    # delay: at 4 steps per delay (the rule for every model before) the load
+    # step's IAE was 6e-4 off at L = 0.01; the fast stretch now takes 4
+    # steps per order.
+    gains, stable = controllers(delay)
+    gains = gains[:3][stable[:3]]
+    plant = pidjax.FOPDT(1.0, 1.0, delay)
+    got = pidjax.evaluate(gains, plant, delay_model="pade", pade_order=4, step="load", convention="integral")
+    for k, g in enumerate(gains):
+        reference = rational_reference(g, delay, "pade", "load")
+        for name in NAMES:
+            assert relative(getattr(got, name)[k], reference[name]) < RATIONAL_TOLERANCE, (k, name)
+
+
+def test_rational_delay_groups_match_single_delay_calls():
+    # Delays that need the same fast steps share a kernel (its grid set by
+    # the group's smallest and largest delays): each member within the
+    # tolerance of its delay alone, and a repeat does not recompile.
+    delays = np.array([0.01, 0.05, 0.5, 2.0])
+    gains = np.array([[3.0, 2.0, 0.1], [1.2, 0.5, 0.05]])
+    plant = pidjax.FOPDT(1.0, 1.0, delays[:, None])
+    together = pidjax.evaluate(gains, plant, delay_model="dfr2")
+    for i, delay in enumerate(delays):
+        alone = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model="dfr2")
+        for name in ("mse", *NAMES):
+            np.testing.assert_allclose(getattr(together, name)[i], getattr(alone, name), rtol=RATIONAL_TOLERANCE)
+    size = _api._grouped._cache_size()
+    pidjax.evaluate(gains, plant, delay_model="dfr2")
+    assert _api._grouped._cache_size() == size
 
 
 def test_sampled_convention_is_the_trapezoid_of_the_samples():
