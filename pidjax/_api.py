@@ -388,9 +388,9 @@ def _rational_phases(delays, plant, options, dt, n_samples, substeps, points):
     at least ``INTEGRAL_POINTS`` steps per smallest time constant and per
     ``SLOW_DELAYS`` smallest delays throughout, and ``points`` per smallest
     delay over the first ``FAST_DELAYS`` largest delays, where the delay's
-    own fast dynamics live. Powers of two, so that a batch of many delays falls into
-    few groups (see :func:`_delay_groups`). ``substeps`` given: that many
-    steps per sample throughout.
+    own fast dynamics live. Powers of two, so that a batch of many delays
+    falls into few groups (see :func:`_delay_groups`). ``substeps`` given:
+    that many steps per sample throughout.
     """
     intervals = n_samples - 1
     if substeps is not None:

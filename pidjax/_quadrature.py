@@ -160,8 +160,9 @@ def step_integrals(m, r, h: float, counts=(1,)) -> tuple[StepIntegrals, ...]:
     ``m`` is ``(N, N, ...)`` and ``r`` ``(N, ...)``, batch-last; a count of
     ``k`` steps is the step of length ``k h``.
     """
-    # Balanced, the loop's norm and so the doublings fall (at L = 0.01 from
-    # 13 to 3 at a step of 0.0025 s); the maps come back by the same similarity.
+    # Balanced, the loop's norm and so the doublings fall (dfr2 at L = 0.01,
+    # a step of 0.00125 s: from 12 to 2; at L = 0.1, 0.01 s: from 6 to 2);
+    # the maps come back by the same similarity.
     d = balancing(lax.stop_gradient(m))
     rows, columns = d[:, None], d[None, :]
     transition, integral, moment, squares, timed = _maps(m * columns / rows, r * d, float(h))
