@@ -482,11 +482,14 @@ def simulate_rational(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
 
 
 class _Integrated(NamedTuple):
-    """Running exact integrals of the rational kernel (batch,) each, and
-    whether the error has left the divergence bound."""
+    """Running exact integrals of the rational kernel, stacked as the
+    fields of ``Sums`` (4, batch), and whether the error has left the
+    divergence bound."""
 
     z: jnp.ndarray
-    sums: Sums
+    # One array, added to at once: as separate arrays XLA computes each sum
+    # in its own fused loop, and each of them recomputes the split of |e|.
+    sums: jnp.ndarray
     diverged: jnp.ndarray
 
 
@@ -548,7 +551,7 @@ def _integrated_stretch(carry: _Integrated, start, finest, ratio, cache, count, 
         # Beyond the bound (or NaN, from absurd gains) the state freezes and
         # the penalty replaces the sums.
         frozen = ~(jnp.abs(first) <= DIVERGENCE_BOUND)
-        sums = Sums(*(s + b for s, b in zip(c.sums, block_sums, strict=True)))
+        sums = c.sums + jnp.stack(block_sums)
         z = jnp.where(frozen, c.z, matvec(maps_k.transition, c.z))
         outputs = None
         if cfg.with_trajectory:
@@ -582,8 +585,7 @@ def _rational_integrals(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     dtype = augmented.dtype
     n = loop.f_matrix.shape[0]
     z0 = jnp.concatenate([loop.initial, jnp.ones((1, batch), dtype)])
-    zero = jnp.zeros((batch,), dtype)
-    carry = _Integrated(z0, Sums(zero, zero, zero, zero), jnp.zeros((batch,), bool))
+    carry = _Integrated(z0, jnp.zeros((4, batch), dtype), jnp.zeros((batch,), bool))
     start, samples = 0.0, []
     # Every stretch's step is a power of two times the finest (see
     # _rational_phases): their maps by composition from the finest step's,
@@ -619,7 +621,7 @@ def _rational_integrals(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     else:
         output = control = None
     first_error = jnp.clip(dot(error_row, z0), -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
-    return _result(carry.sums, first_error, last_error, diverged, output, control, cfg, stable)
+    return _result(Sums(*carry.sums), first_error, last_error, diverged, output, control, cfg, stable)
 
 
 def whole_steps_tolerance(dtype) -> float:
@@ -968,7 +970,15 @@ def _dead_time_step_sums(rows: _DeadTimeStepRows, seen, nodes, delayed, start_ti
             + rows.constant[i]
         )
 
-    integral, moment = linear(0), linear(1)
+    if rows.signals.ndim == 2:
+        # Shared rows: one product, whose result XLA keeps, where every fused
+        # consumer of a sum of terms would recompute it.
+        data = [seen[:, :size]] + [jnp.stack(datum) for datum in delayed]
+        coefficients = jnp.concatenate([rows.signals] + [jnp.asarray(on) for on in rows.on_data], axis=1)
+        both = jnp.einsum("if,fsb->isb", coefficients, jnp.concatenate(data), precision=lax.Precision.HIGHEST)
+        integral, moment = both[0] + rows.constant[0], both[1] + rows.constant[1]
+    else:
+        integral, moment = linear(0), linear(1)
     starts = start_time + h * jnp.arange(size, dtype=integral.dtype)[:, None]
     e0, e1 = nodes
     iae, itae = absolute_integrals(e0, e1, integral, moment, starts, h)

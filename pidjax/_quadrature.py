@@ -252,18 +252,21 @@ def absolute_integrals(e0, e1, integral, moment, start, h):
     m1 = moment / (h * h)
     rhs = (e1 - e0, m0 - e0, m1 - 0.5 * e0)
     a1, a2, a3 = (sum(float(_MOMENT_SOLVE[i, k]) * rhs[k] for k in range(3)) for i in range(3))
-    # Start from the root of the quadratic matching both ends and int e
-    # (one root in [0, 1] where the ends differ in sign), then one Newton
-    # step on the cubic, kept if it stays in the step.
+    # Start from the root of the quadratic matching both ends and int e:
+    # where the ends differ in sign it has one root in the step, where its
+    # slope b1 + 2 b2 x is sign(e1) sqrt(D); of the two forms of that root
+    # the one without cancellation (one division, where finding both roots
+    # and keeping the one inside took two). Then one Newton step on the
+    # cubic, kept if it stays in the step.
     b2 = 3.0 * (e0 + e1) - 6.0 * m0
     b1 = (e1 - e0) - b2
     disc = jnp.maximum(b1 * b1 - 4.0 * b2 * e0, 0.0)
-    root_term = jnp.sqrt(jnp.where(crossing, disc, 1.0))
-    big = b1 + jnp.where(b1 < 0, -root_term, root_term)
-    first = -2.0 * e0 / jnp.where(big != 0, big, 1.0)
-    second = -big / jnp.where(b2 != 0, 2.0 * b2, 1.0)
-    inside = (first >= 0) & (first <= 1)
-    x = jnp.clip(jnp.where(inside, first, second), 0.0, 1.0)
+    root = jnp.sqrt(jnp.where(crossing, disc, 1.0))
+    signed = jnp.where(e1 < 0, -root, root)
+    same = (b1 < 0) == (e1 < 0)
+    numerator = jnp.where(same, 2.0 * e0, signed - b1)
+    denominator = jnp.where(same, -b1 - signed, 2.0 * b2)
+    x = jnp.clip(numerator / jnp.where(crossing & (denominator != 0), denominator, 1.0), 0.0, 1.0)
     value = e0 + x * (a1 + x * (a2 + x * a3))
     slope = a1 + x * (2.0 * a2 + 3.0 * a3 * x)
     newton = x - value / jnp.where(slope != 0, slope, 1.0)

@@ -64,6 +64,52 @@ def relative(value, reference):
     return abs(float(value) / reference - 1.0)
 
 
+def test_split_of_a_sign_change_against_quadrature():
+    """One step of a damped cosine that changes sign inside it, split by
+    ``absolute_integrals`` against adaptive quadrature split at the root
+    bracketed to round-off. The error per step, relative to ``h max |e|``,
+    falls as the cube of ``omega h`` (fifth order in the step in absolute
+    terms, as ``max |e|`` near a sign change is itself of order ``h``):
+    measured 3.3e-4 (omega h)^3 at 0.05 and 0.2, 4.1e-4 at 1."""
+    from scipy import integrate, optimize
+
+    from pidjax._quadrature import absolute_integrals
+
+    h = 0.01
+    rng = np.random.default_rng(0)
+    for omega_h in (0.05, 0.2, 0.5, 1.0):
+        omega = omega_h / h
+        rows, expected = [], []
+        while len(rows) < 50:
+            decay, phase, start = rng.uniform(-0.6, 0.6) * omega, rng.uniform(0, 2 * np.pi), rng.uniform(0, 5)
+
+            def e(s, decay=decay, phase=phase, omega=omega):
+                return np.exp(-decay * s) * np.cos(omega * s + phase)
+
+            if e(0.0) * e(h) >= 0:
+                continue
+            root = optimize.brentq(e, 0.0, h, xtol=1e-16, rtol=1e-15)
+
+            def quad(f, lo, hi):
+                return integrate.quad(f, lo, hi, epsabs=1e-17, epsrel=1e-12)[0]
+
+            timed = lambda s, e=e, start=start: (start + s) * e(s)  # noqa: E731
+            rows.append((e(0.0), e(h), quad(e, 0, h), quad(lambda s, e=e: s * e(s), 0, h), start))
+            expected.append(
+                (
+                    abs(quad(e, 0, root)) + abs(quad(e, root, h)),
+                    abs(quad(timed, 0, root)) + abs(quad(timed, root, h)),
+                )
+            )
+        e0, e1, integral, moment, start = np.array(rows).T
+        iae, itae = (np.asarray(v) for v in absolute_integrals(e0, e1, integral, moment, start, h))
+        expected = np.array(expected)
+        size = h * np.maximum(np.abs(e0), np.abs(e1))
+        tolerance = 1e-3 * omega_h**3
+        assert np.max(np.abs(iae - expected[:, 0]) / size) < tolerance, omega_h
+        assert np.max(np.abs(itae - expected[:, 1]) / (size * (start + h))) < tolerance, omega_h
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("step", ["setpoint", "load"])
 @pytest.mark.parametrize("filter_time", [None, 0.05])
