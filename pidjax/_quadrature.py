@@ -260,8 +260,12 @@ def absolute_integrals(e0, e1, integral, moment, start, h):
     # cubic, kept if it stays in the step.
     b2 = 3.0 * (e0 + e1) - 6.0 * m0
     b1 = (e1 - e0) - b2
-    disc = jnp.maximum(b1 * b1 - 4.0 * b2 * e0, 0.0)
-    root = jnp.sqrt(jnp.where(crossing, disc, 1.0))
+    disc = b1 * b1 - 4.0 * b2 * e0
+    # sqrt only where its argument is positive: a discriminant that rounds
+    # to zero (or below) at a sign change has the double root's 0, without
+    # sqrt's infinite slope there, which reverse mode would turn into NaN.
+    usable = crossing & (disc > 0)
+    root = jnp.where(usable, jnp.sqrt(jnp.where(usable, disc, 1.0)), jnp.where(crossing, 0.0, 1.0))
     signed = jnp.where(e1 < 0, -root, root)
     same = (b1 < 0) == (e1 < 0)
     numerator = jnp.where(same, 2.0 * e0, signed - b1)

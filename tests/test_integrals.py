@@ -110,6 +110,28 @@ def test_split_of_a_sign_change_against_quadrature():
         assert np.max(np.abs(itae - expected[:, 1]) / (size * (start + h))) < tolerance, omega_h
 
 
+def test_split_gradient_is_finite_where_the_discriminant_rounds_to_zero():
+    """e0 = 1, e1 = -1e-300 and int e = h / 3: the ends differ in sign, yet
+    the quadratic through them is (1 - x)^2 to round-off, its discriminant
+    exactly 0. The split's value is that of the double root; its gradient
+    was NaN (sqrt's infinite slope at 0 times a zero cotangent)."""
+    import jax
+    import jax.numpy as jnp
+
+    from pidjax._quadrature import absolute_integrals
+
+    h = 0.01
+    with jax.enable_x64(True):
+        args = [jnp.asarray(v, jnp.float64) for v in (1.0, -1e-300, h / 3, h * h / 12)]
+
+        def total(*a):
+            return sum(absolute_integrals(*a, 1.0, h))
+
+        gradient = jax.grad(total, argnums=(0, 1, 2, 3))(*args)
+        assert np.all(np.isfinite([float(g) for g in gradient]))
+        assert float(total(*args)) == pytest.approx(h / 3 + h / 3 + h * h / 12, rel=1e-12)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("step", ["setpoint", "load"])
 @pytest.mark.parametrize("filter_time", [None, 0.05])
