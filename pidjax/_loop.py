@@ -961,24 +961,19 @@ def _dead_time_step_sums(rows: _DeadTimeStepRows, seen, nodes, delayed, start_ti
     limits ``nodes`` there; the rest from those (see ``_quadrature``)."""
     size = nodes[0].shape[0]
 
-    def linear(i):
-        return (
-            sum(rows.signals[i, q] * seen[q, :size] for q in range(seen.shape[0]))
-            + sum(
-                on[i, k] * datum[k] for on, datum in zip(rows.on_data, delayed, strict=True) for k in range(len(datum))
-            )
-            + rows.constant[i]
-        )
-
-    if rows.signals.ndim == 2:
+    # Both rows act on one stack of data: the observed signals at the step
+    # starts, then each datum of the delayed signal, component by component.
+    data = jnp.concatenate([seen[:, :size]] + [jnp.stack(datum) for datum in delayed])
+    coefficients = jnp.concatenate([rows.signals, *rows.on_data], axis=1)
+    if coefficients.ndim == 2:
         # Shared rows: one product, whose result XLA keeps, where every fused
         # consumer of a sum of terms would recompute it.
-        data = [seen[:, :size]] + [jnp.stack(datum) for datum in delayed]
-        coefficients = jnp.concatenate([rows.signals] + [jnp.asarray(on) for on in rows.on_data], axis=1)
-        both = jnp.einsum("if,fsb->isb", coefficients, jnp.concatenate(data), precision=lax.Precision.HIGHEST)
-        integral, moment = both[0] + rows.constant[0], both[1] + rows.constant[1]
+        both = jnp.einsum("if,fsb->isb", coefficients, data, precision=lax.Precision.HIGHEST)
     else:
-        integral, moment = linear(0), linear(1)
+        # Rows per member: a batched product of such small matrices is slow on
+        # XLA's CPU backend (see ``product``), so sums of broadcast terms.
+        both = [sum(coefficients[i, f] * data[f] for f in range(data.shape[0])) for i in range(2)]
+    integral, moment = both[0] + rows.constant[0], both[1] + rows.constant[1]
     starts = start_time + h * jnp.arange(size, dtype=integral.dtype)[:, None]
     e0, e1 = nodes
     iae, itae = absolute_integrals(e0, e1, integral, moment, starts, h)

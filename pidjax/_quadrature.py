@@ -265,7 +265,7 @@ def absolute_integrals(e0, e1, integral, moment, start, h):
     # to zero (or below) at a sign change has the double root's 0, without
     # sqrt's infinite slope there, which reverse mode would turn into NaN.
     usable = crossing & (disc > 0)
-    root = jnp.where(usable, jnp.sqrt(jnp.where(usable, disc, 1.0)), jnp.where(crossing, 0.0, 1.0))
+    root = jnp.where(usable, jnp.sqrt(jnp.where(usable, disc, 1.0)), 0.0)
     signed = jnp.where(e1 < 0, -root, root)
     same = (b1 < 0) == (e1 < 0)
     numerator = jnp.where(same, 2.0 * e0, signed - b1)
