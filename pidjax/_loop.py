@@ -239,6 +239,20 @@ def rational_closed_loop(gains, plant, opts, cfg: LoopConfig) -> ClosedLoop:
     return closed_loop(gains, a_p, b_p, c_p, opts, cfg.has_filter, cfg.load)
 
 
+def paired(first, second):
+    """``first + i second``: two running sums that share their work as one
+    array. XLA computes each array it writes, and each row of a stacked
+    one, in a loop of its own that recomputes whatever it reads; IAE and
+    ITAE share the split of ``|e|`` (measured: computed twice per step in a
+    stack of the four sums), ISE and ITSE the square of the error."""
+    return lax.complex(first, second)
+
+
+def unpaired(squares, absolutes) -> Sums:
+    """The four sums from ``paired(ise, itse)`` and ``paired(iae, itae)``."""
+    return Sums(jnp.real(squares), jnp.real(absolutes), jnp.imag(absolutes), jnp.imag(squares))
+
+
 def _accumulate(sums: Sums, error, time):
     abs_error = jnp.abs(error)
     square = error * error
@@ -487,9 +501,9 @@ class _Integrated(NamedTuple):
     divergence bound."""
 
     z: jnp.ndarray
-    # One array, added to at once: as separate arrays XLA computes each sum
-    # in its own fused loop, and each of them recomputes the split of |e|.
-    sums: jnp.ndarray
+    # ISE + i ITSE and IAE + i ITAE (see :func:`paired`).
+    squares: jnp.ndarray
+    absolutes: jnp.ndarray
     diverged: jnp.ndarray
 
 
@@ -551,12 +565,13 @@ def _integrated_stretch(carry: _Integrated, start, finest, ratio, cache, count, 
         # Beyond the bound (or NaN, from absurd gains) the state freezes and
         # the penalty replaces the sums.
         frozen = ~(jnp.abs(first) <= DIVERGENCE_BOUND)
-        sums = c.sums + jnp.stack(block_sums)
+        squares = c.squares + paired(block_sums.ise, block_sums.itse)
+        absolutes = c.absolutes + paired(block_sums.iae, block_sums.itae)
         z = jnp.where(frozen, c.z, matvec(maps_k.transition, c.z))
         outputs = None
         if cfg.with_trajectory:
             outputs = (jnp.stack(errors[:k]), jnp.stack([dot(control_rows[j], c.z) for j in range(k)]))
-        return _Integrated(z, sums, c.diverged | frozen), outputs, frozen
+        return _Integrated(z, squares, absolutes, c.diverged | frozen), outputs, frozen
 
     def block_step(state, t):
         c, seen = state
@@ -585,7 +600,8 @@ def _rational_integrals(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     dtype = augmented.dtype
     n = loop.f_matrix.shape[0]
     z0 = jnp.concatenate([loop.initial, jnp.ones((1, batch), dtype)])
-    carry = _Integrated(z0, jnp.zeros((4, batch), dtype), jnp.zeros((batch,), bool))
+    zero = paired(jnp.zeros((batch,), dtype), jnp.zeros((batch,), dtype))
+    carry = _Integrated(z0, zero, zero, jnp.zeros((batch,), bool))
     start, samples = 0.0, []
     # Every stretch's step is a power of two times the finest (see
     # _rational_phases): their maps by composition from the finest step's,
@@ -621,7 +637,8 @@ def _rational_integrals(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     else:
         output = control = None
     first_error = jnp.clip(dot(error_row, z0), -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
-    return _result(Sums(*carry.sums), first_error, last_error, diverged, output, control, cfg, stable)
+    sums = unpaired(carry.squares, carry.absolutes)
+    return _result(sums, first_error, last_error, diverged, output, control, cfg, stable)
 
 
 def whole_steps_tolerance(dtype) -> float:
@@ -892,10 +909,12 @@ class _BlockCarry(NamedTuple):
     # block after its write: reading only the updated rings lets XLA update
     # them in place instead of copying them every step.
     fetched: tuple
-    # Running ISE, IAE, ITAE and ITSE sums and the count of outputs at or
-    # beyond the divergence bound, (5, batch): a sum, not a running maximum,
-    # so that a block adds to the carry in place.
-    sums: jnp.ndarray
+    # Running ISE + i ITSE and IAE + i ITAE (see :func:`paired`), and the
+    # count of outputs at or beyond the divergence bound: a sum, not a
+    # running maximum, so that a block adds to the carry in place.
+    squares: jnp.ndarray
+    absolutes: jnp.ndarray
+    beyond: jnp.ndarray
 
 
 def _integral_rows(dynamics, row, tau):
@@ -1240,14 +1259,15 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
                 weight * sum(t * jnp.abs(e) for t, e in zip(times, errors, strict=True)),
                 weight * sum(t * e * e for t, e in zip(times, errors, strict=True)),
             ]
-        sums = carry.sums + jnp.stack([*step_sums, beyond])
+        ise, iae, itae, itse = step_sums
+        squares, absolutes = carry.squares + paired(ise, itse), carry.absolutes + paired(iae, itae)
         # Bounded instead of frozen: a state this large has long taken y past
         # the divergence bound, and a clip costs no pass over the block's outputs.
         if cfg.slots == 1:
             state = out
         else:
             state = jnp.clip(out[observed_rows:], -STATE_BOUND, STATE_BOUND)
-        carry = _BlockCarry(state, line, fetched, sums)
+        carry = _BlockCarry(state, line, fetched, squares, absolutes, carry.beyond + beyond)
         if not cfg.with_trajectory:
             return carry, errors[-1]
         # w = mix sigma + constant at the start of each step (t >= 0: r = 1);
@@ -1280,7 +1300,8 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         state = jnp.zeros((n, batch), dtype)
         line = tuple(jnp.zeros((ring_rows, batch), dtype) for _ in range(2 * p * (1 + hermite)))
         fetched = fetch(line, 0)
-    init = _BlockCarry(state, line, fetched, jnp.zeros((5, batch), dtype))
+    zero = jnp.zeros((batch,), dtype)
+    init = _BlockCarry(state, line, fetched, paired(zero, zero), paired(zero, zero), zero)
 
     # A delay of whole blocks reads from before the setpoint step in its first
     # ``slots`` blocks only: two loops, each knowing which it is.
@@ -1320,8 +1341,8 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     # Node 0 reads only the time before the step, when nothing is applied: a
     # delay of at least one internal step keeps y(0+) = 0.
     first_error = jnp.full((batch,), level, dtype)
-    sums = Sums(*carry.sums[:4])
-    diverged = carry.sums[4] > 0
+    sums = unpaired(carry.squares, carry.absolutes)
+    diverged = carry.beyond > 0
     return _result(sums, first_error, last_error, diverged, output, control, cfg)
 
 
