@@ -14,10 +14,18 @@ surrogate and checks its best members on the true dead time; the converged
 reference and every reported value are the exact model's.
 
 Reports the median and 90th percentile latency, and how many updates are
-within 1 % of the converged index.
+within 1 % of the converged index. The converged references take most of a
+run (about half an hour for the exact delay on a 2-core CPU) and depend only
+on the drift, the index and the delay model: they are kept in
+``experiments/results/`` and reused by later runs with the same ones
+(``--fresh-reference`` computes them again, as it should after a change
+to the indices' numerics; the 1 % criterion does not see changes of the
+order of the indices' tolerances).
 """
 
 import argparse
+import json
+import pathlib
 import time
 
 import jax
@@ -26,6 +34,29 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 import pidjax  # noqa: E402
+
+RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+
+
+def converged(delays, index, model, fresh):
+    """The converged index of each plant of the drift, from the file of an
+    earlier run with the same drift, index and delay model unless ``fresh``."""
+    # The Pade order matters only to the Pade model.
+    if model["delay_model"] != "pade":
+        model = {"delay_model": model["delay_model"]}
+    key = {"delays": [float(d) for d in delays], "index": index, **model, "jax": jax.__version__}
+    name = "_".join(["retune_reference", *map(str, model.values()), index, str(len(delays))]) + ".json"
+    path = RESULTS / name
+    if not fresh and path.exists():
+        stored = json.loads(path.read_text())
+        if stored["key"] == key:
+            print(f"converged references from {path.name}")
+            return np.array(stored["reference"])
+    sweep = pidjax.sweep(delays, [index], 2, **model)
+    reference = [min(r.value for r in sweep.results if r.delay == d) for d in delays]
+    RESULTS.mkdir(exist_ok=True)
+    path.write_text(json.dumps({"key": key, "reference": reference}, indent=1))
+    return np.array(reference)
 
 
 def main():
@@ -37,6 +68,7 @@ def main():
     parser.add_argument("--delay-model", default="exact")
     parser.add_argument("--search-model", default=None)
     parser.add_argument("--pade-order", type=int, default=4)
+    parser.add_argument("--fresh-reference", action="store_true", help="compute the converged references again")
     args = parser.parse_args()
 
     delays = np.linspace(0.20, 0.30, args.steps)
@@ -54,9 +86,8 @@ def main():
             latencies.append(elapsed)
         values.append(result["value"])
 
-    converged = pidjax.sweep(delays, [args.index], 2, **model)
-    reference = [min(r.value for r in converged.results if r.delay == d) for d in delays]
-    ratio = np.array(values) / np.array(reference)
+    reference = converged(delays, args.index, model, args.fresh_reference)
+    ratio = np.array(values) / reference
     later = ratio[2:]
     latencies = np.array(latencies) * 1e3
     print(
