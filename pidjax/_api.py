@@ -207,6 +207,11 @@ def _check_options(options):
 
 
 def _check_gains(gains):
+    # Lists and scalars are float64 or the default float, never narrower.
+    dtype = getattr(gains, "dtype", None)
+    if dtype is not None and jnp.issubdtype(dtype, jnp.floating) and dtype.itemsize < 4:
+        # The kernels compute in the gains' precision, at least single.
+        raise ValueError(f"gains must be float32 or float64 (or integers); got dtype {dtype}")
     concrete = _concrete(gains)
     if concrete is not None:
         if not np.issubdtype(concrete.dtype, np.number) or np.iscomplexobj(concrete):

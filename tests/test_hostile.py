@@ -117,6 +117,7 @@ INVALID = [
     (lambda: pidjax.evaluate([[1.0, 1.0, 0.1]], pidjax.FOPDT(0.0, 1.0, 0.1)), "plant.gain must be non-zero"),
     (lambda: pidjax.evaluate([[np.nan, 1.0, 0.1]], pidjax.FOPDT(1.0, 1.0, 0.1)), "gains must be finite"),
     (lambda: pidjax.evaluate([[1.0, 1.0]], pidjax.FOPDT(1.0, 1.0, 0.1)), "gains must have shape"),
+    (lambda: pidjax.evaluate(np.float16([[1.0, 1.0, 0.1]]), pidjax.FOPDT(1.0, 1.0, 0.1)), "gains must be float32"),
     (lambda: pidjax.evaluate([[1.0, 1.0, 0.1]], pidjax.FOPDT(1.0, 1.0, 0.1), dt=0.0), "dt must be a positive"),
     (lambda: pidjax.evaluate([[1.0, 1.0, 0.1]], pidjax.FOPDT(1.0, 1.0, 0.1), horizon=0.001), "horizon must be at"),
     (lambda: pidjax.evaluate([[1.0, 1.0, 0.1]], pidjax.FOPDT(1.0, np.inf, 0.1)), "must be finite"),
