@@ -600,8 +600,8 @@ def _rational_integrals(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     dtype = augmented.dtype
     n = loop.f_matrix.shape[0]
     z0 = jnp.concatenate([loop.initial, jnp.ones((1, batch), dtype)])
-    zero = paired(jnp.zeros((batch,), dtype), jnp.zeros((batch,), dtype))
-    carry = _Integrated(z0, zero, zero, jnp.zeros((batch,), bool))
+    zero = jnp.zeros((batch,), dtype)
+    carry = _Integrated(z0, paired(zero, zero), paired(zero, zero), jnp.zeros((batch,), bool))
     start, samples = 0.0, []
     # Every stretch's step is a power of two times the finest (see
     # _rational_phases): their maps by composition from the finest step's,
@@ -944,8 +944,9 @@ class _DeadTimeStepRows(NamedTuple):
     (:func:`_hold_data`) and a constant; exact for the kernel's in-step model
     (the plant integrated exactly, ``w`` that polynomial)."""
 
-    signals: jnp.ndarray  # (2, observed)
-    on_data: list  # (2, m) per datum
+    # (2, observed + m per datum): on the observed signals, then on each
+    # datum of the delayed signal, component by component.
+    coefficients: jnp.ndarray
     constant: jnp.ndarray  # (2,)
 
 
@@ -968,7 +969,8 @@ def _dead_time_step_rows(loop: DeadTimeLoop, signals, observe, level, h, hermite
     in_signals = solve(state_rows.T, rows[:, :n].T).T
     zeros = jnp.zeros((2, observe.shape[0] - state_rows.shape[0]), dtype)
     by_signal = jnp.concatenate([in_signals[:, : signals.shape[0]], zeros, in_signals[:, signals.shape[0] :]], axis=1)
-    return observe, _DeadTimeStepRows(by_signal, _on_data(rows[:, n:-1], h, hermite, m), rows[:, -1])
+    coefficients = jnp.concatenate([by_signal, *_on_data(rows[:, n:-1], h, hermite, m)], axis=1)
+    return observe, _DeadTimeStepRows(coefficients, rows[:, -1])
 
 
 def _dead_time_step_sums(rows: _DeadTimeStepRows, seen, nodes, delayed, start_time, h, steps):
@@ -980,10 +982,9 @@ def _dead_time_step_sums(rows: _DeadTimeStepRows, seen, nodes, delayed, start_ti
     limits ``nodes`` there; the rest from those (see ``_quadrature``)."""
     size = nodes[0].shape[0]
 
-    # Both rows act on one stack of data: the observed signals at the step
-    # starts, then each datum of the delayed signal, component by component.
+    # The stack of data the rows act on, in the rows' order.
     data = jnp.concatenate([seen[:, :size]] + [jnp.stack(datum) for datum in delayed])
-    coefficients = jnp.concatenate([rows.signals, *rows.on_data], axis=1)
+    coefficients = rows.coefficients
     if coefficients.ndim == 2:
         # Shared rows: one product, whose result XLA keeps, where every fused
         # consumer of a sum of terms would recompute it.
