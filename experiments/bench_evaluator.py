@@ -46,8 +46,11 @@ PADE_ORDER = 10
 REFERENCE_NODES = 10
 MATCHED_NODES = 2
 FINE_NODES = 100
-SETTINGS = {"L=0.1": 0.1, "9 delays": np.array(pidjax.paper.DELAYS), "L=0.01": 0.01}
+SETTINGS = {"L=0.1": 0.1, "9 delays": np.array(pidjax.paper.DELAYS), "L=0.01": 0.01, "L=0.0997": 0.0997}
 CASES = (("dfr2", "L=0.1"), ("dfr2", "9 delays"), ("exact", "L=0.1"), ("exact", "9 delays"), ("exact", "L=0.01"))
+# A delay that no substeps align at dt = 0.01: the integrals take its own
+# grid, the sampled convention the sample grid at 4 times the steps.
+CONVENTION_CASES = (*CASES, ("exact", "L=0.0997"))
 TARGETS = {"dfr2": 100_000, "exact": 20_000}
 RATIO_TARGETS = {"python-control": 1000, "numpy": 10}
 # Rounds of the alternating pidjax / python-control / numpy calls behind the target ratios.
@@ -379,7 +382,7 @@ def bench_conventions(n, rounds):
     both conventions alternate call by call, warm, on every case; the cost is
     the median over ``rounds`` of the per-round ratios of times."""
     out = {}
-    for model, setting in CASES:
+    for model, setting in CONVENTION_CASES:
         g, p = gains(setting, n), plant(setting)
         runs = {c: evaluator(g, p, model, convention=c) for c in ("sampled", "integral")}
         compile_s = {c: timed_once(run)[1] for c, run in runs.items()}

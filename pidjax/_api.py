@@ -38,8 +38,11 @@ from ._plants import PLANT_TYPES
 # Hermite in-step model (fourth order): at 5 nodes per delay and per smallest
 # time constant or filter time the worst index is 3e-5 off (ITAE at L = 0.01,
 # Ziegler-Nichols, detuned, large-derivative and an ITAE-tuned controller), at
-# 10 2e-7. Other delays keep the linear one (second order), which at 10 nodes
-# leaves ITAE about 1.5e-3 off (Ziegler-Nichols at L = 0.1) and at 20 4e-4.
+# 10 2e-7. A single delay that no substeps align takes a grid of its own for
+# its integrals (see _delay_grid); traced delays, explicit substeps and the
+# sampled conventions keep the linear model (second order at whole steps),
+# which at 10 nodes leaves ITAE about 1.5e-3 off (Ziegler-Nichols at L = 0.1)
+# and at 20 4e-4.
 POINTS_PER_DELAY = 10
 HERMITE_POINTS = 5
 INTEGRAL_POINTS_PER_DELAY = 20
@@ -446,6 +449,7 @@ def _loop_config(
         all_zero = not positive.size
     else:
         largest, smallest, any_zero, all_zero = max_delay, None, False, False
+        positive = np.zeros(0)
     if max_delay is not None:
         largest = max(largest, max_delay)
 
@@ -492,22 +496,7 @@ def _loop_config(
             f"substeps = {n_sub} gives an internal step {h} longer than the smallest delay {smallest}; "
             "the exact model needs at least one internal step per delay"
         )
-    buffer_length = int(math.ceil(largest / h + 1e-9)) + 2 if path != "rational" else 1
-    aligned, common_steps, block, slots = False, None, 1, 0
-    if path == "dead_time" and smallest is not None and smallest > 0:
-        steps = np.unique(positive).astype(float) / h
-        tolerance = whole_steps_tolerance(positive.dtype)
-        aligned = _whole(steps, tolerance)
-        if aligned and delays.ndim == 0:
-            common_steps = int(round(float(steps[0])))
-        block = dead_time_block(int(math.floor(smallest / h * (1 + tolerance))), n_sub, MAX_BLOCK)
-        if common_steps is not None:
-            # A shared delay that is a whole number of not much shorter blocks
-            # is read a block at a time, without per-member gathers.
-            line_block = delay_line_block(common_steps, n_sub, MAX_BLOCK)
-            if 2 * line_block >= block:
-                block, slots = line_block, common_steps // line_block
-    # Otherwise a traced delay may be as short as one internal step: block 1.
+    buffer_length, aligned, common_steps, block, slots = _dead_time_layout(path, delays, positive, largest, h, n_sub)
     config = LoopConfig(
         path=path,
         delay_model=delay_model,
@@ -530,7 +519,88 @@ def _loop_config(
     # A zero delay among positive ones in the exact model takes the rational
     # (delay-free) path for those entries.
     mixed = path == "dead_time" and any_zero
+    if path == "dead_time" and integrals and substeps is None and not aligned and not any_zero:
+        grid = _delay_grid(positive, dt, n_samples, _time_scales(plant, options))
+        if grid is not None:
+            index_config = _delay_grid_config(config, grid, delays, positive, largest)
+            if not with_trajectory:
+                return index_config, mixed
+            # The samples stay on the sample grid; the indices come from the delay's.
+            config = config._replace(integrals=False, index_grid=index_config)
     return config, mixed
+
+
+def _dead_time_layout(path, delays, positive, largest, h, n_sub):
+    """The dead-time kernel's delay line at internal step ``h``, ``n_sub``
+    steps per sample: ``(buffer_length, aligned, common_steps, block, slots)``."""
+    if path == "rational":
+        return 1, False, None, 1, 0
+    # The digital kernel too keeps a line of past inputs.
+    buffer_length = int(math.ceil(largest / h + 1e-9)) + 2
+    if path != "dead_time" or delays is None or not positive.size:
+        # A traced delay may be as short as one internal step: block 1.
+        return buffer_length, False, None, 1, 0
+    smallest = float(np.min(positive))
+    steps = np.unique(positive).astype(float) / h
+    tolerance = whole_steps_tolerance(positive.dtype)
+    aligned = _whole(steps, tolerance)
+    common_steps = int(round(float(steps[0]))) if aligned and delays.ndim == 0 else None
+    block, slots = dead_time_block(int(math.floor(smallest / h * (1 + tolerance))), n_sub, MAX_BLOCK), 0
+    if common_steps is not None:
+        # A shared delay that is a whole number of not much shorter blocks
+        # is read a block at a time, without per-member gathers.
+        line_block = delay_line_block(common_steps, n_sub, MAX_BLOCK)
+        if 2 * line_block >= block:
+            block, slots = line_block, common_steps // line_block
+    return buffer_length, aligned, common_steps, block, slots
+
+
+def _delay_grid(positive, dt, n_samples, time_scale):
+    """The internal grid of a single delay that no number of substeps near
+    the default makes a whole number of steps: ``(h, whole_steps, tail)``
+    with ``h = L / n`` (``HERMITE_POINTS`` per delay and per ``time_scale``,
+    as for an aligned delay), the horizon ``whole_steps`` of them and a last
+    ``tail`` of one; None for several delays.
+
+    The echoes of an ideal derivative jump at whole multiples of the delay:
+    on this grid they fall on nodes, and the integrals keep the Hermite
+    model's fourth order, where a grid of the sample interval would smear
+    every jump over a step (first order: ITAE 1.3e-2 off at L = 0.00997, dt
+    = 0.01, even at 84 steps per delay).
+    """
+    values = np.unique(positive)
+    if values.size != 1:
+        return None
+    delay = float(values[0])
+    n = HERMITE_POINTS
+    if time_scale is not None:
+        n = max(n, math.ceil(HERMITE_POINTS * delay / time_scale))
+    h = delay / n
+    ratio = (n_samples - 1) * dt / h
+    tolerance = whole_steps_tolerance(positive.dtype)
+    whole = math.floor(ratio * (1 + tolerance))
+    tail = max(0.0, ratio - whole)
+    return h, whole, tail if tail > tolerance * max(1.0, ratio) else 0.0
+
+
+def _delay_grid_config(config, grid, delays, positive, largest):
+    """``config`` for the indices alone on the delay's grid (see :func:`_delay_grid`)."""
+    h, whole, tail = grid
+    layout = _dead_time_layout("dead_time", delays, positive, largest, h, 1)
+    buffer_length, aligned, common_steps, block, slots = layout
+    return config._replace(
+        dt=h,
+        n_samples=whole + 1,
+        substeps=1,
+        buffer_length=buffer_length,
+        block=block,
+        aligned=aligned,
+        common_steps=common_steps,
+        slots=slots,
+        with_trajectory=False,
+        integrals=True,
+        tail=tail,
+    )
 
 
 # --------------------------------------------------------------- the kernels
@@ -625,7 +695,13 @@ def _run(gains, plant, opts, cfg, mixed):
 def _evaluate_flat(gains, plant, opts, cfg, mixed, convention):
     result, stable = _run(gains, plant, opts, cfg, mixed)
     ok = stable & ~result.diverged
-    return indices_from_sums(result.sums, result.first_error, result.last_error, cfg.n_samples, cfg.dt, convention, ok)
+    return _indices(result, cfg, convention, ok)
+
+
+def _indices(result, cfg, convention, ok):
+    return indices_from_sums(
+        result.sums, result.first_error, result.last_error, cfg.n_samples, cfg.dt, convention, ok, cfg.horizon
+    )
 
 
 @partial(jax.jit, static_argnames=("cfg", "mixed"))
@@ -636,12 +712,14 @@ def _simulate_flat(gains, plant, opts, cfg, mixed):
 
 @partial(jax.jit, static_argnames=("cfg", "mixed", "convention"))
 def _simulate_indices_flat(gains, plant, opts, cfg, mixed, convention):
-    """The response and its indices, from one simulation."""
+    """The response and its indices, from one simulation, or two where the
+    indices take the delay's own grid (``cfg.index_grid``)."""
     result, stable = _run(gains, plant, opts, cfg, mixed)
     ok = stable & ~result.diverged
-    indices = indices_from_sums(
-        result.sums, result.first_error, result.last_error, cfg.n_samples, cfg.dt, convention, ok
-    )
+    if cfg.index_grid is None:
+        return result.output, result.control, ok, _indices(result, cfg, convention, ok)
+    on_grid, _ = _run(gains, plant, opts, cfg.index_grid, mixed)
+    indices = _indices(on_grid, cfg.index_grid, convention, stable & ~on_grid.diverged)
     return result.output, result.control, ok, indices
 
 
@@ -722,7 +800,11 @@ def _delay_groups(plant, options, dt, path, substeps, integrals=False, points=No
             return 0
         if path == "rational":
             return _fast_steps(v, dt, points)
-        return _exact_substeps(np.array([v]), dt, integrals, scale)
+        n = _exact_substeps(np.array([v]), dt, integrals, scale)
+        if integrals and not _whole(np.array([v * n / dt]), whole_steps_tolerance(delays.dtype)):
+            # Integrated on its own grid (see _delay_grid): a group of its own.
+            return -float(v)
+        return n
 
     scale = _time_scales(plant, options)
     keys = np.array([key(v) for v in values])[inverse]

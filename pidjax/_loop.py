@@ -79,6 +79,18 @@ class LoopConfig(NamedTuple):
     # Rational kernel with integrals: (samples, steps per sample) of each
     # stretch of the horizon in turn, finer where the response is fast.
     phases: tuple = ()
+    # Dead-time kernel with integrals: a last step of this fraction of one
+    # after the ``n_samples - 1`` whole ones, for a grid that does not divide
+    # the horizon (see ``_api._delay_grid``).
+    tail: float = 0.0
+    # The configuration that gives the indices where it is not this one: the
+    # delay's own grid, for a sample grid that the delay does not divide.
+    index_grid: LoopConfig | None = None
+
+    @property
+    def horizon(self) -> float:
+        """The time the indices integrate over."""
+        return (self.n_samples - 1 + self.tail) * self.dt
 
 
 def setpoint_level(cfg: LoopConfig) -> float:
@@ -950,8 +962,11 @@ class _DeadTimeStepRows(NamedTuple):
     constant: jnp.ndarray  # (2,)
 
 
-def _dead_time_step_rows(loop: DeadTimeLoop, signals, observe, level, h, hermite: bool):
-    """The observed rows completed to the whole state, and the step's rows.
+def _dead_time_step_rows(loop: DeadTimeLoop, signals, observe, level, h, hermite: bool, tail: float = 0.0):
+    """The observed rows completed to the whole state, the step's rows, and
+    for a ``tail`` the rows of the first ``tail`` of a step (``int e``,
+    ``int s e`` and the error at its end, the in-step model still that of
+    the whole step), else None.
 
     The stored signals and the output already determine a first-order plant's
     state; for a higher order the plant's other states are observed too
@@ -964,13 +979,20 @@ def _dead_time_step_rows(loop: DeadTimeLoop, signals, observe, level, h, hermite
     state_rows = jnp.concatenate([signals, completion])
     observe = jnp.concatenate([observe, completion])
     dynamics, error_row = _held_dynamics(loop, h, hermite, level)
-    rows = jnp.stack(_integral_rows(dynamics, error_row, h))
-    # The state part in the observed signals: xi = state_rows^-1 (observed).
-    in_signals = solve(state_rows.T, rows[:, :n].T).T
-    zeros = jnp.zeros((2, observe.shape[0] - state_rows.shape[0]), dtype)
-    by_signal = jnp.concatenate([in_signals[:, : signals.shape[0]], zeros, in_signals[:, signals.shape[0] :]], axis=1)
-    coefficients = jnp.concatenate([by_signal, *_on_data(rows[:, n:-1], h, hermite, m)], axis=1)
-    return observe, _DeadTimeStepRows(coefficients, rows[:, -1])
+
+    def in_data(rows):
+        # The state part in the observed signals: xi = state_rows^-1 (observed).
+        in_signals = solve(state_rows.T, rows[:, :n].T).T
+        zeros = jnp.zeros((rows.shape[0], observe.shape[0] - state_rows.shape[0]), dtype)
+        head = [in_signals[:, : signals.shape[0]], zeros, in_signals[:, signals.shape[0] :]]
+        coefficients = jnp.concatenate([*head, *_on_data(rows[:, n:-1], h, hermite, m)], axis=1)
+        return _DeadTimeStepRows(coefficients, rows[:, -1])
+
+    step = in_data(jnp.stack(_integral_rows(dynamics, error_row, h)))
+    if not tail:
+        return observe, step, None
+    end = error_row @ dense_expm(dynamics * (tail * h))
+    return observe, step, in_data(jnp.stack([*_integral_rows(dynamics, error_row, tail * h), end]))
 
 
 def _dead_time_step_sums(rows: _DeadTimeStepRows, seen, nodes, delayed, start_time, h, steps):
@@ -1000,6 +1022,21 @@ def _dead_time_step_sums(rows: _DeadTimeStepRows, seen, nodes, delayed, start_ti
     ise, itse = squared_integrals(e0, e1, integral, moment, starts, h)
     # Row by row: XLA's reductions over a leading axis are slow inside a loop.
     return [sum((v[j] for j in range(steps)), jnp.zeros_like(v[0])) for v in (ise, iae, itae, itse)]
+
+
+def _dead_time_tail_sums(rows: _DeadTimeStepRows, seen, nodes, delayed, step, start_time, span):
+    """ISE, IAE, ITAE and ITSE over the first ``span`` of step ``step`` of a
+    block (see :func:`_dead_time_step_sums`), from the tail's rows of
+    :func:`_dead_time_step_rows`."""
+    data = jnp.concatenate([seen[:, step]] + [jnp.stack([w[step] for w in datum]) for datum in delayed])
+    integral, moment, end = (
+        sum(_column(rows.coefficients[i])[f] * data[f] for f in range(data.shape[0])) + rows.constant[i]
+        for i in range(3)
+    )
+    e0 = nodes[0][step]
+    iae, itae = absolute_integrals(e0, end, integral, moment, start_time, span)
+    ise, itse = squared_integrals(e0, end, integral, moment, start_time, span)
+    return [ise, iae, itae, itse]
 
 
 def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
@@ -1041,18 +1078,19 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         elif trajectory_slope:
             # The output's slope at each node, for the control signal's regular part.
             observe = jnp.concatenate([observe, (loop.cy @ loop.f_matrix)[None]])
-        step_rows = None
+        step_rows = tail_rows = None
         if cfg.integrals:
-            observe, step_rows = _dead_time_step_rows(loop, signals, observe, level, h, hermite)
+            observe, step_rows, tail_rows = _dead_time_step_rows(loop, signals, observe, level, h, hermite, cfg.tail)
         # What the delayed drive and the setpoint add to the stored signals' slopes.
         slope_terms = (signals @ loop.g_matrix, signals @ loop.g_setpoint)
         hold = _hold_discretisation(loop, h, hermite)
-        return loop, observe, slope_terms, hold, step_rows
+        return loop, observe, slope_terms, hold, (step_rows, tail_rows)
 
     # The discretisation does not involve the delay, so a delay sweep of one
     # plant shares it.
     delay_free = plant._replace(delay=jnp.zeros((), plant.delay.dtype))
-    loop, observe, (slope_g, slope_r), (phi, on_data, gamma_r), step_rows = _map(plant_setup, delay_free, opts)
+    setup = _map(plant_setup, delay_free, opts)
+    loop, observe, (slope_g, slope_r), (phi, on_data, gamma_r), (step_rows, tail_rows) = setup
     shared_plant = phi.ndim == 2
     n_observed = observe.shape[0]
     transfer = _observed_transfer(_block_transfer(phi, size), _lifted(observe, 2), size)
@@ -1252,6 +1290,17 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
             if hermite:
                 w_data += [[mixed(k, slopes) for k in range(m)] for slopes in (dsig_start, dsig_end)]
             step_sums = _dead_time_step_sums(step_rows, seen, nodes, w_data, start_time, h, steps_inside)
+            if tail_rows is not None and steps_inside < size:
+                # The horizon's last, partial step: the final block's only.
+                tail_start = start_time + steps_inside * h
+                step_sums = [
+                    a + b
+                    for a, b in zip(
+                        step_sums,
+                        _dead_time_tail_sums(tail_rows, seen, nodes, w_data, steps_inside, tail_start, cfg.tail * h),
+                        strict=True,
+                    )
+                ]
         else:
             times = [sample_time + j // cfg.substeps * cfg.dt for j in rows_used]
             step_sums = [

@@ -42,15 +42,16 @@ class Indices(NamedTuple):
     stable: jnp.ndarray
 
 
-def indices_from_sums(sums, first_error, last_error, n_samples, dt, convention, ok) -> Indices:
+def indices_from_sums(sums, first_error, last_error, n_samples, dt, convention, ok, horizon=None) -> Indices:
     """The indices of one response from its running sums: sums of the
-    samples for ``"paper"`` and ``"sampled"``, integrals for ``"integral"``."""
+    samples for ``"paper"`` and ``"sampled"``, integrals for ``"integral"``
+    (over ``horizon``, by default that of the samples)."""
     if convention == "paper":
         ise, iae, itae, itse = sums.ise, sums.iae, sums.itae, sums.itse
         mse = ise / n_samples
     elif convention == "integral":
         ise, iae, itae, itse = sums.ise, sums.iae, sums.itae, sums.itse
-        mse = ise / ((n_samples - 1) * dt)
+        mse = ise / ((n_samples - 1) * dt if horizon is None else horizon)
     else:
         t_last = (n_samples - 1) * dt
         ise = dt * (sums.ise - 0.5 * (first_error**2 + last_error**2))

@@ -10,13 +10,20 @@ from pidjax import paper
 
 GAINS = np.array([[5.0, 6.0, 0.3], [1.0, 0.8, 0.4]])
 PLANT = pidjax.FOPDT(1.0, 1.0, np.array([0.1, 1.0]))
+UNALIGNED = pidjax.FOPDT(1.0, 1.0, np.array([0.0997, 0.9973]))
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "settings",
-    [dict(paper.PAPER_MODE), {"delay_model": "exact", "convention": "integral"}],
-    ids=["paper", "exact"],
+    [
+        dict(paper.PAPER_MODE),
+        {"delay_model": "exact", "convention": "integral"},
+        # Delays that no substeps near the default align: each integrated on
+        # its own grid, the horizon's last step cut short (see _delay_grid).
+        {"delay_model": "exact", "convention": "integral", "plant": UNALIGNED},
+    ],
+    ids=["paper", "exact", "exact-own-grid"],
 )
 @pytest.mark.parametrize("index", pidjax.INDEX_NAMES)
 def test_index_gradients_match_central_differences(settings, index):
@@ -27,8 +34,11 @@ def test_index_gradients_match_central_differences(settings, index):
     the paper's ITAE (a plain sum, 100 times the integral) once overflowed
     the exponential's derivative."""
 
+    settings = dict(settings)
+    plant_of_test = settings.pop("plant", PLANT)
+
     def value(gains):
-        return getattr(pidjax.evaluate(gains, PLANT, **settings), index)
+        return getattr(pidjax.evaluate(gains, plant_of_test, **settings), index)
 
     gradient = np.asarray(jax.grad(lambda g: jnp.sum(value(g)))(jnp.asarray(GAINS)))
     assert np.all(np.isfinite(gradient))

@@ -275,6 +275,65 @@ def test_a_delay_between_samples_is_aligned_by_the_default():
         assert relative(getattr(got, name), reference[name][0]) < 1e-5, name
 
 
+@pytest.mark.parametrize("delay", [0.00997, 0.0997, 0.3331])
+def test_a_delay_no_substeps_align_takes_its_own_grid(delay):
+    # 0.0997 s is 9.97 samples of 0.01 s: no number of substeps near the
+    # default makes it whole, so the indices are integrated on a grid of the
+    # delay itself (h = L / 5), where the echoes' jumps fall on nodes; on the
+    # sample grid they were smeared over a step (ITAE 1.3e-2 off at 0.00997).
+    # The horizon a whole number of delays, for the reference's grid.
+    horizon = {0.00997: 2.991, 0.0997: 9.97, 0.3331: 9.993}[delay]
+    plant = pidjax.FOPDT(1.0, 1.0, delay)
+    zn = ziegler_nichols(delay, "exact")
+    strong = np.array([0.6 / delay**0.9, 1.0 / delay**0.8, min(0.68, 0.3 + delay)])
+    gains = np.vstack([zn, 0.7 * zn, strong])
+    gains = gains[np.asarray(pidjax.is_stable(gains, plant))]
+    reference = dead_time_reference(gains, delay, horizon, nodes=60)
+    for dt in (0.01, 0.001):
+        if abs(horizon / dt - round(horizon / dt)) > 1e-9:
+            continue
+        got = pidjax.evaluate(gains, plant, dt=dt, horizon=horizon, convention="integral")
+        for name in NAMES:
+            errors = np.abs(np.asarray(getattr(got, name)) / reference[name] - 1.0)
+            assert np.all(errors < HERMITE_TOLERANCE), (delay, dt, name, errors)
+
+
+def test_the_delay_grid_ends_at_the_horizon():
+    # 0.5 s, within the transient, is 50.15 steps of 0.0997 / 10 (10 per
+    # delay for the filter): the last step is cut at the horizon. A filtered
+    # loop, against a Pade-10 loop (see below), which has no grid.
+    delay, horizon, filter_time = 0.0997, 0.5, 0.05
+    options = pidjax.PIDOptions(filter_time=filter_time)
+    gains = ziegler_nichols(delay, "exact") * np.array([[1.0, 1.0, 1.0], [0.6, 0.8, 0.5]])
+    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), horizon=horizon, options=options, convention="integral")
+    cfg, _ = _api._loop_config(
+        pidjax.FOPDT(1.0, 1.0, delay), options, "exact", 4, 0.01, 51, None, None, False, integrals=True
+    )
+    assert cfg.tail == pytest.approx(0.1505, abs=1e-3) and cfg.dt == pytest.approx(delay / 10)
+    for k, g in enumerate(gains):
+        num, den = closed_loop(g, plant_polynomials("fopdt"), delay_polynomials("pade", delay, order=10), filter_time)
+        reference = rational_integrals(num, den, horizon)
+        for name in NAMES:
+            assert relative(getattr(got, name)[k], reference[name]) < HERMITE_TOLERANCE, name
+        assert relative(got.mse[k], reference["ise"] / horizon) < HERMITE_TOLERANCE
+
+
+def test_delays_no_substeps_align_in_one_batch():
+    # Each delay on its own grid, in one call; the samples of simulate stay
+    # on the sample grid and its indices are evaluate's.
+    delays = np.array([0.0997, 0.1, 0.0531, 0.0997])
+    plant = pidjax.FOPDT(1.0, 1.0, delays)
+    gains = np.stack([ziegler_nichols(float(v), "exact") for v in delays])
+    together = pidjax.evaluate(gains, plant, horizon=6.0, convention="integral")
+    trajectory = pidjax.simulate(gains, plant, horizon=6.0, convention="integral")
+    assert trajectory.output.shape == (4, 601)
+    for k, delay in enumerate(delays):
+        alone = pidjax.evaluate(gains[k], pidjax.FOPDT(1.0, 1.0, float(delay)), horizon=6.0, convention="integral")
+        for name in NAMES:
+            assert relative(getattr(together, name)[k], float(getattr(alone, name))) < 1e-12, (k, name)
+            assert relative(getattr(trajectory.indices, name)[k], float(getattr(alone, name))) < 1e-12, (k, name)
+
+
 @pytest.mark.slow
 def test_dead_time_load_integrals():
     delay, horizon = 0.1, 8.0
