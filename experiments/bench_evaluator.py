@@ -46,6 +46,8 @@ PADE_ORDER = 10
 REFERENCE_NODES = 10
 MATCHED_NODES = 2
 FINE_NODES = 100
+# Nodes per delay of the reference integrals that pidjax's are checked against.
+INTEGRAL_NODES = 100
 SETTINGS = {"L=0.1": 0.1, "9 delays": np.array(pidjax.paper.DELAYS), "L=0.01": 0.01, "L=0.0997": 0.0997}
 CASES = (("dfr2", "L=0.1"), ("dfr2", "9 delays"), ("exact", "L=0.1"), ("exact", "9 delays"), ("exact", "L=0.01"))
 # A delay that no substeps align at dt = 0.01: the integrals take its own
@@ -302,12 +304,26 @@ def bench_cases(sizes, jobs, n_controllers, repeats, budget):
     return pj_rows, pc_rows, np_rows, results
 
 
+def reference_integrals(g, delay, nodes_per_delay):
+    """The tests' fine-step integrals of the continuous error, Richardson-extrapolated over two steps."""
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
+    from reference import dead_time_integrals, extrapolated
+
+    nodes = (nodes_per_delay, 2 * nodes_per_delay)
+    coarse, fine = (dead_time_integrals(g, 1.0, 1.0, delay, HORIZON, k) for k in nodes)
+    out = extrapolated(coarse, fine)
+    return out | {"mse": out["ise"] / HORIZON}
+
+
 def exact_accuracy(results, n_pidjax, n_controllers, fine_nodes):
-    """Errors of pidjax's default exact model and of the numpy reference against a much finer reference."""
+    """Errors of pidjax's default exact model (the integrals) against the
+    reference's integrals, and of the numpy reference's sampled indices
+    against the same reference much finer: each against its own quantity."""
     g = gains("L=0.1", n_pidjax)[:n_controllers]
     ours = {k: v[:n_controllers] for k, v in results["exact", "L=0.1", n_pidjax].items()}
+    integrals = reference_integrals(g, SETTINGS["L=0.1"], INTEGRAL_NODES) | {"stable": ours["stable"]}
     fine = numpy_exact_indices(g, SETTINGS["L=0.1"], fine_nodes) | {"stable": ours["stable"]}
-    errors = {"pidjax default": agreement(ours, fine)}
+    errors = {"pidjax default (integrals)": agreement(ours, integrals)}
     for nodes in sorted({1, MATCHED_NODES, REFERENCE_NODES}):
         errors[f"reference, {nodes} node(s)/sample"] = agreement(numpy_exact_indices(g, SETTINGS["L=0.1"], nodes), fine)
     return {"controllers": n_controllers, "fine_nodes_per_sample": fine_nodes, "errors": errors}
@@ -578,13 +594,14 @@ def print_report(summary, pc_rows, np_rows, accuracy, checks, float32, threads, 
             print(f"  {numpy_label(r)}: expm discretisation alone {alone:.3f} s, whole baseline {whole:.3f} s")
 
     print(
-        f"\nexact-model accuracy, L=0.1, {counts['n_accuracy']} controllers, "
-        f"against the reference at {counts['fine_nodes']} nodes/sample"
+        f"\nexact-model accuracy, L=0.1, {counts['n_accuracy']} controllers: pidjax's integrals against the "
+        f"reference's ({INTEGRAL_NODES} and {2 * INTEGRAL_NODES} nodes/delay, Richardson), the reference's sampled "
+        f"indices against its own at {counts['fine_nodes']} nodes/sample"
     )
     for label, a in accuracy["errors"].items():
         worst = a["worst_index"]
         print(
-            f"  {label:28}: ISE rel. error {a['max_rel_diff']['ise']:.1e}, worst {worst} {a['max_rel_diff'][worst]:.1e}"
+            f"  {label:32}: ISE rel. error {a['max_rel_diff']['ise']:.1e}, worst {worst} {a['max_rel_diff'][worst]:.1e}"
         )
 
     print("\nTargets (L=0.1)")

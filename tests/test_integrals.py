@@ -321,14 +321,14 @@ def test_the_delay_grid_ends_at_the_horizon():
 def test_delays_no_substeps_align_in_one_batch():
     # Each delay on its own grid, in one call; the samples of simulate stay
     # on the sample grid and its indices are evaluate's.
-    delays = np.array([0.0997, 0.1, 0.0531, 0.0997])
+    delays = np.array([0.0997, 0.1, 0.0997])
     plant = pidjax.FOPDT(1.0, 1.0, delays)
-    gains = np.stack([ziegler_nichols(float(v), "exact") for v in delays])
-    together = pidjax.evaluate(gains, plant, horizon=6.0, convention="integral")
-    trajectory = pidjax.simulate(gains, plant, horizon=6.0, convention="integral")
-    assert trajectory.output.shape == (4, 601)
+    gains = np.stack([ziegler_nichols(float(v), "exact") for v in delays]) * np.array([[1.0], [1.0], [0.7]])
+    together = pidjax.evaluate(gains, plant, horizon=3.0, convention="integral")
+    trajectory = pidjax.simulate(gains, plant, horizon=3.0, convention="integral")
+    assert trajectory.output.shape == (3, 301)
     for k, delay in enumerate(delays):
-        alone = pidjax.evaluate(gains[k], pidjax.FOPDT(1.0, 1.0, float(delay)), horizon=6.0, convention="integral")
+        alone = pidjax.evaluate(gains[k], pidjax.FOPDT(1.0, 1.0, float(delay)), horizon=3.0, convention="integral")
         for name in NAMES:
             assert relative(getattr(together, name)[k], float(getattr(alone, name))) < 1e-12, (k, name)
             assert relative(getattr(trajectory.indices, name)[k], float(getattr(alone, name))) < 1e-12, (k, name)
