@@ -110,6 +110,25 @@ def test_split_of_a_sign_change_against_quadrature():
         assert np.max(np.abs(itae - expected[:, 1]) / (size * (start + h))) < tolerance, omega_h
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="two sign changes inside one step are not seen: ITAE 1.4e-5 off (README, the split of |e|)",
+)
+def test_dfr2_integrals_where_the_error_dips_through_zero_inside_a_step():
+    # Near Ziegler-Nichols at L = 0.1 (gains 0.5 to 1.2 of it): the error
+    # dips through zero for 6 ms at t = 0.41 s, inside one step of the
+    # default grid, and a step whose ends share a sign is taken to keep it.
+    # Splitting such a lobe off at every step measured 1.8 times dfr2's
+    # cost and 3.2 times the true dead time's: not built so.
+    gains = np.array([11.585111389591498, 49.45984874466437, 0.45103714163009])
+    plant = pidjax.FOPDT(1.0, 1.0, 0.1)
+    got = pidjax.evaluate(gains, plant, delay_model="dfr2", convention="integral")
+    num, den = closed_loop(gains, plant_polynomials("fopdt"), delay_polynomials("dfr2", 0.1))
+    reference = rational_integrals(num, den, 15.0)
+    for name in NAMES:
+        assert relative(getattr(got, name), reference[name]) < RATIONAL_TOLERANCE, name
+
+
 def test_split_gradient_is_finite_where_the_discriminant_rounds_to_zero():
     """e0 = 1, e1 = -1e-300 and int e = h / 3: the ends differ in sign, yet
     the quadratic through them is (1 - x)^2 to round-off, its discriminant
