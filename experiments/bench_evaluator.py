@@ -185,11 +185,16 @@ def numpy_dfr2_indices(g, delays):
     }
 
 
-def numpy_exact_indices(g, delay, nodes):
+def tests_reference():
+    """The tests' independent reference module (``tests/reference.py``)."""
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
-    from reference import dead_time_reference
+    import reference
 
-    output = dead_time_reference(g, 1.0, 1.0, delay, DT, N_SAMPLES, nodes)
+    return reference
+
+
+def numpy_exact_indices(g, delay, nodes):
+    output = tests_reference().dead_time_reference(g, 1.0, 1.0, delay, DT, N_SAMPLES, nodes)
     return sampled_indices(1.0 - output, DT)
 
 
@@ -306,12 +311,10 @@ def bench_cases(sizes, jobs, n_controllers, repeats, budget):
 
 def reference_integrals(g, delay, nodes_per_delay):
     """The tests' fine-step integrals of the continuous error, Richardson-extrapolated over two steps."""
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
-    from reference import dead_time_integrals, extrapolated
-
+    reference = tests_reference()
     nodes = (nodes_per_delay, 2 * nodes_per_delay)
-    coarse, fine = (dead_time_integrals(g, 1.0, 1.0, delay, HORIZON, k) for k in nodes)
-    out = extrapolated(coarse, fine)
+    coarse, fine = (reference.dead_time_integrals(g, 1.0, 1.0, delay, HORIZON, k) for k in nodes)
+    out = reference.extrapolated(coarse, fine)
     return out | {"mse": out["ise"] / HORIZON}
 
 

@@ -661,12 +661,13 @@ def _chunked(fn, gains, plant, opts, chunk):
     return jax.tree_util.tree_map(lambda v: jnp.reshape(v, (padded, *v.shape[2:]))[:size], out)
 
 
-def _run(gains, plant, opts, cfg, mixed):
-    """The simulation of the flat batch and its stability verdict."""
+def _run(gains, plant, opts, cfg, mixed, judge=True):
+    """The simulation of the flat batch and its stability verdict (None
+    without ``judge``, for a second simulation of a batch already judged)."""
 
     def simulate_and_judge(g, p, o):
         result = SIMULATORS[cfg.path](g, p, o, cfg)
-        if result.stable is not None:
+        if result.stable is not None or not judge:
             return result, result.stable
         # The verdict is a boolean: no gradient flows through it, so none is traced.
         frozen = jax.lax.stop_gradient((g, p, o))
@@ -718,7 +719,7 @@ def _simulate_indices_flat(gains, plant, opts, cfg, mixed, convention):
     ok = stable & ~result.diverged
     if cfg.index_grid is None:
         return result.output, result.control, ok, _indices(result, cfg, convention, ok)
-    on_grid, _ = _run(gains, plant, opts, cfg.index_grid, mixed)
+    on_grid, _ = _run(gains, plant, opts, cfg.index_grid, mixed, judge=False)
     indices = _indices(on_grid, cfg.index_grid, convention, stable & ~on_grid.diverged)
     return result.output, result.control, ok, indices
 

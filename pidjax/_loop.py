@@ -995,6 +995,13 @@ def _dead_time_step_rows(loop: DeadTimeLoop, signals, observe, level, h, hermite
     return observe, step, in_data(jnp.stack([*_integral_rows(dynamics, error_row, tail * h), end]))
 
 
+def _step_data(seen, delayed, size):
+    """The stack that a block's step rows act on, in the rows' order: the
+    observed signals at the first ``size`` step starts, then each datum of
+    the delayed signal, component by component; (data, size, batch)."""
+    return jnp.concatenate([seen[:, :size]] + [jnp.stack(datum) for datum in delayed])
+
+
 def _dead_time_step_sums(rows: _DeadTimeStepRows, seen, nodes, delayed, start_time, h, steps):
     """ISE, IAE, ITAE and ITSE over the first ``steps`` steps of a block of the
     dead-time kernel starting at ``start_time``: ``int e`` and ``int s e``
@@ -1003,9 +1010,7 @@ def _dead_time_step_sums(rows: _DeadTimeStepRows, seen, nodes, delayed, start_ti
     each step (``delayed``, see :func:`_hold_data`); the error's one-sided
     limits ``nodes`` there; the rest from those (see ``_quadrature``)."""
     size = nodes[0].shape[0]
-
-    # The stack of data the rows act on, in the rows' order.
-    data = jnp.concatenate([seen[:, :size]] + [jnp.stack(datum) for datum in delayed])
+    data = _step_data(seen, delayed, size)
     coefficients = rows.coefficients
     if coefficients.ndim == 2:
         # Shared rows: one product, whose result XLA keeps, where every fused
@@ -1028,7 +1033,7 @@ def _dead_time_tail_sums(rows: _DeadTimeStepRows, seen, nodes, delayed, step, st
     """ISE, IAE, ITAE and ITSE over the first ``span`` of step ``step`` of a
     block (see :func:`_dead_time_step_sums`), from the tail's rows of
     :func:`_dead_time_step_rows`."""
-    data = jnp.concatenate([seen[:, step]] + [jnp.stack([w[step] for w in datum]) for datum in delayed])
+    data = _step_data(seen, delayed, nodes[0].shape[0])[:, step]
     integral, moment, end = (
         sum(_column(rows.coefficients[i])[f] * data[f] for f in range(data.shape[0])) + rows.constant[i]
         for i in range(3)
