@@ -337,6 +337,31 @@ def test_the_delay_grid_ends_at_the_horizon():
         assert relative(got.mse[k], reference["ise"] / horizon) < HERMITE_TOLERANCE
 
 
+@pytest.mark.parametrize("horizon", [0.5, 2.0])
+def test_the_delay_grid_ends_at_the_horizon_with_an_ideal_derivative(horizon):
+    # The cut last step behind the derivative's echoes, against the output-
+    # form reference on a grid of 1e-4 s (997 and 1994 nodes per delay, so
+    # that any horizon of whole 1e-4 s is a whole number of its steps) where
+    # pidjax's own grid is 0.0997 / 5: 25.08 and 100.30 steps. Ziegler-
+    # Nichols, a large derivative gain and the exact-delay GA's ITAE optimum.
+    delay = 0.0997
+    plant = pidjax.FOPDT(1.0, 1.0, delay)
+    gains = np.vstack(
+        [
+            ziegler_nichols(delay, "exact"),
+            [0.6 / delay**0.9, 1.0 / delay**0.8, 0.3 + delay],
+            [7.758190191463591, 7.4617825954073185, 0.2964049238764801],
+        ]
+    )
+    assert np.all(np.asarray(pidjax.is_stable(gains, plant)))
+    coarse = dead_time_integrals(gains, 1.0, 1.0, delay, horizon, 997)
+    reference = extrapolated(coarse, dead_time_integrals(gains, 1.0, 1.0, delay, horizon, 1994))
+    got = pidjax.evaluate(gains, plant, horizon=horizon, convention="integral")
+    for name in NAMES:
+        errors = np.abs(np.asarray(getattr(got, name)) / reference[name] - 1.0)
+        assert np.all(errors < HERMITE_TOLERANCE), (name, errors)
+
+
 def test_delays_no_substeps_align_in_one_batch():
     # Each delay on its own grid, in one call; the samples of simulate stay
     # on the sample grid and its indices are evaluate's.
