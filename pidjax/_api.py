@@ -75,6 +75,10 @@ INTEGRAL_POINTS = 4
 DEAD_TIME_POINTS = 10
 FAST_DELAYS = 100
 SLOW_DELAYS = 5
+# Steps per smallest delay after the fast stretch, at least, where a step
+# spans several samples (see _rational_phases).
+COARSE_POINTS_PER_DELAY = 2
+COARSE_UNITS = 8
 # At most this many steps per sample: a delay or time constant below
 # 4 dt / 1024 (4e-5 s at dt = 0.01) is not resolved. The squares stay exact;
 # |e| may then miss sign changes inside a step.
@@ -83,8 +87,11 @@ MAX_RATIONAL_STEPS = 1024
 # fixed cost of a scan step, few enough that the unrolled block compiles fast.
 MAX_BLOCK = 10
 VERDICT_POINTS = 128
-# Members simulated together, by path; see _chunked.
-CHUNK = {"rational": 512, "dead_time": 256, "digital": 1024}
+# Members simulated together, by path; see _chunked. The rational kernel's
+# at 128: at 512 its working set outgrows the cache (dfr2, L = 0.1, both
+# cores, one comparison: 512 ran the integrals at two thirds and the sampled
+# indices at a third of the throughput at 128).
+CHUNK = {"rational": 128, "dead_time": 256, "digital": 1024}
 MARGIN_POINTS = 4096
 STEP_INPUTS = ("setpoint", "load")
 """What the simulated loop responds to: a unit setpoint step, or a unit
@@ -381,13 +388,33 @@ def delay_points(delay_model: str, pade_order: int) -> int:
     return INTEGRAL_POINTS * (2 if delay_model == "dfr2" else pade_order)
 
 
-def _fast_steps(delay, dt, points):
+def _fast_steps(delay, dt, points, coarse=False):
     """Rational integration steps per sample that resolve a delay's own fast
-    dynamics: ``points`` per delay (see :func:`delay_points`)."""
-    return _steps_per_sample(points * dt / delay)
+    dynamics: ``points`` per delay (see :func:`delay_points`); ``coarse``:
+    fewer than one where that is enough (see :func:`_rational_phases`)."""
+    return (_coarse_steps if coarse else _steps_per_sample)(points * dt / delay)
 
 
-def _rational_phases(delays, plant, options, dt, n_samples, substeps, points):
+def _coarse_steps(points_per_sample):
+    """As :func:`_steps_per_sample`, but a power of two below 1 (a step of
+    several samples) where fewer than one point per sample is asked."""
+    if points_per_sample >= 1:
+        return _steps_per_sample(points_per_sample)
+    steps = 2.0 ** math.ceil(math.log2(points_per_sample) - 1e-9)
+    return 1 if steps >= 1 else steps
+
+
+def _stretch(samples, steps):
+    """``samples`` at ``steps`` per sample, as stretches of whole steps: a
+    step of ``1 / steps`` samples leaves the last few samples at one step each."""
+    if steps >= 1:
+        return ((samples, steps),)
+    per = round(1 / steps)
+    whole = samples // per * per
+    return tuple((count, k) for count, k in ((whole, steps), (samples - whole, 1)) if count)
+
+
+def _rational_phases(delays, plant, options, dt, n_samples, substeps, points, coarse=False):
     """The stretches of the rational kernel's integration grid, as
     ``((samples, steps per sample), ...)``.
 
@@ -399,6 +426,14 @@ def _rational_phases(delays, plant, options, dt, n_samples, substeps, points):
     own fast dynamics live. Powers of two, so that a batch of many delays
     falls into few groups (see :func:`_delay_groups`). ``substeps`` given:
     that many steps per sample throughout.
+
+    ``coarse`` (the indices alone, no samples): where those rules ask for
+    less than a step per sample, a step may span several samples, but
+    spans at most half the smallest delay after the fast stretch: a stable
+    loop behind a delay rings at a period of two delays or more, so that
+    every sign change of ``|e|`` still has four steps or more per period.
+    Only behind a positive delay: without one, nothing bounds the
+    closed loop's speed but the gains.
     """
     intervals = n_samples - 1
     if substeps is not None:
@@ -413,11 +448,21 @@ def _rational_phases(delays, plant, options, dt, n_samples, substeps, points):
     # period of a few delays (measured: 11 delays at L = 0.001, decaying over
     # 160): at least INTEGRAL_POINTS steps per SLOW_DELAYS delays throughout.
     base = max(base, _steps_per_sample(INTEGRAL_POINTS * dt / (SLOW_DELAYS * smallest)))
-    fast = _fast_steps(smallest, dt, points)
+    fast = _fast_steps(smallest, dt, points, coarse)
+    if coarse and base == 1:
+        slow = [COARSE_POINTS_PER_DELAY * dt / smallest] + ([] if scale is None else [INTEGRAL_POINTS * dt / scale])
+        base = min(1, _coarse_steps(max(slow)))
     fast_samples = min(intervals, math.ceil(FAST_DELAYS * float(np.max(positive)) / dt - 1e-9))
+    if base < 1:
+        # The fast stretch before steps of several samples in whole units
+        # of a power of two samples, at least an eighth of the horizon: the
+        # grid, and so the compiled kernel, is the same for every delay of a
+        # unit, not one per delay.
+        unit = 1 << max(0, math.ceil(math.log2(max(intervals / COARSE_UNITS, 1.0))))
+        fast_samples = min(intervals, -(-fast_samples // unit) * unit)
     if fast <= base or fast_samples == 0:
-        return ((intervals, base),)
-    return tuple((count, k) for count, k in ((fast_samples, fast), (intervals - fast_samples, base)) if count)
+        return _stretch(intervals, base)
+    return _stretch(fast_samples, fast) + (_stretch(intervals - fast_samples, base) if intervals > fast_samples else ())
 
 
 def _loop_config(
@@ -468,7 +513,7 @@ def _loop_config(
         n_sub = 1
         if integrals:
             points = delay_points(delay_model, pade_order)
-            phases = _rational_phases(delays, plant, options, dt, n_samples, substeps, points)
+            phases = _rational_phases(delays, plant, options, dt, n_samples, substeps, points, not with_trajectory)
     elif substeps is not None:
         if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
             raise ValueError(f"substeps must be a positive integer; got {substeps!r}")
@@ -519,6 +564,13 @@ def _loop_config(
     # A zero delay among positive ones in the exact model takes the rational
     # (delay-free) path for those entries.
     mixed = path == "dead_time" and any_zero
+    if path == "rational" and integrals and with_trajectory:
+        coarse = _rational_phases(delays, plant, options, dt, n_samples, substeps, points, True)
+        if coarse != phases:
+            # The samples from the sampled kernel (exact at every sample);
+            # the indices on steps that span several samples.
+            index_config = config._replace(with_trajectory=False, phases=coarse)
+            return config._replace(integrals=False, phases=(), index_grid=index_config), mixed
     if path == "dead_time" and integrals and substeps is None and not aligned and not any_zero:
         grid = _delay_grid(positive, dt, n_samples, _time_scales(plant, options))
         if grid is not None:
@@ -639,8 +691,8 @@ def _select(mask, when_true, when_false):
 def _chunked(fn, gains, plant, opts, chunk):
     """``fn`` over the flat batch in sequential chunks of ``chunk`` members.
 
-    A time step touches a few dozen numbers per member; in chunks of a few
-    hundred members (``CHUNK``) that working set stays in the CPU cache for
+    A time step touches a few dozen numbers per member; in chunks of one to
+    a few hundred members (``CHUNK``) that working set stays in the CPU cache for
     the whole scan instead of streaming through memory at every step.
     """
     size = gains.shape[0]
@@ -800,7 +852,7 @@ def _delay_groups(plant, options, dt, path, substeps, integrals=False, points=No
         if v == 0:
             return 0
         if path == "rational":
-            return _fast_steps(v, dt, points)
+            return _fast_steps(v, dt, points, coarse=True)
         n = _exact_substeps(np.array([v]), dt, integrals, scale)
         if integrals and not _whole(np.array([v * n / dt]), whole_steps_tolerance(delays.dtype)):
             # Integrated on its own grid (see _delay_grid): a group of its own.

@@ -616,14 +616,16 @@ def _rational_integrals(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     carry = _Integrated(z0, paired(zero, zero), paired(zero, zero), jnp.zeros((batch,), bool))
     start, samples = 0.0, []
     # Every stretch's step is a power of two times the finest (see
-    # _rational_phases): their maps by composition from the finest step's,
-    # one exponential per controller.
+    # _rational_phases; a step may span several samples, 1 / substeps):
+    # their maps by composition from the finest step's, one exponential per
+    # controller.
     finest = max(substeps for _, substeps in cfg.phases)
     one = step_integrals(augmented, error_row, cfg.dt / finest)[0]
     cache = {1: one}
     for count, substeps in cfg.phases:
+        steps = round(count * substeps)
         carry, pieces, block_power = _integrated_stretch(
-            carry, start, one, round(finest / substeps), cache, count * substeps, error_row, control_row, cfg
+            carry, start, one, round(finest / substeps), cache, steps, error_row, control_row, cfg
         )
         if cfg.with_trajectory:
             # The samples are every ``substeps``-th step start of the stretch.

@@ -47,7 +47,9 @@ def test_second_call_does_not_recompile():
     pidjax.evaluate(GAINS, PLANT, delay_model="dfr2")
     before = _api._evaluate_flat._cache_size()
     pidjax.evaluate(GAINS * 1.01, PLANT, delay_model="dfr2")
-    pidjax.evaluate(GAINS * 0.9, pidjax.FOPDT(1.0, 2.0, 0.3), delay_model="dfr2")
+    # Another plant on the same integration grid: the delay within the same
+    # unit of the fast stretch (see _api._rational_phases), a slower lag.
+    pidjax.evaluate(GAINS * 0.9, pidjax.FOPDT(1.5, 2.0, 0.101), delay_model="dfr2")
     assert _api._evaluate_flat._cache_size() == before
 
 
