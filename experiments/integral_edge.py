@@ -7,9 +7,11 @@ stable ones. Their four integrals from ``pidjax.evaluate`` (dfr2, defaults)
 against the tests' closed-form reference (``tests/reference.py``: the loop's
 step response in partial fractions, Gauss-Legendre panels split at the
 error's roots), which shares nothing with the kernels. Prints the worst
-relative error of any index under each bound.
+relative error of any index under each bound. ``--tuned``: instead, the
+dfr2 optimum of each index from ``pidjax.tune`` (a GA of 40 x 60 and the
+gradient refinement), the optimiser's own choice of controller.
 
-    python experiments/integral_edge.py [--delays 0.01 0.1 1.0]
+    python experiments/integral_edge.py [--delays 0.01 0.1 1.0] [--tuned]
 """
 
 from __future__ import annotations
@@ -36,6 +38,26 @@ FACTORS = (0.2, 1.5)
 HORIZON = 15.0
 
 
+def reference_errors(gains, delay, got):
+    """The relative error of each index in ``got`` (name: value, one controller)."""
+    num, den = closed_loop(gains, plant_polynomials("fopdt"), delay_polynomials("dfr2", delay))
+    reference = rational_integrals(num, den, HORIZON, panel=2e-3, fast=(1000 * delay, delay / 8))
+    return {name: abs(got[name] / reference[name] - 1.0) for name in NAMES}
+
+
+def tuned_errors(delay):
+    plant = pidjax.FOPDT(1.0, 1.0, delay)
+    rows = []
+    for index in NAMES:
+        gains = np.asarray(
+            pidjax.tune(plant, index.upper(), delay_model="dfr2", population=40, generations=60).gains, float
+        )
+        got = pidjax.evaluate(gains, plant, delay_model="dfr2", horizon=HORIZON)
+        errors = reference_errors(gains, delay, {name: float(getattr(got, name)) for name in NAMES})
+        rows.append((index, gains, max(errors.values()), max(errors, key=errors.get)))
+    return rows
+
+
 def worst_errors(delay):
     plant = pidjax.FOPDT(1.0, 1.0, delay)
     zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant, delay_model="dfr2"), float)
@@ -49,10 +71,8 @@ def worst_errors(delay):
         members = members[np.argsort(-ms[members])][:LEAST_ROBUST]
         worst, where = 0.0, None
         for i in members:
-            num, den = closed_loop(gains[i], plant_polynomials("fopdt"), delay_polynomials("dfr2", delay))
-            reference = rational_integrals(num, den, HORIZON, panel=2e-3, fast=(1000 * delay, delay / 8))
-            for name in NAMES:
-                error = abs(float(getattr(got, name)[i]) / reference[name] - 1.0)
+            values = {name: float(getattr(got, name)[i]) for name in NAMES}
+            for name, error in reference_errors(gains[i], delay, values).items():
                 if error > worst:
                     worst, where = error, name
         rows.append((bound, float(ms[members].max()), len(members), worst, where))
@@ -62,7 +82,15 @@ def worst_errors(delay):
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--delays", type=float, nargs="+", default=[0.01, 0.1, 1.0])
+    p.add_argument("--tuned", action="store_true", help="the tuned optimum of each index instead")
     args = p.parse_args()
+    if args.tuned:
+        print("| L | tuned for | gains | worst relative error | index |")
+        print("|---|---|---|---|---|")
+        for delay in args.delays:
+            for index, gains, worst, name in tuned_errors(delay):
+                print(f"| {delay:g} | {index.upper()} | {np.round(gains, 4).tolist()} | {worst:.1e} | {name} |")
+        return
     print("| L | Ms bound | largest Ms | controllers | worst relative error | index |")
     print("|---|---|---|---|---|---|")
     for delay in args.delays:

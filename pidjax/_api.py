@@ -357,9 +357,14 @@ def _exact_substeps(positive_delays, dt, integrals=False, time_scale=None):
     return _aligned_substeps(positive_delays, dt, aligned_minimum, minimum, tolerance)
 
 
+def _least_power_of_two(x) -> float:
+    """The least power of two at least ``x`` (> 0), below 1 too."""
+    return 2.0 ** math.ceil(math.log2(x) - 1e-9)
+
+
 def _power_of_two_steps(points_per_scale) -> int:
     """The least power of two at least ``points_per_scale`` (and 1)."""
-    return 1 << max(0, math.ceil(math.log2(max(points_per_scale, 1.0)) - 1e-9))
+    return int(_least_power_of_two(max(points_per_scale, 1.0)))
 
 
 def _time_scales(plant, options):
@@ -400,7 +405,7 @@ def _coarse_steps(points_per_sample):
     several samples) where fewer than one point per sample is asked."""
     if points_per_sample >= 1:
         return _steps_per_sample(points_per_sample)
-    steps = 2.0 ** math.ceil(math.log2(points_per_sample) - 1e-9)
+    steps = _least_power_of_two(points_per_sample)
     return 1 if steps >= 1 else steps
 
 
@@ -513,7 +518,11 @@ def _loop_config(
         n_sub = 1
         if integrals:
             points = delay_points(delay_model, pade_order)
-            phases = _rational_phases(delays, plant, options, dt, n_samples, substeps, points, not with_trajectory)
+            # The indices alone may take steps of several samples; samples need a step per sample.
+            index_phases = _rational_phases(delays, plant, options, dt, n_samples, substeps, points, True)
+            phases = index_phases
+            if with_trajectory:
+                phases = _rational_phases(delays, plant, options, dt, n_samples, substeps, points)
     elif substeps is not None:
         if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
             raise ValueError(f"substeps must be a positive integer; got {substeps!r}")
@@ -564,13 +573,11 @@ def _loop_config(
     # A zero delay among positive ones in the exact model takes the rational
     # (delay-free) path for those entries.
     mixed = path == "dead_time" and any_zero
-    if path == "rational" and integrals and with_trajectory:
-        coarse = _rational_phases(delays, plant, options, dt, n_samples, substeps, points, True)
-        if coarse != phases:
-            # The samples from the sampled kernel (exact at every sample);
-            # the indices on steps that span several samples.
-            index_config = config._replace(with_trajectory=False, phases=coarse)
-            return config._replace(integrals=False, phases=(), index_grid=index_config), mixed
+    if path == "rational" and integrals and index_phases != phases:
+        # The samples from the sampled kernel (exact at every sample); the
+        # indices on steps that span several samples.
+        index_config = config._replace(with_trajectory=False, phases=index_phases)
+        return config._replace(integrals=False, phases=(), index_grid=index_config), mixed
     if path == "dead_time" and integrals and substeps is None and not aligned and not any_zero:
         grid = _delay_grid(positive, dt, n_samples, _time_scales(plant, options))
         if grid is not None:
