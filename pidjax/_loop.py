@@ -552,8 +552,7 @@ def _integrated_stretch(carry: _Integrated, start, finest, ratio, cache, count, 
     each step's start."""
     m = RATIONAL_BLOCK
     full, rest = divmod(count, m)
-    maps = repeated(finest, tuple(ratio * k for k in (1, m) + ((rest,) if rest else ())), cache)
-    one, block = maps[0], maps[1]
+    one, block = repeated(finest, (ratio, ratio * m), cache)
     step = one.length
     a = one.transition
     values, integrals, moments = (
@@ -590,15 +589,24 @@ def _integrated_stretch(carry: _Integrated, start, finest, ratio, cache, count, 
         following, outputs, frozen = advance(c, seen, t, block, m)
         return (following, jnp.where(frozen, seen, _seen(after, c.z))), outputs
 
-    starts = start + jnp.arange(full, dtype=error_row.dtype) * (m * step)
-    (carry, _), outputs = lax.scan(block_step, (carry, _seen(rows(m), carry.z)), starts)
+    def single_step(c, t):
+        following, outputs, _ = advance(c, _seen(rows(1), c.z), t, one, 1)
+        return following, outputs
+
     pieces = []
-    if cfg.with_trajectory:
-        pieces.append(tuple(jnp.reshape(o, (-1,) + o.shape[2:]) for o in outputs))
+    if full:
+        starts = start + jnp.arange(full, dtype=error_row.dtype) * (m * step)
+        (carry, _), outputs = lax.scan(block_step, (carry, _seen(rows(m), carry.z)), starts)
+        pieces.append(outputs)
     if rest:
-        carry, tail, _ = advance(carry, _seen(rows(rest), carry.z), start + full * m * step, maps[2], rest)
-        if cfg.with_trajectory:
-            pieces.append(tail)
+        # The last steps one at a time: one more copy of the step's sums in
+        # the compiled program where an unrolled tail of up to seven had
+        # been as large as the block itself.
+        starts = start + full * m * step + jnp.arange(rest, dtype=error_row.dtype) * step
+        carry, outputs = lax.scan(single_step, carry, starts)
+        pieces.append(outputs)
+    if cfg.with_trajectory:
+        pieces = [tuple(jnp.reshape(o, (-1,) + o.shape[2:]) for o in outputs) for outputs in pieces]
     return carry, pieces, block.transition
 
 
@@ -622,6 +630,8 @@ def _rational_integrals(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     finest = max(substeps for _, substeps in cfg.phases)
     one = step_integrals(augmented, error_row, cfg.dt / finest)[0]
     cache = {1: one}
+    # Every power of two that a stretch needs, in one chain of doublings.
+    repeated(one, [round(finest / substeps) * RATIONAL_BLOCK for _, substeps in cfg.phases], cache)
     for count, substeps in cfg.phases:
         steps = round(count * substeps)
         carry, pieces, block_power = _integrated_stretch(

@@ -183,12 +183,39 @@ def repeated(one: StepIntegrals, counts, cache=None) -> tuple[StepIntegrals, ...
     ``counts``, by binary composition; ``cache`` (powers of two of ``one``
     by count) is shared between calls."""
     cache = {1: one} if cache is None else cache
+    _double_into(cache, max(counts).bit_length() - 1)
     out = []
     for count in counts:
         if count not in cache:
             cache[count] = binary_power(one, count, _join, cache)
         out.append(cache[count])
     return tuple(out)
+
+
+def _double_into(cache, doublings: int):
+    """Puts the powers ``2**k`` of ``cache[1]`` up to ``k = doublings`` into
+    ``cache``, each the last one joined with itself in a scan: one join
+    compiled where unrolled doublings compiled one each (the first
+    ``jax.grad`` of dfr2's ITAE at L = 0.1 spent most of its compilation
+    on seven of them)."""
+    done = 0
+    while 2 ** (done + 1) in cache:
+        done += 1
+    if done >= doublings:
+        return
+    last = cache[2**done]
+
+    def double(carry, _):
+        maps, length = carry
+        half = StepIntegrals(*maps, length=length)
+        doubled = tuple(_join(half, half))[:5]
+        return (doubled, 2.0 * length), doubled
+
+    length = jnp.asarray(last.length, last.transition.dtype)
+    _, stacked = lax.scan(double, (tuple(last)[:5], length), None, length=doublings - done)
+    for k in range(done + 1, doublings + 1):
+        maps = (field[k - done - 1] for field in stacked)
+        cache[2**k] = StepIntegrals(*maps, length=last.length * 2 ** (k - done))
 
 
 def _join(first: StepIntegrals, second: StepIntegrals) -> StepIntegrals:

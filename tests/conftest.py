@@ -7,12 +7,6 @@ import shutil
 import sys
 import tempfile
 
-# The tests' programs are small and their time is mostly compilation: LLVM's
-# optimisation passes off shorten the suite by about a fifth. The tolerances
-# hold either way (XLA's CPU backend uses no fast-math), and subprocesses
-# inherit the flag, so runs compared bit for bit are compiled alike.
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
-
 # The same programs compile in many modules (each module drops its
 # executables, see below), in both test workers and in the command-line
 # tests' subprocesses: one on-disk cache for the whole run serves the

@@ -1,0 +1,116 @@
+"""Cold compile times of the integral kernels, this tree against a git revision.
+
+Each case runs in a fresh process (no compilation cache) and times its first
+call, which is tracing and compilation and one evaluation: ``evaluate`` of
+128 controllers (dfr2 at L = 0.1, dfr2 over the paper's nine delays, the
+true dead time at L = 0.1) and the first ``jax.grad`` of the summed ITAE of
+8 controllers (dfr2 and the true dead time at L = 0.1), with the
+``"integral"`` convention and no compiler flags. With ``--against REV``
+the same cases run on that revision too (a temporary git worktree), the two
+trees alternating case by case, ``--rounds`` times: medians per tree and
+their ratio.
+
+    python experiments/bench_compile.py [--against HEAD] [--rounds 3] [--cases dfr2-grad ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import statistics
+import subprocess
+import sys
+import tempfile
+
+from _bench import RESULTS, load_average, table, write_json
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+NINE = "0.01,0.025,0.05,0.075,0.1,0.25,0.5,0.75,1.0"
+CASES = {
+    "dfr2 L=0.1": ("dfr2", "0.1", "evaluate"),
+    "dfr2 9 delays": ("dfr2", NINE, "evaluate"),
+    "exact L=0.1": ("exact", "0.1", "evaluate"),
+    "dfr2 grad L=0.1": ("dfr2", "0.1", "grad"),
+    "exact grad L=0.1": ("exact", "0.1", "grad"),
+}
+CHILD = """
+import sys, time
+import jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_enable_x64", True)
+import pidjax
+model, delays, kind = sys.argv[1:]
+delay = np.array([float(d) for d in delays.split(",")]) if "," in delays else float(delays)
+plant = pidjax.FOPDT(1.0, 1.0, delay)
+start = time.perf_counter()
+if kind == "evaluate":
+    gains = np.ones((128, 1, 3)) * np.array([1.0, 1.0, 0.1])
+    jax.block_until_ready(pidjax.evaluate(gains, plant, delay_model=model).itae)
+else:
+    gains = jnp.ones((8, 3)) * jnp.array([1.0, 1.0, 0.1])
+    jax.block_until_ready(jax.grad(lambda g: jnp.sum(pidjax.evaluate(g, plant, delay_model=model).itae))(gains))
+print(time.perf_counter() - start)
+"""
+
+
+def first_call(tree: pathlib.Path, case: str) -> float:
+    """Seconds of the case's first call in a fresh process importing pidjax from ``tree``."""
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_COMPILATION_CACHE_DIR")}
+    env["PYTHONPATH"] = str(tree)
+    out = subprocess.run(
+        [sys.executable, "-c", CHILD, *CASES[case]], env=env, cwd=tempfile.gettempdir(), capture_output=True, text=True
+    )
+    if out.returncode:
+        raise RuntimeError(f"{case} on {tree}: {out.stderr[-2000:]}")
+    return float(out.stdout.split()[-1])
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--against", help="a git revision to compare with (for example HEAD)")
+    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--cases", nargs="+", choices=sorted(CASES), default=list(CASES))
+    p.add_argument("--output", type=pathlib.Path, default=RESULTS / "bench_compile.json")
+    args = p.parse_args()
+    if args.rounds < 1:
+        p.error("--rounds must be at least 1")
+    load = load_average()
+    with tempfile.TemporaryDirectory() as scratch:
+        trees = {"this tree": ROOT}
+        if args.against:
+            base = pathlib.Path(scratch) / "base"
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(base), args.against], check=True)
+            trees[args.against] = base
+        try:
+            times = {(name, case): [] for name in trees for case in args.cases}
+            for _ in range(args.rounds):
+                for case in args.cases:
+                    for name, tree in trees.items():
+                        times[name, case].append(first_call(tree, case))
+        finally:
+            if args.against:
+                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base)], check=True)
+    medians = {key: statistics.median(v) for key, v in times.items()}
+    headers = ["case", *(f"{name} s" for name in trees)] + (["ratio"] if args.against else [])
+    rows = []
+    for case in args.cases:
+        row = [case, *(f"{medians[name, case]:.1f}" for name in trees)]
+        if args.against:
+            row.append(f"{medians['this tree', case] / medians[args.against, case]:.2f}")
+        rows.append(row)
+    print(f"first calls, medians of {args.rounds} fresh processes (load average at start {load})")
+    print(table(headers, rows))
+    write_json(
+        args.output,
+        {
+            "benchmark": "bench_compile",
+            "load_average": [load, load_average()],
+            "rounds": args.rounds,
+            "against": args.against,
+            "times_s": {f"{name} | {case}": v for (name, case), v in times.items()},
+        },
+    )
+
+
+if __name__ == "__main__":
+    main()
