@@ -6,9 +6,10 @@ call, which is tracing and compilation and one evaluation: ``evaluate`` of
 true dead time at L = 0.1) and the first ``jax.grad`` of the summed ITAE of
 8 controllers (dfr2 and the true dead time at L = 0.1), with the
 ``"integral"`` convention and no compiler flags. With ``--against REV``
-the same cases run on that revision too (a temporary git worktree), the two
-trees alternating case by case, ``--rounds`` times: medians per tree and
-their ratio.
+the same cases run on that revision's ``pidjax`` too (``git archive`` into
+a temporary folder), the two trees alternating case by case, which goes
+first swapped every round, ``--rounds`` times: medians per tree and their
+ratio.
 
     python experiments/bench_compile.py [--against HEAD] [--rounds 3] [--cases dfr2-grad ...]
 """
@@ -39,7 +40,8 @@ import sys, time
 import jax, jax.numpy as jnp, numpy as np
 jax.config.update("jax_enable_x64", True)
 import pidjax
-model, delays, kind = sys.argv[1:]
+model, delays, kind, tree = sys.argv[1:]
+assert pidjax.__file__.startswith(tree), (pidjax.__file__, tree)
 delay = np.array([float(d) for d in delays.split(",")]) if "," in delays else float(delays)
 plant = pidjax.FOPDT(1.0, 1.0, delay)
 start = time.perf_counter()
@@ -51,6 +53,8 @@ else:
     jax.block_until_ready(jax.grad(lambda g: jnp.sum(pidjax.evaluate(g, plant, delay_model=model).itae))(gains))
 print(time.perf_counter() - start)
 """
+# A first call that takes longer has hung.
+TIMEOUT_S = 1200
 
 
 def first_call(tree: pathlib.Path, case: str) -> float:
@@ -58,7 +62,12 @@ def first_call(tree: pathlib.Path, case: str) -> float:
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_COMPILATION_CACHE_DIR")}
     env["PYTHONPATH"] = str(tree)
     out = subprocess.run(
-        [sys.executable, "-c", CHILD, *CASES[case]], env=env, cwd=tempfile.gettempdir(), capture_output=True, text=True
+        [sys.executable, "-c", CHILD, *CASES[case], str(tree)],
+        env=env,
+        cwd=tempfile.gettempdir(),
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT_S,
     )
     if out.returncode:
         raise RuntimeError(f"{case} on {tree}: {out.stderr[-2000:]}")
@@ -78,18 +87,18 @@ def main():
     with tempfile.TemporaryDirectory() as scratch:
         trees = {"this tree": ROOT}
         if args.against:
-            base = pathlib.Path(scratch) / "base"
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(base), args.against], check=True)
+            base = pathlib.Path(scratch)
+            archive = subprocess.run(
+                ["git", "-C", str(ROOT), "archive", args.against, "pidjax"], capture_output=True, check=True
+            )
+            subprocess.run(["tar", "-x", "-C", str(base)], input=archive.stdout, check=True)
             trees[args.against] = base
-        try:
-            times = {(name, case): [] for name in trees for case in args.cases}
-            for _ in range(args.rounds):
-                for case in args.cases:
-                    for name, tree in trees.items():
-                        times[name, case].append(first_call(tree, case))
-        finally:
-            if args.against:
-                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base)], check=True)
+        times = {(name, case): [] for name in trees for case in args.cases}
+        for round_ in range(args.rounds):
+            order = list(trees.items())
+            for case in args.cases:
+                for name, tree in order[:: 1 - 2 * (round_ % 2)]:
+                    times[name, case].append(first_call(tree, case))
     medians = {key: statistics.median(v) for key, v in times.items()}
     headers = ["case", *(f"{name} s" for name in trees)] + (["ratio"] if args.against else [])
     rows = []

@@ -613,7 +613,8 @@ def _integrated_stretch(carry: _Integrated, start, finest, ratio, cache, count, 
 def _rational_integrals(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     """The rational loop with its indices as exact integrals of the
     continuous error (see ``_quadrature``), over the stretches of
-    ``cfg.phases``, each advanced 8 steps per scan step."""
+    ``cfg.phases``, each advanced 8 steps per scan step (its last steps,
+    fewer than 8, one at a time)."""
     batch = gains.shape[0]
     level = setpoint_level(cfg)
     loop, augmented, error_row, control_row = _map(partial(_deviation_setup, cfg=cfg), gains, plant, opts)

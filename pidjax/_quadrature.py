@@ -180,8 +180,10 @@ def step_integrals(m, r, h: float, counts=(1,)) -> tuple[StepIntegrals, ...]:
 
 def repeated(one: StepIntegrals, counts, cache=None) -> tuple[StepIntegrals, ...]:
     """The maps of ``count`` consecutive steps of ``one`` for each count of
-    ``counts``, by binary composition; ``cache`` (powers of two of ``one``
-    by count) is shared between calls."""
+    ``counts``: the powers of two by a scanned chain of doublings, the other
+    counts by binary composition of those; ``cache`` (the maps by count) is
+    shared between calls."""
+    counts = tuple(counts)
     cache = {1: one} if cache is None else cache
     _double_into(cache, max(counts).bit_length() - 1)
     out = []
