@@ -39,10 +39,11 @@ from ._plants import PLANT_TYPES
 # time constant or filter time the worst index is 3e-5 off (ITAE at L = 0.01,
 # Ziegler-Nichols, detuned, large-derivative and an ITAE-tuned controller), at
 # 10 2e-7. A single delay that no substeps align takes a grid of its own for
-# its integrals (see _delay_grid); traced delays, explicit substeps and the
-# sampled conventions keep the linear model (second order at whole steps),
-# which at 10 nodes leaves ITAE about 1.5e-3 off (Ziegler-Nichols at L = 0.1)
-# and at 20 4e-4.
+# its integrals (see _delay_grid), and traced delays, several such delays or
+# an explicit substeps one per member (see _member_grid_config). The sampled
+# conventions keep the linear model on the sample grid (second order at
+# whole steps), which at 10 nodes leaves ITAE about 1.5e-3 off (Ziegler-
+# Nichols at L = 0.1) and at 20 4e-4.
 POINTS_PER_DELAY = 10
 HERMITE_POINTS = 5
 INTEGRAL_POINTS_PER_DELAY = 20
@@ -586,14 +587,19 @@ def _loop_config(
         # indices on steps that span several samples.
         index_config = config._replace(with_trajectory=False, phases=index_phases)
         return config._replace(integrals=False, phases=(), index_grid=index_config), mixed
-    if path == "dead_time" and integrals and substeps is None and not aligned and not any_zero:
-        grid = _delay_grid(positive, dt, n_samples, _time_scales(plant, options))
+    if path == "dead_time" and integrals and not aligned:
+        scale = _time_scales(plant, options)
+        grid = None
+        if substeps is None and delays is not None and not any_zero:
+            grid = _delay_grid(positive, dt, n_samples, scale)
         if grid is not None:
             index_config = _delay_grid_config(config, grid, delays, positive, largest)
-            if not with_trajectory:
-                return index_config, mixed
-            # The samples stay on the sample grid; the indices come from the delay's.
-            config = config._replace(integrals=False, index_grid=index_config)
+        else:
+            index_config = _member_grid_config(config, _least_member_step(h, substeps, smallest, scale), largest)
+        if not with_trajectory:
+            return index_config, mixed
+        # The samples stay on the sample grid; the indices come from the delay's.
+        config = config._replace(integrals=False, index_grid=index_config)
     return config, mixed
 
 
@@ -667,6 +673,35 @@ def _delay_grid_config(config, grid, delays, positive, largest):
         with_trajectory=False,
         integrals=True,
         tail=tail,
+    )
+
+
+def _least_member_step(h, substeps, smallest, time_scale):
+    """The least internal step of members on grids of their own (see
+    :func:`_member_grid_config`): the step ``dt / substeps`` asked for or
+    that a traced delay runs at; else ``HERMITE_POINTS`` per smallest delay
+    and per ``time_scale``, as on an aligned grid."""
+    if substeps is not None or smallest is None:
+        return h
+    return min(smallest, time_scale or smallest) / HERMITE_POINTS
+
+
+def _member_grid_config(config, least, largest):
+    """``config`` for the indices alone, each member on a grid of its own
+    (``LoopConfig.grid``): delays that no grid of the batch divides."""
+    n_steps = int(math.ceil(config.horizon / least * (1 - 1e-9)))
+    return config._replace(
+        dt=least,
+        n_samples=n_steps + 1,
+        substeps=1,
+        buffer_length=int(math.ceil(largest / least + 1e-9)) + 2,
+        block=1,
+        aligned=True,
+        common_steps=None,
+        slots=0,
+        with_trajectory=False,
+        integrals=True,
+        grid=(least, config.dt, config.n_samples),
     )
 
 
@@ -752,7 +787,11 @@ def _run(gains, plant, opts, cfg, mixed, judge=True):
         # Members without delay take the exact, delay-free rational path.
         zero_delay = jnp.broadcast_to(zero_delay, stable.shape)
         no_delay_cfg = cfg._replace(path="rational", substeps=1)
-        direct = SIMULATORS["rational"](gains, plant, opts, no_delay_cfg)
+        if cfg.grid:
+            # The rational path's phases are in samples of the sample grid.
+            no_delay_cfg = no_delay_cfg._replace(dt=cfg.grid[1], n_samples=cfg.grid[2], grid=())
+        # Its own verdict is taken below; the dead-time kernel's result has none.
+        direct = SIMULATORS["rational"](gains, plant, opts, no_delay_cfg)._replace(stable=None)
         direct_stable = _batched(lambda g, p, o: _rational_stable(g, p, o, no_delay_cfg), gains, plant, opts)
         result = _select(zero_delay, direct, result)
         stable = jnp.where(zero_delay, direct_stable, stable)
@@ -1092,10 +1131,17 @@ def evaluate(
             ``"integral"`` convention 5 where the delays are whole numbers of
             steps, else 20) and the fastest time constant (see the README's
             discretisation section). More buys accuracy of the true
-            dead time's integrals.
+            dead time's integrals. Where the delay does not divide
+            ``dt / substeps`` (a traced delay, or several delays no substeps
+            align), the true dead time's integrals take each member on a grid
+            of its own, ``h = L / floor(L substeps / dt)``, at least
+            ``dt / substeps``.
         max_delay: upper bound on the delay, needed only when the delay is traced;
-            then also pass ``substeps`` so that every delay spans at least one
-            internal step (zero delays are only recognised when concrete).
+            then also pass ``substeps``: a traced delay shorter than
+            ``dt / substeps``, zero included (zero delays are only
+            recognised when concrete), gets the penalty (and ``stable``
+            False) in the integral convention, since its grid would need
+            more steps than compiled.
         threads: how many parts a large batch is split into (each of at
             least 512 members), run at once on as many cores; by default every
             core this process may use (:func:`available_cores`). Results do not

@@ -86,10 +86,20 @@ class LoopConfig(NamedTuple):
     # The configuration that gives the indices where it is not this one: the
     # delay's own grid, for a sample grid that the delay does not divide.
     index_grid: LoopConfig | None = None
+    # Dead-time kernel with integrals, for delays that no grid shared by the
+    # batch divides (traced, several unaligned, or an explicit substeps):
+    # ``(least, dt, n_samples)``, each member on its own grid of
+    # ``h = L / floor(L / least)`` (see :func:`member_grid_step`) over the
+    # horizon ``(n_samples - 1) dt`` of the samples; the kernel then runs
+    # ``self.n_samples - 1`` steps, enough at ``h >= least``, and integrates
+    # each member's over its own whole steps and last part of one.
+    grid: tuple = ()
 
     @property
     def horizon(self) -> float:
         """The time the indices integrate over."""
+        if self.grid:
+            return (self.grid[2] - 1) * self.grid[1]
         return (self.n_samples - 1 + self.tail) * self.dt
 
 
@@ -672,6 +682,19 @@ def whole_steps_tolerance(dtype) -> float:
     return max(1e-9, 4.0 * float(jnp.finfo(dtype).eps))
 
 
+def member_grid_step(delay, least, dtype):
+    """A member's internal step on a grid of its own (``LoopConfig.grid``):
+    ``h = L / n``, ``n = floor(L / least)`` whole steps per delay, so that
+    the echoes of an ideal derivative, at whole multiples of the delay, fall
+    on nodes, and ``least <= h < 2 least`` (at most ``least (1 + 1 / n)``).
+    A delay below ``least`` (one step of ``h = L``) would need more steps
+    than the kernel runs; the kernel gives it the penalty. ``least`` for a
+    zero delay."""
+    delay = jnp.asarray(delay, dtype)
+    steps = jnp.maximum(1.0, jnp.floor(delay / least * (1.0 + whole_steps_tolerance(dtype))))
+    return jnp.where(delay > 0, delay / steps, least)
+
+
 def _fractional_delay(delay, h, dtype):
     """``delay / h``, snapped to a whole number of steps when within rounding."""
     ratio = jnp.asarray(delay, dtype) / h
@@ -722,8 +745,10 @@ def _on_data(coefficients, h, hermite: bool, m: int):
     major) turned into coefficients on each datum of :func:`_hold_data`: a
     list of ``(..., m)``."""
     data = _hold_data(h, hermite)
+    # Which entries vanish does not depend on the step, which may be traced.
+    zero = [[entry == 0.0 for entry in row] for row in _hold_data(1.0, hermite)]
     parts = [coefficients[..., j * m : (j + 1) * m] for j in range(len(data))]
-    return [sum(data[j][d] * parts[j] for j in range(len(data)) if data[j][d] != 0.0) for d in range(len(data[0]))]
+    return [sum(data[j][d] * parts[j] for j in range(len(data)) if not zero[j][d]) for d in range(len(data[0]))]
 
 
 def _hold_discretisation(loop, h, hermite: bool):
@@ -975,11 +1000,11 @@ class _DeadTimeStepRows(NamedTuple):
     constant: jnp.ndarray  # (2,)
 
 
-def _dead_time_step_rows(loop: DeadTimeLoop, signals, observe, level, h, hermite: bool, tail: float = 0.0):
+def _dead_time_step_rows(loop: DeadTimeLoop, signals, observe, level, h, hermite: bool, tail=None):
     """The observed rows completed to the whole state, the step's rows, and
-    for a ``tail`` the rows of the first ``tail`` of a step (``int e``,
-    ``int s e`` and the error at its end, the in-step model still that of
-    the whole step), else None.
+    for a ``tail`` (a fraction, traced on a member's own grid) the rows of
+    the first ``tail`` of a step (``int e``, ``int s e`` and the error at its
+    end, the in-step model still that of the whole step), else None.
 
     The stored signals and the output already determine a first-order plant's
     state; for a higher order the plant's other states are observed too
@@ -1002,7 +1027,7 @@ def _dead_time_step_rows(loop: DeadTimeLoop, signals, observe, level, h, hermite
         return _DeadTimeStepRows(coefficients, rows[:, -1])
 
     step = in_data(jnp.stack(_integral_rows(dynamics, error_row, h)))
-    if not tail:
+    if tail is None:
         return observe, step, None
     end = error_row @ dense_expm(dynamics * (tail * h))
     return observe, step, in_data(jnp.stack([*_integral_rows(dynamics, error_row, tail * h), end]))
@@ -1093,6 +1118,14 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     hermite = cfg.integrals and cfg.aligned
 
     def plant_setup(p, o):
+        step, tail = h, cfg.tail or None
+        if cfg.grid:
+            # The member's own step, and the last part of one its horizon ends on.
+            step = member_grid_step(p.delay, cfg.grid[0], gains.dtype)
+            steps = cfg.horizon / step
+            tail = steps - jnp.floor(steps * (1.0 + whole_steps_tolerance(gains.dtype)))
+            tail = jnp.maximum(tail, 0.0)
+            p = p._replace(delay=jnp.zeros((), p.delay.dtype))
         loop = dead_time_plant(p, o, cfg.has_filter, cfg.load)
         observe = dead_time_signals(loop, cfg.has_filter)
         signals = observe
@@ -1104,17 +1137,23 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
             observe = jnp.concatenate([observe, (loop.cy @ loop.f_matrix)[None]])
         step_rows = tail_rows = None
         if cfg.integrals:
-            observe, step_rows, tail_rows = _dead_time_step_rows(loop, signals, observe, level, h, hermite, cfg.tail)
+            # On a member's own grid an empty last part takes a whole step's
+            # rows, masked out by the kernel, where its rows would divide by zero.
+            part = tail if tail is None or not cfg.grid else jnp.where(tail > 0, tail, 1.0)
+            observe, step_rows, tail_rows = _dead_time_step_rows(loop, signals, observe, level, step, hermite, part)
         # What the delayed drive and the setpoint add to the stored signals' slopes.
         slope_terms = (signals @ loop.g_matrix, signals @ loop.g_setpoint)
-        hold = _hold_discretisation(loop, h, hermite)
-        return loop, observe, slope_terms, hold, (step_rows, tail_rows)
+        hold = _hold_discretisation(loop, step, hermite)
+        return loop, observe, slope_terms, hold, (step_rows, tail_rows), (step, tail) if cfg.grid else ()
 
     # The discretisation does not involve the delay, so a delay sweep of one
-    # plant shares it.
-    delay_free = plant._replace(delay=jnp.zeros((), plant.delay.dtype))
-    setup = _map(plant_setup, delay_free, opts)
-    loop, observe, (slope_g, slope_r), (phi, on_data, gamma_r), (step_rows, tail_rows) = setup
+    # plant shares it; on members' own grids it does, through their steps.
+    setup = _map(plant_setup, plant if cfg.grid else plant._replace(delay=jnp.zeros((), plant.delay.dtype)), opts)
+    loop, observe, (slope_g, slope_r), (phi, on_data, gamma_r), (step_rows, tail_rows), own_grid = setup
+    if cfg.grid:
+        h, tail = own_grid
+        # The whole steps of each member's horizon; the kernel runs at least as many.
+        whole_steps = jnp.floor((cfg.horizon / h) * (1.0 + whole_steps_tolerance(gains.dtype))).astype(jnp.int32)
     shared_plant = phi.ndim == 2
     n_observed = observe.shape[0]
     transfer = _observed_transfer(_block_transfer(phi, size), _lifted(observe, 2), size)
@@ -1304,6 +1343,9 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         # from absurd gains) counts as beyond it. The penalty then replaces its sums.
         y = stored[0]
         beyond = sum(jnp.where(jnp.abs(y[j]) < DIVERGENCE_BOUND, 0.0, 1.0) for j in range(rows_inside))
+        if cfg.grid:
+            # A member's steps past its horizon do not count.
+            beyond = beyond * (index <= whole_steps)
         sample_time = (index // blocks_per_sample).astype(dtype) * (cfg.dt * size * blocks_per_sample / cfg.substeps)
         weight = 1.0 if blocks_per_sample == 1 else (index % blocks_per_sample == 0).astype(dtype)
         errors = [level - y[j] for j in rows_used]
@@ -1314,7 +1356,14 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
             if hermite:
                 w_data += [[mixed(k, slopes) for k in range(m)] for slopes in (dsig_start, dsig_end)]
             step_sums = _dead_time_step_sums(step_rows, seen, nodes, w_data, start_time, h, steps_inside)
-            if tail_rows is not None and steps_inside < size:
+            if cfg.grid:
+                # A member's whole steps, then the part of one that its horizon ends in.
+                inside = (index < whole_steps).astype(dtype)
+                at_end = ((index == whole_steps) & (tail > 0)).astype(dtype)
+                span = jnp.where(tail > 0, tail, 1.0) * h  # as the rows (see plant_setup)
+                last_part = _dead_time_tail_sums(tail_rows, seen, nodes, w_data, 0, start_time, span)
+                step_sums = [inside * a + at_end * b for a, b in zip(step_sums, last_part, strict=True)]
+            elif tail_rows is not None and steps_inside < size:
                 # The horizon's last, partial step: the final block's only.
                 tail_start = start_time + steps_inside * h
                 step_sums = [
@@ -1417,6 +1466,11 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     first_error = jnp.full((batch,), level, dtype)
     sums = unpaired(carry.squares, carry.absolutes)
     diverged = carry.beyond > 0
+    if cfg.grid:
+        # A delay shorter than the least step: its horizon needs more steps
+        # than the kernel runs (see member_grid_step).
+        least = cfg.grid[0] * (1.0 - whole_steps_tolerance(dtype))
+        diverged = diverged | (jnp.asarray(plant.delay, dtype) < least)
     return _result(sums, first_error, last_error, diverged, output, control, cfg)
 
 

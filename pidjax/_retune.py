@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._api import (
+    HERMITE_POINTS,
     UNALIGNED_REFINEMENT,
     _check_choice,
     _check_integer,
@@ -45,6 +46,19 @@ def _verified(candidates, plant, picks, settings):
     return candidates[best], values[best]
 
 
+def _traced_substeps(plant, delay, dt, convention):
+    """Default substeps for a traced delay that may drift down to half the
+    first: on the integrals a least step (each delay on a grid of its own)
+    of ``HERMITE_POINTS`` per half delay and per time constant; on the
+    sampled conventions the linear model's nodes, refined as the evaluator
+    refines a delay that is not a whole number of steps (a drifting one
+    rarely is)."""
+    if convention == "integral":
+        scales = [delay / 2] + [float(getattr(plant, name)) for name in plant.time_constant_fields]
+        return math.ceil(HERMITE_POINTS * dt / min(scales) * (1 - 1e-9))
+    return UNALIGNED_REFINEMENT * math.ceil(points_per_delay(False) * dt / (delay / 2))
+
+
 class Retuner:
     """An index-optimal PID kept up to date as the plant drifts.
 
@@ -56,11 +70,15 @@ class Retuner:
     plant of the same kind.
 
     With the exact delay model the dead time is traced, which needs a fixed
-    internal step and delay buffer: ``substeps`` (default: 10 internal
-    steps per half the first delay, times 4, the evaluator's refinement for
-    a delay that is not a whole number of steps) and ``max_delay``
-    (default: twice the first delay); a delay beyond ``max_delay`` raises
-    ValueError.
+    least internal step ``dt / substeps`` and a delay buffer: ``substeps``
+    (default for the integrals: 5 internal steps per half the first delay
+    and per plant time constant; each update's delay then takes a grid of
+    its own, ``h = L / floor(L substeps / dt)``, as :func:`pidjax.evaluate`
+    gives a traced delay; for the sampled conventions 10 per half the first
+    delay, times 4, the evaluator's refinement for a delay that is not a
+    whole number of steps) and ``max_delay`` (default: twice the first
+    delay); a delay beyond ``max_delay``, or shorter than ``dt / substeps``,
+    raises ValueError.
 
     ``search_model`` (``"pade"`` or ``"dfr2"``, with ``delay_model="exact"``)
     runs the GA on that rational surrogate of the dead time, about ten
@@ -123,14 +141,11 @@ class Retuner:
             if not (np.isfinite(self.max_delay) and self.max_delay >= delay):
                 raise ValueError(f"max_delay must be finite and at least the first delay {delay:g}; got {max_delay!r}")
             if substeps is None:
-                # Enough internal steps for a delay that drifts down to half
-                # the first, refined as the evaluator refines a delay that is
-                # not a whole number of steps: a drifting one rarely is.
-                nodes = points_per_delay(convention == "integral")
-                substeps = UNALIGNED_REFINEMENT * math.ceil(nodes * dt / (delay / 2))
+                substeps = _traced_substeps(plant, delay, dt, convention)
             settings.update(substeps=_check_integer("substeps", substeps, 1), max_delay=self.max_delay)
+            self.least_delay = dt / substeps
         else:
-            self.max_delay = None
+            self.max_delay = self.least_delay = None
         self._settings = tuple(sorted(settings.items()))
         self._search = None
         if search_model is not None:
@@ -168,8 +183,11 @@ class Retuner:
         if not isinstance(plant, self._kind):
             raise ValueError(f"plant must be a {self._kind.__name__}, as the first; got {type(plant).__name__}")
         fields = _single(plant)
-        if self.max_delay is not None and not 0 < float(plant.delay) <= self.max_delay:
-            raise ValueError(f"plant.delay must be in (0, max_delay = {self.max_delay:g}]; got {float(plant.delay)}")
+        if self.max_delay is not None and not self.least_delay <= float(plant.delay) <= self.max_delay:
+            raise ValueError(
+                f"plant.delay must be in [dt / substeps = {self.least_delay:g}, max_delay = {self.max_delay:g}]; "
+                f"got {float(plant.delay)}"
+            )
         # float64 whatever jax_enable_x64 says, as tune and sweep.
         with jax.enable_x64(True):
             return self._update(plant, fields)

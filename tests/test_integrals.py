@@ -10,6 +10,10 @@ output form on a much finer grid, Richardson-extrapolated over two steps
 
 from __future__ import annotations
 
+from functools import partial
+
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import PAPER_DELAYS
@@ -18,7 +22,7 @@ from reference import dead_time_integrals, extrapolated, rational_integrals
 
 import pidjax
 from pidjax import _api
-from pidjax._measures import indices_from_response
+from pidjax._measures import UNSTABLE_PENALTY, indices_from_response
 
 NAMES = ("ise", "iae", "itae", "itse")
 # The rational models' integrals are exact up to the split of |e| at its sign
@@ -387,13 +391,14 @@ def test_a_delay_no_substeps_align_takes_its_own_grid(delay):
     gains = np.vstack([zn, 0.7 * zn, strong])
     gains = gains[np.asarray(pidjax.is_stable(gains, plant))]
     reference = dead_time_reference(gains, delay, horizon, nodes=60)
-    for dt in (0.01, 0.001):
+    # An explicit substeps sets the least step of a grid the delay divides.
+    for dt, substeps in ((0.01, None), (0.001, None), (0.01, 4)):
         if abs(horizon / dt - round(horizon / dt)) > 1e-9:
             continue
-        got = pidjax.evaluate(gains, plant, dt=dt, horizon=horizon, convention="integral")
+        got = pidjax.evaluate(gains, plant, dt=dt, horizon=horizon, substeps=substeps, convention="integral")
         for name in NAMES:
             errors = np.abs(np.asarray(getattr(got, name)) / reference[name] - 1.0)
-            assert np.all(errors < HERMITE_TOLERANCE), (delay, dt, name, errors)
+            assert np.all(errors < HERMITE_TOLERANCE), (delay, dt, substeps, name, errors)
 
 
 def test_the_delay_grid_ends_at_the_horizon():
@@ -455,6 +460,63 @@ def test_delays_no_substeps_align_in_one_batch():
         for name in NAMES:
             assert relative(getattr(together, name)[k], float(getattr(alone, name))) < 1e-12, (k, name)
             assert relative(getattr(trajectory.indices, name)[k], float(getattr(alone, name))) < 1e-12, (k, name)
+
+
+@pytest.mark.parametrize(("dt", "substeps"), [(0.01, 3), (0.01, 1), (0.001, 3)])
+def test_a_traced_delay_takes_a_grid_of_its_own(dt, substeps):
+    # Inside jax.jit the delay is unknown when the kernel is built, so no
+    # grid of the batch can divide it: each member runs on h = L / floor(L /
+    # (dt / substeps)), with the echoes' jumps on nodes, and integrates to
+    # the horizon on its whole steps and the last part of one. On the sample
+    # grid (the linear model) these read 1.7e-3 (dt = 0.01, 3 substeps) and
+    # 4.7e-3 (1 substep) off. L = 0.125 s, 12.5 samples; the horizon 120.4
+    # delays, a whole number of the reference's steps but not of pidjax's
+    # (37 steps per delay at 0.01 s and 3 substeps: 4454.8 of them).
+    delay, horizon = 0.125, 15.05
+    zn = ziegler_nichols(delay, "exact")
+    gains = np.vstack([zn, 0.7 * zn, [0.6 / delay**0.9, 1.0 / delay**0.8, 0.3 + delay]])
+    assert np.all(np.asarray(pidjax.is_stable(gains, pidjax.FOPDT(1.0, 1.0, delay))))
+
+    @partial(jax.jit, static_argnums=1)
+    def evaluate(d, step):
+        plant = pidjax.FOPDT(1.0, 1.0, d)
+        return pidjax.evaluate(gains, plant, dt=dt, horizon=horizon, substeps=substeps, max_delay=0.3, step=step)
+
+    for step in ("setpoint", "load") if dt == 0.01 and substeps == 3 else ("setpoint",):
+        reference = dead_time_reference(gains, delay, horizon, nodes=40, step=step)
+        got = evaluate(jnp.asarray(delay), step)
+        for name in NAMES:
+            errors = np.abs(np.asarray(getattr(got, name)) / reference[name] - 1.0)
+            assert np.all(errors < HERMITE_TOLERANCE), (step, name, errors)
+
+
+def test_a_traced_delay_shorter_than_the_least_step_takes_the_penalty():
+    # One step of h = L < dt / substeps: the horizon would need more steps
+    # than the kernel runs, so the index is not computed but penalised.
+    gains = ziegler_nichols(0.1, "exact")
+    evaluate = jax.jit(lambda d: pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, d), substeps=2, max_delay=0.3))
+    short, enough = evaluate(jnp.asarray(0.004)), evaluate(jnp.asarray(0.005))
+    assert float(short.itae) == UNSTABLE_PENALTY and not bool(short.stable)
+    assert float(enough.itae) < 1.0 and bool(enough.stable)
+
+
+def test_unaligned_delays_beyond_the_kernels_of_one_call(monkeypatch):
+    # More delays that no substeps align than the kernels of one call (here
+    # one), with a zero delay among them: every member on a grid of its own
+    # of at least L_min / 5, the zero delay on the delay-free loop. Each
+    # within the Hermite bound of the delay's own grid (that grid itself is
+    # within it of the reference, above).
+    monkeypatch.setattr(_api, "MAX_DELAY_GROUPS", 1)
+    delays = np.array([0.0997, 0.3331, 0.0])
+    plant = pidjax.FOPDT(1.0, 1.0, delays)
+    gains = np.stack([ziegler_nichols(max(float(v), 0.01), "exact") for v in delays])
+    together = pidjax.evaluate(gains, plant, horizon=3.0)
+    cfg, mixed = _api._loop_config(plant, pidjax.PIDOptions(), "exact", 4, 0.01, 301, None, None, False, integrals=True)
+    assert cfg.grid == (pytest.approx(0.0997 / 5), 0.01, 301) and mixed
+    for k, delay in enumerate(delays):
+        alone = pidjax.evaluate(gains[k], pidjax.FOPDT(1.0, 1.0, float(delay)), horizon=3.0)
+        for name in NAMES:
+            assert relative(getattr(together, name)[k], float(getattr(alone, name))) < HERMITE_TOLERANCE, (k, name)
 
 
 @pytest.mark.slow

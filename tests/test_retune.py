@@ -43,16 +43,19 @@ def test_retuner_rejects_bad_plants():
     exact = pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), "ITAE", population=16, generations=4, first_generations=12)
     with pytest.raises(ValueError, match="max_delay"):
         exact.update(pidjax.FOPDT(1.0, 1.0, 0.5))
+    # Its least internal step is 0.01 s (5 per half the first delay).
+    with pytest.raises(ValueError, match=r"plant.delay must be in \[dt / substeps = 0.01"):
+        exact.update(pidjax.FOPDT(1.0, 1.0, 0.005))
     with pytest.raises(ValueError, match="index"):
         pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), "XYZ")
 
 
 def test_retuner_searching_a_surrogate_reports_the_true_dead_time():
     """search_model='pade': the GA runs on the Pade surrogate, and each
-    update's value is the exact-delay index of its gains (to 1e-3: the
-    retuner's traced delay at its fixed internal step against the
-    evaluator's step aligned to the delay); no compilation after the first
-    two updates."""
+    update's value is the exact-delay index of its gains (to 1e-6: the
+    retuner's traced delay on a grid of its own against the evaluator's
+    step aligned to the delay, both fourth order); no compilation after the
+    first two updates."""
     retuner = pidjax.Retuner(
         pidjax.FOPDT(1.0, 1.0, 0.2), "ITAE", population=16, generations=4, first_generations=12, search_model="pade"
     )
@@ -65,7 +68,7 @@ def test_retuner_searching_a_surrogate_reports_the_true_dead_time():
     assert not COMPILES
     for delay, result in zip(delays, results, strict=True):
         exact = float(pidjax.evaluate(result["gains"], pidjax.FOPDT(1.0, 1.0, delay)).itae)
-        np.testing.assert_allclose(result["value"], exact, rtol=1e-3)
+        np.testing.assert_allclose(result["value"], exact, rtol=1e-6)
     with pytest.raises(ValueError, match="search_model must be one of"):
         pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), search_model="exact")
     with pytest.raises(ValueError, match="search_model needs delay_model 'exact'"):
