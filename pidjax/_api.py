@@ -590,7 +590,7 @@ def _loop_config(
     if path == "dead_time" and integrals and not aligned:
         scale = _time_scales(plant, options)
         grid = None
-        if substeps is None and delays is not None and not any_zero:
+        if substeps is None and not any_zero:
             grid = _delay_grid(positive, dt, n_samples, scale)
         if grid is not None:
             index_config = _delay_grid_config(config, grid, delays, positive, largest)
@@ -598,7 +598,8 @@ def _loop_config(
             index_config = _member_grid_config(config, _least_member_step(h, substeps, smallest, scale), largest)
         if not with_trajectory:
             return index_config, mixed
-        # The samples stay on the sample grid; the indices come from the delay's.
+        # The samples stay on the sample grid; the indices come from the
+        # delay's grid or each member's.
         config = config._replace(integrals=False, index_grid=index_config)
     return config, mixed
 
@@ -678,10 +679,10 @@ def _delay_grid_config(config, grid, delays, positive, largest):
 
 def _least_member_step(h, substeps, smallest, time_scale):
     """The least internal step of members on grids of their own (see
-    :func:`_member_grid_config`): the step ``dt / substeps`` asked for or
-    that a traced delay runs at; else ``HERMITE_POINTS`` per smallest delay
-    and per ``time_scale``, as on an aligned grid."""
-    if substeps is not None or smallest is None:
+    :func:`_member_grid_config`): the step ``dt / substeps`` asked for (a
+    traced delay needs it); else ``HERMITE_POINTS`` per smallest delay and
+    per ``time_scale``, as on an aligned grid."""
+    if substeps is not None:
         return h
     return min(smallest, time_scale or smallest) / HERMITE_POINTS
 
@@ -689,7 +690,9 @@ def _least_member_step(h, substeps, smallest, time_scale):
 def _member_grid_config(config, least, largest):
     """``config`` for the indices alone, each member on a grid of its own
     (``LoopConfig.grid``): delays that no grid of the batch divides."""
-    n_steps = int(math.ceil(config.horizon / least * (1 - 1e-9)))
+    # One spare step: a member's whole steps are counted within a few units
+    # of round-off above the exact ratio (in float32, 1 in 1e6 steps).
+    n_steps = int(math.ceil(config.horizon / least * (1 - 1e-9))) + 1
     return config._replace(
         dt=least,
         n_samples=n_steps + 1,
@@ -785,16 +788,17 @@ def _run(gains, plant, opts, cfg, mixed, judge=True):
     result, stable = _chunked(simulate_and_judge, gains, plant_for_kernel, opts, CHUNK[cfg.path])
     if mixed:
         # Members without delay take the exact, delay-free rational path.
-        zero_delay = jnp.broadcast_to(zero_delay, stable.shape)
+        zero_delay = jnp.broadcast_to(zero_delay, result.diverged.shape)
         no_delay_cfg = cfg._replace(path="rational", substeps=1)
         if cfg.grid:
             # The rational path's phases are in samples of the sample grid.
             no_delay_cfg = no_delay_cfg._replace(dt=cfg.grid[1], n_samples=cfg.grid[2], grid=())
         # Its own verdict is taken below; the dead-time kernel's result has none.
         direct = SIMULATORS["rational"](gains, plant, opts, no_delay_cfg)._replace(stable=None)
-        direct_stable = _batched(lambda g, p, o: _rational_stable(g, p, o, no_delay_cfg), gains, plant, opts)
         result = _select(zero_delay, direct, result)
-        stable = jnp.where(zero_delay, direct_stable, stable)
+        if stable is not None:
+            direct_stable = _batched(lambda g, p, o: _rational_stable(g, p, o, no_delay_cfg), gains, plant, opts)
+            stable = jnp.where(zero_delay, direct_stable, stable)
     return result, stable
 
 
@@ -1131,11 +1135,12 @@ def evaluate(
             ``"integral"`` convention 5 where the delays are whole numbers of
             steps, else 20) and the fastest time constant (see the README's
             discretisation section). More buys accuracy of the true
-            dead time's integrals. Where the delay does not divide
-            ``dt / substeps`` (a traced delay, or several delays no substeps
-            align), the true dead time's integrals take each member on a grid
-            of its own, ``h = L / floor(L substeps / dt)``, at least
-            ``dt / substeps``.
+            dead time's integrals. Where no grid of the batch holds every
+            delay as whole steps (a traced delay, an explicit ``substeps``
+            that does not, several delays that no substeps align), the true
+            dead time's integrals take each member on a grid of its own,
+            ``h = L / floor(L / h_min)`` with ``h_min = dt / substeps`` (by
+            default a fifth of the smallest delay and time constant).
         max_delay: upper bound on the delay, needed only when the delay is traced;
             then also pass ``substeps``: a traced delay shorter than
             ``dt / substeps``, zero included (zero delays are only

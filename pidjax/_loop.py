@@ -19,6 +19,10 @@ whole flat batch (see ``_linalg`` for why):
   are not smeared when the delay is a whole number of steps. The
   scan advances a block of internal steps at a time, no longer than the
   shortest delay, so a block's delayed inputs all come from earlier blocks.
+  The integrals, where the delays are whole numbers of steps, take the
+  cubic Hermite of the delayed signal; where no grid of the batch divides
+  every delay, each member runs on a grid of its own, ``h = L / n``
+  (``LoopConfig.grid``).
 * ``digital``: actuator limits. The PID runs as a sampled-data controller at
   the internal step with zero-order hold (backward-difference derivative,
   forward-Euler integral with anti-windup); the plant and the delay, exact or
@@ -89,10 +93,10 @@ class LoopConfig(NamedTuple):
     # Dead-time kernel with integrals, for delays that no grid shared by the
     # batch divides (traced, several unaligned, or an explicit substeps):
     # ``(least, dt, n_samples)``, each member on its own grid of
-    # ``h = L / floor(L / least)`` (see :func:`member_grid_step`) over the
-    # horizon ``(n_samples - 1) dt`` of the samples; the kernel then runs
-    # ``self.n_samples - 1`` steps, enough at ``h >= least``, and integrates
-    # each member's over its own whole steps and last part of one.
+    # ``h = L / floor(L / least)`` (see :func:`member_grid`) over the
+    # horizon ``(n_samples - 1) dt`` of the samples; the kernel then steps
+    # through ``self.n_samples`` nodes, as many as ``least`` needs, and
+    # integrates each member over its own whole steps and last part of one.
     grid: tuple = ()
 
     @property
@@ -682,17 +686,33 @@ def whole_steps_tolerance(dtype) -> float:
     return max(1e-9, 4.0 * float(jnp.finfo(dtype).eps))
 
 
-def member_grid_step(delay, least, dtype):
-    """A member's internal step on a grid of its own (``LoopConfig.grid``):
-    ``h = L / n``, ``n = floor(L / least)`` whole steps per delay, so that
-    the echoes of an ideal derivative, at whole multiples of the delay, fall
-    on nodes, and ``least <= h < 2 least`` (at most ``least (1 + 1 / n)``).
-    A delay below ``least`` (one step of ``h = L``) would need more steps
-    than the kernel runs; the kernel gives it the penalty. ``least`` for a
-    zero delay."""
+class MemberGrid(NamedTuple):
+    """A member's own grid of the dead-time kernel (``LoopConfig.grid``)."""
+
+    step: jnp.ndarray  # h = L / n
+    whole_steps: jnp.ndarray  # of h within the horizon (int32)
+    tail: jnp.ndarray  # the fraction of a step after them, in [0, 1)
+    outside: jnp.ndarray  # the delay is not on such a grid: the penalty
+
+
+def member_grid(delay, cfg: LoopConfig, dtype) -> MemberGrid:
+    """``h = L / n`` with ``n = floor(L / least)`` whole steps per delay, so
+    that the echoes of an ideal derivative, at whole multiples of the delay,
+    fall on nodes, and ``least <= h < 2 least`` (at most ``least (1 + 1 /
+    n)``): the horizon is at most the kernel's steps of ``least``. Outside
+    are a delay below ``least`` (zero, or one step of ``h = L``, which would
+    need more steps than the kernel runs), a delay longer than the delay
+    line holds and a NaN; they take ``least``, which keeps every step's data
+    finite, and the penalty."""
+    least, _, _ = cfg.grid
+    tolerance = whole_steps_tolerance(dtype)
     delay = jnp.asarray(delay, dtype)
-    steps = jnp.maximum(1.0, jnp.floor(delay / least * (1.0 + whole_steps_tolerance(dtype))))
-    return jnp.where(delay > 0, delay / steps, least)
+    steps = jnp.floor(delay / least * (1.0 + tolerance))
+    outside = ~((steps >= 1.0) & (steps <= cfg.buffer_length - 2))
+    step = jnp.where(outside, least, delay / jnp.where(outside, 1.0, steps))
+    ratio = cfg.horizon / step
+    whole = jnp.floor(ratio * (1.0 + tolerance))
+    return MemberGrid(step, whole.astype(jnp.int32), jnp.maximum(ratio - whole, 0.0), outside)
 
 
 def _fractional_delay(delay, h, dtype):
@@ -1105,6 +1125,10 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     previous block itself; otherwise every member reads its own rows of a
     ring of internal steps, where the continuous signals too are kept at both
     ends of each step, so that one row holds all a step needs.
+
+    With ``cfg.grid`` each member steps at ``h = L / n`` of its own (see
+    :func:`member_grid`), one step per scan step, and its indices stop at
+    its horizon: its whole steps, then the part of one it ends in.
     """
     batch = gains.shape[0]
     h = cfg.dt / cfg.substeps
@@ -1118,13 +1142,11 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     hermite = cfg.integrals and cfg.aligned
 
     def plant_setup(p, o):
-        step, tail = h, cfg.tail or None
+        step, tail, grid = h, cfg.tail or None, ()
         if cfg.grid:
-            # The member's own step, and the last part of one its horizon ends on.
-            step = member_grid_step(p.delay, cfg.grid[0], gains.dtype)
-            steps = cfg.horizon / step
-            tail = steps - jnp.floor(steps * (1.0 + whole_steps_tolerance(gains.dtype)))
-            tail = jnp.maximum(tail, 0.0)
+            # The member's own step, and the last part of one its horizon ends in.
+            grid = member_grid(p.delay, cfg, gains.dtype)
+            step, tail = grid.step, grid.tail
             p = p._replace(delay=jnp.zeros((), p.delay.dtype))
         loop = dead_time_plant(p, o, cfg.has_filter, cfg.load)
         observe = dead_time_signals(loop, cfg.has_filter)
@@ -1138,22 +1160,21 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         step_rows = tail_rows = None
         if cfg.integrals:
             # On a member's own grid an empty last part takes a whole step's
-            # rows, masked out by the kernel, where its rows would divide by zero.
+            # rows (masked out by the kernel), where the quadrature of a part
+            # of length zero would divide by it.
             part = tail if tail is None or not cfg.grid else jnp.where(tail > 0, tail, 1.0)
             observe, step_rows, tail_rows = _dead_time_step_rows(loop, signals, observe, level, step, hermite, part)
         # What the delayed drive and the setpoint add to the stored signals' slopes.
         slope_terms = (signals @ loop.g_matrix, signals @ loop.g_setpoint)
         hold = _hold_discretisation(loop, step, hermite)
-        return loop, observe, slope_terms, hold, (step_rows, tail_rows), (step, tail) if cfg.grid else ()
+        return loop, observe, slope_terms, hold, (step_rows, tail_rows), grid
 
     # The discretisation does not involve the delay, so a delay sweep of one
     # plant shares it; on members' own grids it does, through their steps.
     setup = _map(plant_setup, plant if cfg.grid else plant._replace(delay=jnp.zeros((), plant.delay.dtype)), opts)
-    loop, observe, (slope_g, slope_r), (phi, on_data, gamma_r), (step_rows, tail_rows), own_grid = setup
+    loop, observe, (slope_g, slope_r), (phi, on_data, gamma_r), (step_rows, tail_rows), grid = setup
     if cfg.grid:
-        h, tail = own_grid
-        # The whole steps of each member's horizon; the kernel runs at least as many.
-        whole_steps = jnp.floor((cfg.horizon / h) * (1.0 + whole_steps_tolerance(gains.dtype))).astype(jnp.int32)
+        h, whole_steps, tail = grid.step, grid.whole_steps, grid.tail
     shared_plant = phi.ndim == 2
     n_observed = observe.shape[0]
     transfer = _observed_transfer(_block_transfer(phi, size), _lifted(observe, 2), size)
@@ -1360,7 +1381,7 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
                 # A member's whole steps, then the part of one that its horizon ends in.
                 inside = (index < whole_steps).astype(dtype)
                 at_end = ((index == whole_steps) & (tail > 0)).astype(dtype)
-                span = jnp.where(tail > 0, tail, 1.0) * h  # as the rows (see plant_setup)
+                span = jnp.where(tail > 0, tail, 1.0) * h  # as its rows (see plant_setup)
                 last_part = _dead_time_tail_sums(tail_rows, seen, nodes, w_data, 0, start_time, span)
                 step_sums = [inside * a + at_end * b for a, b in zip(step_sums, last_part, strict=True)]
             elif tail_rows is not None and steps_inside < size:
@@ -1467,10 +1488,7 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     sums = unpaired(carry.squares, carry.absolutes)
     diverged = carry.beyond > 0
     if cfg.grid:
-        # A delay shorter than the least step: its horizon needs more steps
-        # than the kernel runs (see member_grid_step).
-        least = cfg.grid[0] * (1.0 - whole_steps_tolerance(dtype))
-        diverged = diverged | (jnp.asarray(plant.delay, dtype) < least)
+        diverged = diverged | grid.outside
     return _result(sums, first_error, last_error, diverged, output, control, cfg)
 
 

@@ -183,7 +183,9 @@ class Retuner:
         if not isinstance(plant, self._kind):
             raise ValueError(f"plant must be a {self._kind.__name__}, as the first; got {type(plant).__name__}")
         fields = _single(plant)
-        if self.max_delay is not None and not self.least_delay <= float(plant.delay) <= self.max_delay:
+        # The kernel's own tolerance of a whole step (see member_grid).
+        least = None if self.least_delay is None else self.least_delay * (1 - 1e-9)
+        if self.max_delay is not None and not least <= float(plant.delay) <= self.max_delay:
             raise ValueError(
                 f"plant.delay must be in [dt / substeps = {self.least_delay:g}, max_delay = {self.max_delay:g}]; "
                 f"got {float(plant.delay)}"

@@ -261,6 +261,37 @@ def test_rational_integrals_are_the_integrals_of_the_continuous_error(step, filt
                 assert error < RATIONAL_TOLERANCE, (DELAYS[i], dt, gains[i, k], name, error)
 
 
+@pytest.mark.parametrize("model", ["exact", "dfr2", "pade"])
+def test_integrals_at_a_delay_of_ten_time_constants(model):
+    # The long end of the range, L = 10 T, over 100 s (ten delays),
+    # setpoint and load. Ziegler-Nichols itself is unstable there on the
+    # true dead time (Kd K / T = 1.7: the derivative's echoes grow), so two
+    # detunings of it with Kd K / T = 0.51 and 0.17.
+    delay, horizon = 10.0, 100.0
+    plant = pidjax.FOPDT(1.0, 1.0, delay)
+    zn = ziegler_nichols(delay, model)
+    gains = zn * np.array([[0.6, 0.6, 0.3], [0.4, 0.5, 0.1]])
+    assert np.all(np.asarray(pidjax.is_stable(gains, plant, delay_model=model)))
+    for step in ("setpoint", "load"):
+        got = pidjax.evaluate(gains, plant, delay_model=model, horizon=horizon, step=step)
+        if model == "exact":
+            # 400 and 800 nodes per delay: 40 and 80 per time constant.
+            references = dead_time_reference(gains, delay, horizon, step, nodes=400)
+        for k, g in enumerate(gains):
+            if model == "exact":
+                reference = {name: values[k] for name, values in references.items()}
+                tolerance = HERMITE_TOLERANCE
+            else:
+                # Panels of L / 32 (L / 8 leaves the load's IAE 1.2e-5 off).
+                delay_poly = delay_polynomials(model, delay, order=4)
+                loop = (load_loop if step == "load" else closed_loop)(g, plant_polynomials("fopdt"), delay_poly)
+                setpoint = 0.0 if step == "load" else 1.0
+                reference = rational_integrals(*loop, horizon, setpoint, panel=1e-3, fast=(horizon, delay / 32))
+                tolerance = RATIONAL_TOLERANCE
+            for name in NAMES:
+                assert relative(getattr(got, name)[k], reference[name]) < tolerance, (step, k, name)
+
+
 def test_rational_load_integrals_at_the_smallest_delay():
     # The load error at L = 0.001 is of order 1e-6 and ITAE about 1e-8: the
     # settled error's round-off floor, weighted by t over 15 s, was 2.6e-3 of
@@ -490,13 +521,35 @@ def test_a_traced_delay_takes_a_grid_of_its_own(dt, substeps):
             assert np.all(errors < HERMITE_TOLERANCE), (step, name, errors)
 
 
+def test_gradient_on_a_grid_of_its_own_matches_central_differences():
+    # The traced delay's grid, its last part of a step included (L = 0.2219
+    # at 3 substeps: 66 steps per delay, 4462.2 steps in 15 s).
+    delay = 0.2219
+    gains = ziegler_nichols(delay, "exact")
+
+    def itae(g, d):
+        return pidjax.evaluate(g, pidjax.FOPDT(1.0, 1.0, d), substeps=3, max_delay=0.3).itae
+
+    grad = np.asarray(jax.jit(jax.grad(itae))(jnp.asarray(gains), jnp.asarray(delay)))
+    value = jax.jit(itae)
+    eps = 1e-5 * gains
+    central = [
+        (float(value(gains + e, delay)) - float(value(gains - e, delay))) / (2 * e[k])
+        for k, e in enumerate(np.diag(eps))
+    ]
+    np.testing.assert_allclose(grad, central, rtol=1e-5)
+
+
 def test_a_traced_delay_shorter_than_the_least_step_takes_the_penalty():
     # One step of h = L < dt / substeps: the horizon would need more steps
     # than the kernel runs, so the index is not computed but penalised.
+    # So does one beyond max_delay (the delay line would not hold it), or NaN.
     gains = ziegler_nichols(0.1, "exact")
     evaluate = jax.jit(lambda d: pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, d), substeps=2, max_delay=0.3))
-    short, enough = evaluate(jnp.asarray(0.004)), evaluate(jnp.asarray(0.005))
-    assert float(short.itae) == UNSTABLE_PENALTY and not bool(short.stable)
+    for delay in (0.004, 0.0, 0.31, np.nan):
+        outside = evaluate(jnp.asarray(delay))
+        assert float(outside.itae) == UNSTABLE_PENALTY and not bool(outside.stable), delay
+    enough = evaluate(jnp.asarray(0.005))
     assert float(enough.itae) < 1.0 and bool(enough.stable)
 
 
@@ -513,10 +566,17 @@ def test_unaligned_delays_beyond_the_kernels_of_one_call(monkeypatch):
     together = pidjax.evaluate(gains, plant, horizon=3.0)
     cfg, mixed = _api._loop_config(plant, pidjax.PIDOptions(), "exact", 4, 0.01, 301, None, None, False, integrals=True)
     assert cfg.grid == (pytest.approx(0.0997 / 5), 0.01, 301) and mixed
+    # simulate: the samples on the sample grid, the indices evaluate's.
+    trajectory = pidjax.simulate(gains, plant, horizon=3.0, substeps=4, convention="integral")
+    assert trajectory.output.shape == (3, 301) and np.all(np.asarray(trajectory.stable))
+    with_substeps = pidjax.evaluate(gains, plant, horizon=3.0, substeps=4)
     for k, delay in enumerate(delays):
         alone = pidjax.evaluate(gains[k], pidjax.FOPDT(1.0, 1.0, float(delay)), horizon=3.0)
         for name in NAMES:
-            assert relative(getattr(together, name)[k], float(getattr(alone, name))) < HERMITE_TOLERANCE, (k, name)
+            value = float(getattr(alone, name))
+            assert relative(getattr(together, name)[k], value) < HERMITE_TOLERANCE, (k, name)
+            assert relative(getattr(with_substeps, name)[k], value) < HERMITE_TOLERANCE, (k, name)
+            assert getattr(trajectory.indices, name)[k] == getattr(with_substeps, name)[k], (k, name)
 
 
 @pytest.mark.slow

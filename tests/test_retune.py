@@ -43,7 +43,8 @@ def test_retuner_rejects_bad_plants():
     exact = pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), "ITAE", population=16, generations=4, first_generations=12)
     with pytest.raises(ValueError, match="max_delay"):
         exact.update(pidjax.FOPDT(1.0, 1.0, 0.5))
-    # Its least internal step is 0.01 s (5 per half the first delay).
+    # Its least internal step is 0.01 s (5 per half the first delay, 0.02 s,
+    # rounded up to a whole substep).
     with pytest.raises(ValueError, match=r"plant.delay must be in \[dt / substeps = 0.01"):
         exact.update(pidjax.FOPDT(1.0, 1.0, 0.005))
     with pytest.raises(ValueError, match="index"):
