@@ -22,6 +22,7 @@ from ._measures import CONVENTIONS, INDEX_NAMES, UNSTABLE_PENALTY, Indices, Step
 from ._pareto import ParetoFront, pareto
 from ._plants import FOPDT, IPDT, SOPDT
 from ._refine import Refinement, refine
+from ._results import SweepTable, Tuning
 from ._retune import Retuner
 from ._tune import (
     ENCODINGS,
@@ -29,8 +30,6 @@ from ._tune import (
     PRECISIONS,
     SETPOINT_WEIGHT_RANGE,
     SWEEP_CHUNK,
-    SweepTable,
-    Tuning,
     sweep,
     tune,
     warm_start,

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._checks import check_choice, check_integer, check_positive_float, concrete
 from ._controller import ANTIWINDUP_MODES, PIDOptions
 from ._delay import DELAY_MODELS, PADE_ORDERS
 from ._frequency import Margins, nyquist_stable
@@ -130,44 +131,12 @@ class Trajectory(NamedTuple):
 # ---------------------------------------------------------------- validation
 
 
-def _concrete(x):
-    """A numpy copy of ``x``, or None when it is traced."""
-    if isinstance(x, jax.core.Tracer):
-        return None
-    try:
-        return np.asarray(x)
-    except (TypeError, jax.errors.ConcretizationTypeError):
-        return None
-
-
-def _check_integer(name, value, least):
-    """``value`` as an int, or ValueError naming ``name`` unless it is an integer >= ``least``."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
-        raise ValueError(f"{name} must be an integer >= {least}; got {value!r}")
-    return int(value)
-
-
-def _check_choice(name, value, allowed):
-    if value not in allowed:
-        raise ValueError(f"{name} must be one of {', '.join(map(repr, allowed))}; got {value!r}")
-
-
-def _check_positive_float(name, value):
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive finite number (a Python float); got {value!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a positive finite number; got {value!r}")
-    return value
-
-
 def _check_plant(plant):
     if not isinstance(plant, PLANT_TYPES):
         names = ", ".join(t.__name__ for t in PLANT_TYPES)
         raise ValueError(f"plant must be one of {names}; got {type(plant).__name__}")
     for field in plant._fields:
-        value = _concrete(getattr(plant, field))
+        value = concrete(getattr(plant, field))
         if value is None:
             continue
         if not np.issubdtype(value.dtype, np.number) or np.iscomplexobj(value):
@@ -187,7 +156,7 @@ def _check_options(options):
         return PIDOptions()
     if not isinstance(options, PIDOptions):
         raise ValueError(f"options must be a pidjax.PIDOptions; got {type(options).__name__}")
-    _check_choice("options.antiwindup", options.antiwindup, ANTIWINDUP_MODES)
+    check_choice("options.antiwindup", options.antiwindup, ANTIWINDUP_MODES)
     numeric = {
         "filter_time": options.filter_time,
         "tracking_time": options.tracking_time,
@@ -196,19 +165,19 @@ def _check_options(options):
     }
     if isinstance(options.output_limits, (tuple, list)):
         numeric.update({f"output_limits[{k}]": v for k, v in enumerate(options.output_limits)})
-    concrete = {}
+    known = {}
     for name, value in numeric.items():
         # None means "none" for the filter and tracking times only.
-        concrete[name] = None if value is None and not name.startswith("output") else _concrete(value)
-        c = concrete[name]
+        known[name] = None if value is None and not name.startswith("output") else concrete(value)
+        c = known[name]
         if c is not None and (not np.issubdtype(c.dtype, np.number) or np.iscomplexobj(c)):
             raise ValueError(f"options.{name} must be real numbers; got {value!r}")
     for name in ("filter_time", "tracking_time"):
-        c = concrete[name]
+        c = known[name]
         if c is not None and not (np.all(np.isfinite(c)) and np.all(c > 0)):
             raise ValueError(f"options.{name} must be > 0 and finite (or None); got {numeric[name]}")
     for name in ("setpoint_weight", "derivative_setpoint_weight"):
-        c = concrete[name]
+        c = known[name]
         if c is not None and not np.all(np.isfinite(c)):
             raise ValueError(f"options.{name} must be finite; got {c}")
     if options.output_limits is not None:
@@ -216,7 +185,7 @@ def _check_options(options):
             low, high = options.output_limits
         except (TypeError, ValueError):
             raise ValueError("options.output_limits must be None or a pair (u_min, u_max)") from None
-        low_c, high_c = _concrete(low), _concrete(high)
+        low_c, high_c = concrete(low), concrete(high)
         if low_c is not None and high_c is not None:
             if np.any(np.isnan(low_c)) or np.any(np.isnan(high_c)) or np.any(low_c >= high_c):
                 raise ValueError(f"options.output_limits must have u_min < u_max; got ({low}, {high})")
@@ -229,13 +198,13 @@ def _check_gains(gains):
     if dtype is not None and jnp.issubdtype(dtype, jnp.floating) and dtype.itemsize < 4:
         # The kernels compute in the gains' precision, at least single.
         raise ValueError(f"gains must be float32 or float64 (or integers); got dtype {dtype}")
-    concrete = _concrete(gains)
-    if concrete is not None:
-        if not np.issubdtype(concrete.dtype, np.number) or np.iscomplexobj(concrete):
-            raise ValueError(f"gains must be real numbers; got dtype {concrete.dtype}")
-        if concrete.ndim == 0 or concrete.shape[-1] != 3:
-            raise ValueError(f"gains must have shape (..., 3) in the order (Kp, Ki, Kd); got shape {concrete.shape}")
-        if not np.all(np.isfinite(concrete)):
+    values = concrete(gains)
+    if values is not None:
+        if not np.issubdtype(values.dtype, np.number) or np.iscomplexobj(values):
+            raise ValueError(f"gains must be real numbers; got dtype {values.dtype}")
+        if values.ndim == 0 or values.shape[-1] != 3:
+            raise ValueError(f"gains must have shape (..., 3) in the order (Kp, Ki, Kd); got shape {values.shape}")
+        if not np.all(np.isfinite(values)):
             raise ValueError("gains must be finite")
     else:
         if jnp.ndim(gains) == 0 or jnp.shape(gains)[-1] != 3:
@@ -247,8 +216,8 @@ def _check_gains(gains):
 
 
 def _check_sampling(dt, horizon):
-    dt = _check_positive_float("dt", dt)
-    horizon = _check_positive_float("horizon", horizon)
+    dt = check_positive_float("dt", dt)
+    horizon = check_positive_float("horizon", horizon)
     if horizon < dt:
         raise ValueError(f"horizon must be at least dt ({dt}); got {horizon}")
     # Samples at k dt for k = 0 ... floor(horizon / dt), tolerant of rounding.
@@ -280,8 +249,8 @@ def _option_leaves(options: PIDOptions, dtype):
 
 
 def _field(value, dtype):
-    concrete = _concrete(value)
-    return jnp.asarray(value, dtype) if concrete is None else np.asarray(concrete, dtype)
+    known = concrete(value)
+    return jnp.asarray(value, dtype) if known is None else np.asarray(known, dtype)
 
 
 def _prepare(gains, plant, options):
@@ -379,7 +348,7 @@ def _time_scales(plant, options):
     candidates = [getattr(plant, name) for name in plant.time_constant_fields]
     if options.filter_time is not None:
         candidates.append(options.filter_time)
-    scales = [float(np.min(v)) for v in map(_concrete, candidates) if v is not None]
+    scales = [float(np.min(v)) for v in map(concrete, candidates) if v is not None]
     return min(scales) if scales else None
 
 
@@ -450,7 +419,7 @@ def _rational_phases(delays, plant, options, dt, n_samples, substeps, points, co
     """
     intervals = n_samples - 1
     if substeps is not None:
-        return ((intervals, _check_integer("substeps", substeps, 1)),)
+        return ((intervals, check_integer("substeps", substeps, 1)),)
     scale = _time_scales(plant, options)
     base = 1 if scale is None else _steps_per_sample(INTEGRAL_POINTS * dt / scale)
     positive = delays[delays > 0] if delays is not None else np.zeros(0)
@@ -493,7 +462,7 @@ def _loop_config(
     integrals=False,
 ):
     """Static configuration; the paths needed for this batch of delays."""
-    delays = _concrete(plant.delay)
+    delays = concrete(plant.delay)
     if delays is None and max_delay is None and (delay_model == "exact" or options.has_limits):
         raise ValueError("max_delay must be given when plant.delay is traced (it sizes the delay buffer)")
     if max_delay is not None:
@@ -882,7 +851,7 @@ def _reshape(tree, batch_shape):
 
 
 def _common(gains, plant, delay_model, pade_order, options):
-    _check_choice("delay_model", delay_model, DELAY_MODELS)
+    check_choice("delay_model", delay_model, DELAY_MODELS)
     pade_order = _check_pade_order(pade_order)
     _check_plant(plant)
     options = _check_options(options)
@@ -900,7 +869,7 @@ def _delay_groups(plant, options, dt, path, substeps, integrals=False, points=No
     kernel's integrals are grouped alike, by their fine stretch's steps at
     ``points`` per delay (see :func:`delay_points`).
     """
-    delays = _concrete(plant.delay)
+    delays = concrete(plant.delay)
     grouped = path == "dead_time" or (path == "rational" and integrals)
     if not grouped or substeps is not None or delays is None or delays.ndim == 0:
         return None
@@ -973,7 +942,7 @@ def _single_valued(tree, members):
     """Per leaf: whether it holds one concrete value over ``members``."""
 
     def one_value(v):
-        value = _concrete(v)
+        value = concrete(v)
         return value is not None and (value.ndim == 0 or bool(np.all(value[members] == value[members[0]])))
 
     return jax.tree_util.tree_map(one_value, tree)
@@ -1166,8 +1135,8 @@ def evaluate(
         Precision). The same holds for :func:`simulate`,
         :func:`step_metrics` and :func:`margins`.
     """
-    _check_choice("convention", convention, CONVENTIONS)
-    _check_choice("step", step, STEP_INPUTS)
+    check_choice("convention", convention, CONVENTIONS)
+    check_choice("step", step, STEP_INPUTS)
     dt, horizon, n_samples = _check_sampling(dt, horizon)
     threads = _check_threads(threads)
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
@@ -1198,9 +1167,9 @@ def simulate(
     ``convention`` the trajectory also holds the indices of the same
     simulation (for ``"integral"`` the integrals of the continuous response,
     which its samples cannot give)."""
-    _check_choice("step", step, STEP_INPUTS)
+    check_choice("step", step, STEP_INPUTS)
     if convention is not None:
-        _check_choice("convention", convention, CONVENTIONS)
+        check_choice("convention", convention, CONVENTIONS)
     dt, horizon, n_samples = _check_sampling(dt, horizon)
     threads = _check_threads(threads)
     pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, pade_order, options)
@@ -1235,7 +1204,7 @@ def step_metrics(
     """Overshoot, settling, rise and peak time of the step response, see :class:`StepMetrics`."""
     dt, horizon, n_samples = _check_sampling(dt, horizon)
     threads = _check_threads(threads)
-    settling_band = _check_positive_float("settling_band", settling_band)
+    settling_band = check_positive_float("settling_band", settling_band)
     try:
         rise_limits = (float(rise_limits[0]), float(rise_limits[1]))
     except (TypeError, ValueError, IndexError):
@@ -1308,11 +1277,11 @@ def ultimate(plant, *, delay_model: str = "exact", pade_order: int = 4):
     ``1 / |G(j w_u)|`` at the phase crossover ``arg G(j w_u) = -180 deg``, and
     ``Tu = 2 pi / w_u``. Requires a positive delay (and gain) so the crossover exists.
     """
-    _check_choice("delay_model", delay_model, DELAY_MODELS)
+    check_choice("delay_model", delay_model, DELAY_MODELS)
     pade_order = _check_pade_order(pade_order)
     _check_plant(plant)
     for field in ("delay", "gain"):
-        value = _concrete(getattr(plant, field))
+        value = concrete(getattr(plant, field))
         if value is not None and np.any(value <= 0):
             raise ValueError(f"plant.{field} must be > 0 for the ultimate gain to exist; got {value}")
     dtype = jnp.result_type(float)

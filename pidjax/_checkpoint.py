@@ -12,6 +12,7 @@ import tempfile
 import numpy as np
 
 from ._ga import GATrace
+from ._results import Tuning
 
 MANIFEST = "manifest.json"
 FORMAT = 1
@@ -31,8 +32,6 @@ def tuning_record(result) -> dict:
 
 def tuning_from_record(record: dict):
     """The :class:`pidjax.Tuning` of :func:`tuning_record`."""
-    from ._tune import Tuning
-
     values = dict(record)
     values["trace"] = GATrace(*(np.asarray(values["trace"][f], float) for f in GATrace._fields))
     for name in ("gains", "lower", "upper"):

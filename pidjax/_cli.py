@@ -183,7 +183,7 @@ def _constraint(text):
 
 def _tune(args):
     from . import FOPDT, tune
-    from ._tune import plain
+    from ._results import plain
 
     plant = FOPDT(args.gain, args.time_constant, args.delay)
     result = tune(plant, args.index, seed=args.seed, **_ga_settings(args))

@@ -55,7 +55,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from ._api import _check_integer, _concrete
+from ._checks import check_integer, concrete
 
 
 class GAConfig(NamedTuple):
@@ -293,7 +293,7 @@ def _trace(state: GAState) -> GATrace:
 def _check_config(config: GAConfig):
     least = {"population": 2, "generations": 1, "heuristic_retries": 1}
     for name in GAConfig._fields:
-        _check_integer(name, getattr(config, name), least.get(name, 0))
+        check_integer(name, getattr(config, name), least.get(name, 0))
 
 
 def _check(config: GAConfig, lower, upper, selection_pressure, non_uniform_shape):
@@ -372,7 +372,7 @@ def evolve(
 
 
 def _check_initial(initial, runs, genes, population, dtype):
-    value = _concrete(initial)
+    value = concrete(initial)
     if value is not None and not np.all(np.isfinite(np.asarray(value, float))):
         raise ValueError("initial members must be finite")
     initial = jnp.asarray(initial, dtype)

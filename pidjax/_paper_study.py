@@ -17,11 +17,13 @@ import optax
 
 from . import _paper_beyond as beyond
 from . import paper, rules
-from ._api import _check_integer, evaluate
+from ._api import evaluate
+from ._checks import check_integer
 from ._measures import INDEX_NAMES
 from ._plants import FOPDT
 from ._refine import refine
-from ._tune import csv_text, markdown_text, measure, plain, sweep
+from ._results import csv_text, markdown_text, plain
+from ._tune import measure, sweep
 
 METHODS = ("ziegler_nichols", "iterative_method") + tuple(f"ga_{n.upper()}" for n in INDEX_NAMES)
 LABELS = {"ziegler_nichols": "ZN", "iterative_method": "IM (reconstructed)"}
@@ -142,7 +144,7 @@ def run_paper_study(
     Returns:
         the summary (also in ``summary.json``).
     """
-    _check_integer("seeds", seeds, 1)
+    check_integer("seeds", seeds, 1)
     os.makedirs(out, exist_ok=True)
     report = progress or (lambda stage, done, total: None)
     clock = time.perf_counter()

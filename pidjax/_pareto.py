@@ -9,10 +9,11 @@ from collections.abc import Callable
 import numpy as np
 import optax
 
-from ._api import _check_choice
+from ._checks import check_choice
 from ._constraints import PerRun
 from ._controller import PIDOptions
-from ._tune import _indices_of, _reporting, _run, _shared, _single, _written, csv_text, markdown_text, seed_list
+from ._results import csv_text, markdown_text, written
+from ._tune import _indices_of, _reporting, _run, _shared, _single, seed_list
 
 # against: (the constraint it bounds, the measure reached, where the
 # measure is in a Tuning, the axis label, its short name)
@@ -78,10 +79,10 @@ class ParetoFront:
         return f"ParetoFront({self.index} against {self.against}, {len(self)} bounds)\n" + self.to_markdown(digits=4)
 
     def to_csv(self, path=None) -> str:
-        return _written(path, csv_text(self.rows, self.columns))
+        return written(path, csv_text(self.rows, self.columns))
 
     def to_markdown(self, path=None, digits: int = 6) -> str:
-        return _written(path, markdown_text(self.rows, self.columns, digits))
+        return written(path, markdown_text(self.rows, self.columns, digits))
 
     def plot(self, ax=None):
         """The index against the measure reached, front points joined; returns the axes."""
@@ -161,7 +162,7 @@ def pareto(
     """
     fields = _single(plant)
     (name,) = _indices_of([index])
-    _check_choice("against", against, tuple(AGAINST))
+    check_choice("against", against, tuple(AGAINST))
     constraint = AGAINST[against][0]
     smallest = 1.0 if against == "ms" else 0.0
     if levels is None:

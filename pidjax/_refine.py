@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import optax
 from jax import lax
 
-from ._api import _check_integer
+from ._checks import check_integer
 
 
 class Refinement(NamedTuple):
@@ -38,7 +38,7 @@ def check_settings(optimizer, steps, steps_name="steps"):
     """The optimiser (Adam 1e-3 for None) and step count, or ValueError."""
     if optimizer is not None and not isinstance(optimizer, optax.GradientTransformation):
         raise ValueError(f"optimizer must be an optax.GradientTransformation; got {type(optimizer).__name__}")
-    return (DEFAULT_OPTIMIZER if optimizer is None else optimizer), _check_integer(steps_name, steps, 1)
+    return (DEFAULT_OPTIMIZER if optimizer is None else optimizer), check_integer(steps_name, steps, 1)
 
 
 def _keep_better(best_u, best_value, u, values):

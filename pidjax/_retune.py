@@ -13,12 +13,11 @@ import numpy as np
 from ._api import (
     HERMITE_POINTS,
     UNALIGNED_REFINEMENT,
-    _check_choice,
-    _check_integer,
     _check_pade_order,
     _check_sampling,
     points_per_delay,
 )
+from ._checks import check_choice, check_integer
 from ._delay import DELAY_MODELS
 from ._ga import GAConfig, GAParams, _check_config, _evolve
 from ._measures import CONVENTIONS, INDEX_NAMES, UNSTABLE_PENALTY
@@ -118,14 +117,14 @@ class Retuner:
     ):
         _single(plant)
         (self.index,) = _indices_of([index])
-        _check_choice("delay_model", delay_model, DELAY_MODELS)
-        _check_choice("convention", convention, CONVENTIONS)
+        check_choice("delay_model", delay_model, DELAY_MODELS)
+        check_choice("convention", convention, CONVENTIONS)
         pade_order = _check_pade_order(pade_order)
         dt, horizon, _ = _check_sampling(dt, horizon)
         self._kind = type(plant)
         with jax.enable_x64(True):
             # Seeds above 2**32 keep their own keys, as in tune.
-            self._key = jax.random.PRNGKey(_check_integer("seed", seed, 0))
+            self._key = jax.random.PRNGKey(check_integer("seed", seed, 0))
         self._configs = []
         for size in (first_generations, generations):
             config = GAConfig(population=population, generations=size)
@@ -142,17 +141,17 @@ class Retuner:
                 raise ValueError(f"max_delay must be finite and at least the first delay {delay:g}; got {max_delay!r}")
             if substeps is None:
                 substeps = _traced_substeps(plant, delay, dt, convention)
-            settings.update(substeps=_check_integer("substeps", substeps, 1), max_delay=self.max_delay)
+            settings.update(substeps=check_integer("substeps", substeps, 1), max_delay=self.max_delay)
             self.least_delay = dt / substeps
         else:
             self.max_delay = self.least_delay = None
         self._settings = tuple(sorted(settings.items()))
         self._search = None
         if search_model is not None:
-            _check_choice("search_model", search_model, tuple(m for m in DELAY_MODELS if m != "exact"))
+            check_choice("search_model", search_model, tuple(m for m in DELAY_MODELS if m != "exact"))
             if delay_model != "exact":
                 raise ValueError(f"search_model needs delay_model 'exact'; got delay_model {delay_model!r}")
-            self._verified = _check_integer("verified", verified, 1)
+            self._verified = check_integer("verified", verified, 1)
             if self._verified > population:
                 raise ValueError(f"verified must be at most population ({population}); got {verified}")
             search = {**dict(self._settings), "delay_model": search_model}

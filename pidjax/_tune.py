@@ -5,16 +5,11 @@ from __future__ import annotations
 
 import collections
 import contextlib
-import csv
 import functools
-import io
-import json
-import math
 import os
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import jax
@@ -24,8 +19,6 @@ import optax
 
 from . import rules
 from ._api import (
-    _check_choice,
-    _check_integer,
     _check_options,
     _check_pade_order,
     _check_plant,
@@ -36,6 +29,7 @@ from ._api import (
 )
 from ._api import ultimate as _ultimate
 from ._checkpoint import Checkpoint, fingerprint
+from ._checks import check_choice, check_integer
 from ._constraints import check_constraints, needs_response, penalised, response_measures
 from ._constraints import report as _constraint_report
 from ._controller import PIDOptions
@@ -46,6 +40,13 @@ from ._measures import CONVENTIONS, INDEX_NAMES, UNSTABLE_PENALTY, StepMetrics
 from ._plants import FOPDT, IPDT, SOPDT
 from ._refine import check_settings
 from ._refine import refine as _refine
+from ._results import (
+    LOAD_FIELDS,
+    MARGIN_COLUMNS,
+    STEP_COLUMNS,
+    SweepTable,
+    Tuning,
+)
 
 ENCODINGS = ("log-time", "gains")
 """How a chromosome codes the controller.
@@ -97,7 +98,7 @@ class Goal(NamedTuple):
 
 
 def _check_goal(objective, load_weight, tune_setpoint_weight, options) -> tuple[Goal, float]:
-    _check_choice("objective", objective, OBJECTIVES)
+    check_choice("objective", objective, OBJECTIVES)
     weight = np.asarray(load_weight) if isinstance(load_weight, (int, float, np.number, np.ndarray)) else None
     if weight is None or isinstance(load_weight, bool) or weight.ndim != 0 or weight.dtype.kind not in "iuf":
         raise ValueError(f"load_weight must be a number in (0, {MAX_LOAD_WEIGHT:g}]; got {load_weight!r}")
@@ -136,166 +137,6 @@ def _check_goal(objective, load_weight, tune_setpoint_weight, options) -> tuple[
 
 
 SETPOINT_GOAL = Goal("setpoint", False, PIDOptions())
-
-
-@dataclass(frozen=True)
-class Tuning:
-    """One tuned controller.
-
-    Attributes:
-        gains: ``(Kp, Ki, Kd)``, or None when no candidate the GA met was
-            stable (``status = "no stable candidate"``).
-        index: the index minimised. value: its value at ``gains`` (after the
-            refinement when on). ga_value: the GA's best value.
-        improvement: relative decrease by the refinement, ``1 - value /
-            ga_value`` (0 without it).
-        indices, step, margins: every index, the step measures and the margins
-            of ``gains`` (see :class:`Indices`, :class:`StepMetrics`,
-            :class:`Margins`), as floats; None without gains.
-        trace: the GA's :class:`GATrace`, arrays of ``(generations,)``.
-        lower, upper: the search box in the encoding's units (Kp, Ki, Kd for
-            ``"gains"``; Kp, Ti, Td for ``"log-time"``).
-        delay, seed, encoding, status: the run's settings and outcome
-            (``"ok"``, ``"constraints not met"`` or ``"no stable candidate"``).
-        constraints: per constraint of the tuning, its ``bound``, the
-            ``value`` the gains reach and whether it is ``met`` (value None,
-            not met, without gains); None without constraints. When one is
-            not met, ``value`` and ``ga_value`` (and so ``improvement``) are
-            those of the penalised objective (see
-            :data:`pidjax.CONSTRAINT_PENALTY`).
-        objective: what ``value`` is the index of (see :data:`OBJECTIVES`).
-        setpoint_weight: the controller's ``b``: tuned (within
-            :data:`SETPOINT_WEIGHT_RANGE`, then also the last entry of
-            ``lower`` and ``upper``) or the options'.
-        load: the indices of the response to a unit load step and its
-            ``peak`` (the largest ``|y|``) for the objectives ``"load"`` and
-            ``"combined"``; None otherwise or without gains.
-    """
-
-    gains: tuple | None
-    index: str
-    value: float
-    ga_value: float
-    improvement: float
-    indices: dict | None
-    step: dict | None
-    margins: dict | None
-    trace: GATrace = field(repr=False)
-    lower: tuple = ()
-    upper: tuple = ()
-    delay: float = 0.0
-    seed: int = 0
-    encoding: str = "log-time"
-    status: str = "ok"
-    constraints: dict | None = None
-    objective: str = "setpoint"
-    setpoint_weight: float = 1.0
-    load: dict | None = None
-
-    def row(self) -> dict:
-        """The flat record a :class:`SweepTable` holds."""
-        row = {"delay": self.delay, "index": self.index, "seed": self.seed, "status": self.status}
-        row.update(objective=self.objective, setpoint_weight=self.setpoint_weight)
-        row.update({f"load_{k}": v for k, v in (self.load or {}).items()})
-        row.update(dict(zip(("kp", "ki", "kd"), self.gains or (None,) * 3, strict=True)))
-        row.update(ga_value=self.ga_value, value=self.value, improvement_percent=100 * self.improvement)
-        for group in (self.indices, self.step, self.margins):
-            row.update(group or {})
-        if self.constraints is not None:
-            row["constraints_met"] = all(c["met"] for c in self.constraints.values())
-        return row
-
-
-_MARGIN_COLUMNS = ("gain_margin", "phase_margin", "delay_margin", "ms", "stability_margin")
-_STEP_COLUMNS = ("overshoot_percent", "settling_time", "rise_time", "peak_time", "steady_state_error", "peak_control")
-_LOAD_FIELDS = INDEX_NAMES + ("peak",)
-COLUMNS = (
-    ("delay", "index", "seed", "status", "objective", "kp", "ki", "kd", "setpoint_weight")
-    + ("ga_value", "value", "improvement_percent")
-    + INDEX_NAMES
-    + _STEP_COLUMNS
-    + _MARGIN_COLUMNS
-    + ("stable", "constraints_met")
-    + tuple(f"load_{name}" for name in _LOAD_FIELDS)
-)
-
-
-class SweepTable:
-    """One row per delay x index x seed (see :data:`COLUMNS`); ``results``
-    holds the :class:`Tuning` objects, traces included. Infinite margins and
-    missing values are written as empty CSV cells, ``null`` in JSON."""
-
-    columns = COLUMNS
-
-    def __init__(self, results: Sequence[Tuning]):
-        self.results = list(results)
-        self.rows = [{name: r.row().get(name) for name in COLUMNS} for r in self.results]
-
-    def __len__(self):
-        return len(self.rows)
-
-    def __iter__(self):
-        return iter(self.rows)
-
-    def __repr__(self):
-        return f"SweepTable({len(self)} rows)\n" + self.to_markdown(digits=4)
-
-    def to_json(self, path=None, **json_kwargs) -> str:
-        text = json.dumps([{k: plain(v) for k, v in row.items()} for row in self.rows], **json_kwargs)
-        return _written(path, text)
-
-    def to_csv(self, path=None) -> str:
-        return _written(path, csv_text(self.rows, COLUMNS))
-
-    def to_markdown(self, path=None, digits: int = 6) -> str:
-        return _written(path, markdown_text(self.rows, COLUMNS, digits))
-
-    def by_cell(self) -> dict:
-        """The results by ``(delay, index)``, each cell's runs in seed order."""
-        cells = {}
-        for result in self.results:
-            cells.setdefault((result.delay, result.index), []).append(result)
-        return cells
-
-
-def plain(value):
-    """``value`` with a non-finite float as None (JSON null, an empty cell)."""
-    if isinstance(value, (float, np.floating)) and not math.isfinite(value):
-        return None
-    return value
-
-
-def csv_text(rows, columns) -> str:
-    """Rows of dicts as CSV; missing and non-finite values as empty cells."""
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
-    writer.writeheader()
-    for row in rows:
-        writer.writerow({k: ("" if plain(row[k]) is None else row[k]) for k in columns})
-    return buffer.getvalue()
-
-
-def markdown_text(rows, columns, digits: int = 6) -> str:
-    """Rows of dicts as a Markdown table; floats to ``digits`` significant digits."""
-
-    def cell(value):
-        value = plain(value)
-        if value is None:
-            return "-"
-        if isinstance(value, float):
-            return f"{value:.{digits}g}"
-        return str(value)
-
-    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    lines += ["| " + " | ".join(cell(row[k]) for k in columns) + " |" for row in rows]
-    return "\n".join(lines) + "\n"
-
-
-def _written(path, text):
-    if path is not None:
-        with open(path, "w", encoding="utf-8") as handle:
-            handle.write(text)
-    return text
 
 
 # ---------------------------------------------------------------- encodings
@@ -580,7 +421,7 @@ def _run(plant, names, seeds, *, precision, **settings):
     ``jax_enable_x64`` says, or with the GA in float32 where ``precision``
     asks: float32 is not safe in the paper's setting (short delays, the
     time-weighted indices: ``experiments/float32_safety.py``)."""
-    _check_choice("precision", precision, PRECISIONS)
+    check_choice("precision", precision, PRECISIONS)
     with jax.enable_x64(True):
         return _batch(plant, names, seeds, float32=precision == "float32", **settings)
 
@@ -617,9 +458,9 @@ def _batch(
     """Every run of the flat batch: ``plant`` fields, ``names`` and ``seeds``
     ``(runs,)``; the GA and the refinement on ``device`` (the default one
     for None), the report on the default device."""
-    _check_choice("delay_model", delay_model, DELAY_MODELS)
-    _check_choice("convention", convention, CONVENTIONS)
-    _check_choice("encoding", encoding, ENCODINGS)
+    check_choice("delay_model", delay_model, DELAY_MODELS)
+    check_choice("convention", convention, CONVENTIONS)
+    check_choice("encoding", encoding, ENCODINGS)
     pade_order = _check_pade_order(pade_order)
     dt, horizon, _ = _check_sampling(dt, horizon)
     operators = dict(operators or {})
@@ -710,8 +551,8 @@ def _batch(
 
     for i in range(runs):
         ok = bool(found[i])
-        step = floats(steps, i, _STEP_COLUMNS) if ok else None
-        margin_values = floats(margin, i, _MARGIN_COLUMNS) if ok else None
+        step = floats(steps, i, STEP_COLUMNS) if ok else None
+        margin_values = floats(margin, i, MARGIN_COLUMNS) if ok else None
         met = _constraint_report(constraint_names, constraint_bounds[i], step, margin_values)
         status = "ok" if ok else "no stable candidate"
         if ok and met is not None and not all(c["met"] for c in met.values()):
@@ -736,7 +577,7 @@ def _batch(
                 constraints=met,
                 objective=goal.objective,
                 setpoint_weight=float(weights[i]),
-                load={k: float(load[k][i]) for k in _LOAD_FIELDS} if ok and load is not None else None,
+                load={k: float(load[k][i]) for k in LOAD_FIELDS} if ok and load is not None else None,
             )
         )
     return results
@@ -824,8 +665,8 @@ def _scalar(value):
 def seed_list(seeds) -> list[int]:
     """A count ``N`` (seeds 0 to N - 1) or a sequence of seeds, as a list."""
     if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
-        return list(range(_check_integer("seeds", seeds, 1)))
-    seeds = [_check_integer("seeds", s, 0) for s in seeds]
+        return list(range(check_integer("seeds", seeds, 1)))
+    seeds = [check_integer("seeds", s, 0) for s in seeds]
     if not seeds:
         raise ValueError("seeds must be a count >= 1 or a non-empty list of seeds")
     return seeds
@@ -923,7 +764,7 @@ def tune(
     """
     fields = _single(plant)
     (name,) = _indices_of([index])
-    seed = _check_integer("seed", seed, 0)
+    seed = check_integer("seed", seed, 0)
     batch = type(plant)(*(v[None] for v in fields))
     with _reporting(progress):
         return _run(batch, [name], [seed], **_shared(locals()))[0]
@@ -1062,7 +903,7 @@ def sweep(
     if not isinstance(bounds, str):
         bounds = _per_delay_box(bounds, delays.size, len(grid) // delays.size)
     runs = len(grid)
-    chunk = SWEEP_CHUNK if chunk is None else _check_integer("chunk", chunk, 1)
+    chunk = SWEEP_CHUNK if chunk is None else check_integer("chunk", chunk, 1)
     count, index = share(distributed)
     _check_progress(progress)
     settings = _shared(locals())

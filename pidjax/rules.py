@@ -19,7 +19,8 @@ import warnings
 import jax.numpy as jnp
 import numpy as np
 
-from ._api import _concrete, ultimate
+from ._api import ultimate
+from ._checks import concrete
 from ._controller import PIDOptions
 from ._plants import FOPDT, IPDT, SOPDT
 
@@ -39,7 +40,7 @@ def _fopdt(name, plant):
     if not isinstance(plant, FOPDT):
         raise ValueError(f"{name}: plant must be an FOPDT; got {type(plant).__name__}")
     delay = jnp.asarray(plant.delay, float)
-    value = _concrete(delay)
+    value = concrete(delay)
     if value is not None and np.any(value <= 0):
         raise ValueError(f"{name}: needs a delay L > 0 (it divides by L); got {value}")
     return jnp.asarray(plant.gain, float), jnp.asarray(plant.time_constant, float), delay
@@ -123,7 +124,7 @@ def chien_hrones_reswick(plant, *, target: str = "setpoint", overshoot: int = 0)
 
 def _tau_c(name, tau_c, delay):
     tau_c = delay if tau_c is None else jnp.asarray(tau_c, float)
-    value = _concrete(tau_c + delay)
+    value = concrete(tau_c + delay)
     if value is not None and np.any(value <= 0):
         raise ValueError(f"{name}: tau_c + delay must be > 0 (tau_c defaults to the delay, so L = 0 needs tau_c)")
     return tau_c
@@ -255,7 +256,7 @@ def zhuang_atherton(plant, *, criterion: str = "ISE", target: str = "setpoint"):
         )
     k, t, delay = _fopdt("zhuang_atherton", plant)
     r = delay / t
-    value = _concrete(r)
+    value = concrete(r)
     if value is not None and np.any((value < 0.1) | (value > 2.0)):
         warnings.warn(
             f"zhuang_atherton: L / T = {np.unique(value)} is outside 0.1 to 2, where the rule was fitted",
