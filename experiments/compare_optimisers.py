@@ -62,7 +62,8 @@ def cma_values(grid, seeds, generations, warm):
     lower, upper, _, _ = _tune._box("auto", "log-time", plant, "dfr2", 4)
     width = upper - lower
     picks = jnp.asarray([pidjax.INDEX_NAMES.index(r[1]) for r in runs])
-    fitness = _tune._fitness_fn(plant, picks, dict(SETTINGS, pade_order=4), "log-time")
+    goal = _tune.SETPOINT_GOAL
+    fitness = _tune._fitness_fn(plant, picks, dict(SETTINGS, pade_order=4), "log-time", (), None, goal, None)
     if warm:
         starts = _tune._encode(np.asarray(pidjax.warm_start(plant, "dfr2")), "log-time")
         values = np.asarray(fitness(jnp.asarray(starts)))
