@@ -659,12 +659,12 @@ def _least_member_step(h, substeps, smallest, time_scale):
 def _member_grid_config(config, least, largest):
     """``config`` for the indices alone, each member on a grid of its own
     (``LoopConfig.grid``): delays that no grid of the batch divides."""
-    # One spare step: a member's whole steps are counted within a few units
-    # of round-off above the exact ratio (in float32, 1 in 1e6 steps).
-    n_steps = int(math.ceil(config.horizon / least * (1 - 1e-9))) + 1
+    # The kernel's steps (see LoopConfig.grid): a member's last part starts
+    # within them, at h >= least.
+    n_steps = int(math.ceil(config.horizon / least * (1 - 1e-9)))
     return config._replace(
         dt=least,
-        n_samples=n_steps + 1,
+        n_samples=n_steps,
         substeps=1,
         buffer_length=int(math.ceil(largest / least + 1e-9)) + 2,
         block=1,

@@ -94,8 +94,8 @@ class LoopConfig(NamedTuple):
     # batch divides (traced, several unaligned, or an explicit substeps):
     # ``(least, dt, n_samples)``, each member on its own grid of
     # ``h = L / floor(L / least)`` (see :func:`member_grid`) over the
-    # horizon ``(n_samples - 1) dt`` of the samples; the kernel then steps
-    # through ``self.n_samples`` nodes, as many as ``least`` needs, and
+    # horizon ``(n_samples - 1) dt`` of the samples; the kernel then runs
+    # ``self.n_samples`` steps, those of ``least`` over the horizon, and
     # integrates each member over its own whole steps and last part of one.
     grid: tuple = ()
 
@@ -690,8 +690,11 @@ class MemberGrid(NamedTuple):
     """A member's own grid of the dead-time kernel (``LoopConfig.grid``)."""
 
     step: jnp.ndarray  # h = L / n
-    whole_steps: jnp.ndarray  # of h within the horizon (int32)
-    tail: jnp.ndarray  # the fraction of a step after them, in [0, 1)
+    # The whole steps of h before the horizon's last part (int32), and that
+    # part as a fraction of a step, in (0, 1]: a whole last step when h
+    # divides the horizon, so that every member has one last part.
+    whole_steps: jnp.ndarray
+    tail: jnp.ndarray
     outside: jnp.ndarray  # the delay is not on such a grid: the penalty
 
 
@@ -711,8 +714,8 @@ def member_grid(delay, cfg: LoopConfig, dtype) -> MemberGrid:
     outside = ~((steps >= 1.0) & (steps <= cfg.buffer_length - 2))
     step = jnp.where(outside, least, delay / jnp.where(outside, 1.0, steps))
     ratio = cfg.horizon / step
-    whole = jnp.floor(ratio * (1.0 + tolerance))
-    return MemberGrid(step, whole.astype(jnp.int32), jnp.maximum(ratio - whole, 0.0), outside)
+    whole = jnp.maximum(jnp.ceil(ratio * (1.0 - tolerance)) - 1.0, 0.0)
+    return MemberGrid(step, whole.astype(jnp.int32), ratio - whole, outside)
 
 
 def _fractional_delay(delay, h, dtype):
@@ -985,6 +988,10 @@ class _BlockCarry(NamedTuple):
     squares: jnp.ndarray
     absolutes: jnp.ndarray
     beyond: jnp.ndarray
+    # On members' own grids (``cfg.grid``): the data and the error at the
+    # start of the step each member's horizon ends in (see
+    # :func:`_dead_time_tail_sums`), integrated once after the scan.
+    last: tuple = ()
 
 
 def _integral_rows(dynamics, row, tau):
@@ -1093,16 +1100,15 @@ def _dead_time_step_sums(rows: _DeadTimeStepRows, seen, nodes, delayed, start_ti
     return list(unpaired(squares, absolutes))
 
 
-def _dead_time_tail_sums(rows: _DeadTimeStepRows, seen, nodes, delayed, step, start_time, span):
-    """ISE, IAE, ITAE and ITSE over the first ``span`` of step ``step`` of a
-    block (see :func:`_dead_time_step_sums`), from the tail's rows of
-    :func:`_dead_time_step_rows`."""
-    data = _step_data(seen, delayed, nodes[0].shape[0])[:, step]
+def _dead_time_tail_sums(rows: _DeadTimeStepRows, data, e0, start_time, span):
+    """ISE, IAE, ITAE and ITSE over the first ``span`` of a step starting at
+    ``start_time``, from the tail's rows of :func:`_dead_time_step_rows`,
+    the step's data (a column of :func:`_step_data`) and its error ``e0``
+    at the start."""
     integral, moment, end = (
         sum(_column(rows.coefficients[i])[f] * data[f] for f in range(data.shape[0])) + rows.constant[i]
         for i in range(3)
     )
-    e0 = nodes[0][step]
     iae, itae = absolute_integrals(e0, end, integral, moment, start_time, span, lobes=False)  # as above
     ise, itse = squared_integrals(e0, end, integral, moment, start_time, span)
     return [ise, iae, itae, itse]
@@ -1159,11 +1165,7 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
             observe = jnp.concatenate([observe, (loop.cy @ loop.f_matrix)[None]])
         step_rows = tail_rows = None
         if cfg.integrals:
-            # On a member's own grid an empty last part takes a whole step's
-            # rows (masked out by the kernel), where the quadrature of a part
-            # of length zero would divide by it.
-            part = tail if tail is None or not cfg.grid else jnp.where(tail > 0, tail, 1.0)
-            observe, step_rows, tail_rows = _dead_time_step_rows(loop, signals, observe, level, step, hermite, part)
+            observe, step_rows, tail_rows = _dead_time_step_rows(loop, signals, observe, level, step, hermite, tail)
         # What the delayed drive and the setpoint add to the stored signals' slopes.
         slope_terms = (signals @ loop.g_matrix, signals @ loop.g_setpoint)
         hold = _hold_discretisation(loop, step, hermite)
@@ -1365,11 +1367,12 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         y = stored[0]
         beyond = sum(jnp.where(jnp.abs(y[j]) < DIVERGENCE_BOUND, 0.0, 1.0) for j in range(rows_inside))
         if cfg.grid:
-            # A member's steps past its horizon do not count.
+            # A member's nodes after its last part's start do not count.
             beyond = beyond * (index <= whole_steps)
         sample_time = (index // blocks_per_sample).astype(dtype) * (cfg.dt * size * blocks_per_sample / cfg.substeps)
         weight = 1.0 if blocks_per_sample == 1 else (index % blocks_per_sample == 0).astype(dtype)
         errors = [level - y[j] for j in rows_used]
+        last = carry.last
         if cfg.integrals:
             nodes = [level - v for v in (y_start, y_end)]
             start_time = index.astype(dtype) * (size * h)
@@ -1378,23 +1381,18 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
                 w_data += [[mixed(k, slopes) for k in range(m)] for slopes in (dsig_start, dsig_end)]
             step_sums = _dead_time_step_sums(step_rows, seen, nodes, w_data, start_time, h, steps_inside)
             if cfg.grid:
-                # A member's whole steps, then the part of one that its horizon ends in.
+                # A member's whole steps; the part of one that its horizon
+                # ends in is kept, to be integrated after the scan.
                 inside = (index < whole_steps).astype(dtype)
-                at_end = ((index == whole_steps) & (tail > 0)).astype(dtype)
-                span = jnp.where(tail > 0, tail, 1.0) * h  # as its rows (see plant_setup)
-                last_part = _dead_time_tail_sums(tail_rows, seen, nodes, w_data, 0, start_time, span)
-                step_sums = [inside * a + at_end * b for a, b in zip(step_sums, last_part, strict=True)]
+                step_sums = [inside * a for a in step_sums]
+                now = (_step_data(seen, w_data, size)[:, 0], nodes[0][0])
+                last = tuple(jnp.where(index == whole_steps, a, b) for a, b in zip(now, carry.last, strict=True))
             elif tail_rows is not None and steps_inside < size:
                 # The horizon's last, partial step: the final block's only.
                 tail_start = start_time + steps_inside * h
-                step_sums = [
-                    a + b
-                    for a, b in zip(
-                        step_sums,
-                        _dead_time_tail_sums(tail_rows, seen, nodes, w_data, steps_inside, tail_start, cfg.tail * h),
-                        strict=True,
-                    )
-                ]
+                data = _step_data(seen, w_data, size)[:, steps_inside]
+                last_part = _dead_time_tail_sums(tail_rows, data, nodes[0][steps_inside], tail_start, cfg.tail * h)
+                step_sums = [a + b for a, b in zip(step_sums, last_part, strict=True)]
         else:
             times = [sample_time + j // cfg.substeps * cfg.dt for j in rows_used]
             step_sums = [
@@ -1411,7 +1409,7 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
             state = out
         else:
             state = jnp.clip(out[observed_rows:], -STATE_BOUND, STATE_BOUND)
-        carry = _BlockCarry(state, line, fetched, squares, absolutes, carry.beyond + beyond)
+        carry = _BlockCarry(state, line, fetched, squares, absolutes, carry.beyond + beyond, last)
         if not cfg.with_trajectory:
             return carry, errors[-1]
         # w = mix sigma + constant at the start of each step (t >= 0: r = 1);
@@ -1445,7 +1443,10 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         line = tuple(jnp.zeros((ring_rows, batch), dtype) for _ in range(2 * p * (1 + hermite)))
         fetched = fetch(line, 0)
     zero = jnp.zeros((batch,), dtype)
-    init = _BlockCarry(state, line, fetched, paired(zero, zero), paired(zero, zero), zero)
+    # The step data of the Hermite model: the observed signals, then w and w'
+    # at both ends of the step.
+    last = (jnp.zeros((n_observed + 4 * m, batch), dtype), zero) if cfg.grid else ()
+    init = _BlockCarry(state, line, fetched, paired(zero, zero), paired(zero, zero), zero, last)
 
     # A delay of whole blocks reads from before the setpoint step in its first
     # ``slots`` blocks only: two loops, each knowing which it is.
@@ -1485,7 +1486,12 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     # Node 0 reads only the time before the step, when nothing is applied: a
     # delay of at least one internal step keeps y(0+) = 0.
     first_error = jnp.full((batch,), level, dtype)
-    sums = unpaired(carry.squares, carry.absolutes)
+    squares, absolutes = carry.squares, carry.absolutes
+    if cfg.grid:
+        data, e0 = carry.last
+        ise, iae, itae, itse = _dead_time_tail_sums(tail_rows, data, e0, whole_steps.astype(dtype) * h, tail * h)
+        squares, absolutes = squares + paired(ise, itse), absolutes + paired(iae, itae)
+    sums = unpaired(squares, absolutes)
     diverged = carry.beyond > 0
     if cfg.grid:
         diverged = diverged | grid.outside

@@ -207,14 +207,15 @@ def _double_into(cache, doublings: int):
         return
     last = cache[2**done]
 
-    def double(carry, _):
-        maps, length = carry
+    def double(maps, length):
         half = StepIntegrals(*maps, length=length)
         doubled = tuple(_join(half, half))[:5]
-        return (doubled, 2.0 * length), doubled
+        return doubled, doubled
 
-    length = jnp.asarray(last.length, last.transition.dtype)
-    _, stacked = lax.scan(double, (tuple(last)[:5], length), None, length=doublings - done)
+    # Each doubling's half length, exact as a power of two of the first.
+    dtype = last.transition.dtype
+    lengths = jnp.asarray(last.length, dtype) * 2.0 ** jnp.arange(doublings - done, dtype=dtype)
+    _, stacked = lax.scan(double, tuple(last)[:5], lengths)
     for k in range(done + 1, doublings + 1):
         maps = (field[k - done - 1] for field in stacked)
         cache[2**k] = StepIntegrals(*maps, length=last.length * 2 ** (k - done))

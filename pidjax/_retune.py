@@ -11,13 +11,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._api import (
-    HERMITE_POINTS,
     UNALIGNED_REFINEMENT,
     _check_pade_order,
     _check_sampling,
+    _least_member_step,
+    _time_scales,
     points_per_delay,
 )
 from ._checks import check_choice, check_integer
+from ._controller import PIDOptions
 from ._delay import DELAY_MODELS
 from ._ga import GAConfig, GAParams, _check_config, _evolve
 from ._measures import CONVENTIONS, INDEX_NAMES, UNSTABLE_PENALTY
@@ -47,14 +49,14 @@ def _verified(candidates, plant, picks, settings):
 
 def _traced_substeps(plant, delay, dt, convention):
     """Default substeps for a traced delay that may drift down to half the
-    first: on the integrals a least step (each delay on a grid of its own)
-    of ``HERMITE_POINTS`` per half delay and per time constant; on the
+    first: on the integrals the evaluator's least step of a grid of its own
+    for each delay (see ``_least_member_step``), at half the delay; on the
     sampled conventions the linear model's nodes, refined as the evaluator
     refines a delay that is not a whole number of steps (a drifting one
     rarely is)."""
     if convention == "integral":
-        scales = [delay / 2] + [float(getattr(plant, name)) for name in plant.time_constant_fields]
-        return math.ceil(HERMITE_POINTS * dt / min(scales) * (1 - 1e-9))
+        least = _least_member_step(None, None, delay / 2, _time_scales(plant, PIDOptions()))
+        return math.ceil(dt / least * (1 - 1e-9))
     return UNALIGNED_REFINEMENT * math.ceil(points_per_delay(False) * dt / (delay / 2))
 
 

@@ -394,6 +394,12 @@ def test_dead_time_integrals_at_an_itae_optimum():
     got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), convention="integral")
     for name in NAMES:
         assert relative(getattr(got, name)[0], reference[name][0]) < HERMITE_TOLERANCE, name
+    # The delay traced, on a grid of its own of 5 steps per delay (ITAE
+    # 3.5e-5 off; 2.7e-4 at 3 steps, 1.4e-3 at 2).
+    traced = jax.jit(lambda d: pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, d), substeps=5, max_delay=0.02))
+    got = traced(jnp.asarray(delay))
+    for name in NAMES:
+        assert relative(getattr(got, name)[0], reference[name][0]) < HERMITE_TOLERANCE, name
 
 
 def test_a_delay_between_samples_is_aligned_by_the_default():
@@ -564,7 +570,9 @@ def test_unaligned_delays_beyond_the_kernels_of_one_call(monkeypatch):
     plant = pidjax.FOPDT(1.0, 1.0, delays)
     gains = np.stack([ziegler_nichols(max(float(v), 0.01), "exact") for v in delays])
     together = pidjax.evaluate(gains, plant, horizon=3.0)
-    cfg, mixed = _api._loop_config(plant, pidjax.PIDOptions(), "exact", 4, 0.01, 301, None, None, False, integrals=True)
+    settings = {"delay_model": "exact", "pade_order": 4, "dt": 0.01, "n_samples": 301, "substeps": None}
+    settings.update(max_delay=None, with_trajectory=False, integrals=True)
+    cfg, mixed = _api._loop_config(plant, pidjax.PIDOptions(), **settings)
     assert cfg.grid == (pytest.approx(0.0997 / 5), 0.01, 301) and mixed
     # simulate: the samples on the sample grid, the indices evaluate's.
     trajectory = pidjax.simulate(gains, plant, horizon=3.0, substeps=4, convention="integral")
