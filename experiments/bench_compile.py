@@ -44,6 +44,8 @@ model, delays, kind, tree = sys.argv[1:]
 assert pidjax.__file__.startswith(tree), (pidjax.__file__, tree)
 delay = np.array([float(d) for d in delays.split(",")]) if "," in delays else float(delays)
 plant = pidjax.FOPDT(1.0, 1.0, delay)
+# The delay model as an object; a revision from before the objects (--against) takes its name.
+model = getattr(pidjax, {"exact": "Exact", "dfr2": "DFR2"}[model], lambda: model)()
 start = time.perf_counter()
 if kind == "evaluate":
     gains = np.ones((128, 1, 3)) * np.array([1.0, 1.0, 0.1])

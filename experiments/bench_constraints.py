@@ -26,6 +26,7 @@ jax.config.update("jax_enable_x64", True)
 from _bench import alternated  # noqa: E402
 
 import pidjax  # noqa: E402
+from pidjax.models.delay import delay_model_of  # noqa: E402
 
 
 def main():
@@ -35,17 +36,21 @@ def main():
     parser.add_argument("--rounds", type=int, default=15)
     args = parser.parse_args()
     plant = pidjax.FOPDT(1.0, 1.0, 0.25)
-    model = {"delay_model": args.delay_model}
+    model = {"delay_model": delay_model_of(args.delay_model)}
     zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant))
     gains = jnp.asarray(zn * np.random.default_rng(0).uniform(0.3, 1.0, (args.population, 3)))
 
+    # The one response's IAE is the trapezoid of its samples: the sampled
+    # convention, so that both ways compute the same numbers.
+    sampled = {**model, "convention": "sampled"}
+
     @jax.jit
     def index_only(g):
-        return pidjax.evaluate(g, plant, **model).iae
+        return pidjax.evaluate(g, plant, **sampled).iae
 
     @jax.jit
     def two_calls(g):
-        return pidjax.evaluate(g, plant, **model).iae, pidjax.step_metrics(g, plant, **model).overshoot_percent
+        return pidjax.evaluate(g, plant, **sampled).iae, pidjax.step_metrics(g, plant, **model).overshoot_percent
 
     @jax.jit
     def one_response(g):

@@ -57,6 +57,8 @@ TARGETS = {"dfr2": 100_000, "exact": 20_000}
 RATIO_TARGETS = {"python-control": 1000, "numpy": 10}
 # Rounds of the alternating pidjax / python-control / numpy calls behind the target ratios.
 ALTERNATING_ROUNDS = 5
+# pidjax's delay model of each model name above.
+DELAY_MODELS = {"dfr2": pidjax.DFR2(), "exact": pidjax.Exact()}
 
 
 def plant(setting):
@@ -69,7 +71,9 @@ _ZN = {}
 def gains(setting, n):
     """``(n, 3)`` or ``(n, 9, 3)`` gains; the first rows do not depend on ``n``."""
     if setting not in _ZN:
-        _ZN[setting] = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant(setting), delay_model="dfr2"), float)
+        _ZN[setting] = np.asarray(
+            pidjax.rules.ziegler_nichols_closed_loop(plant(setting), delay_model=pidjax.DFR2()), float
+        )
     zn = _ZN[setting]
     return zn * np.random.default_rng(SEED).uniform(*FACTORS, size=(n, *zn.shape))
 
@@ -203,7 +207,7 @@ def numpy_exact_indices(g, delay, nodes):
 
 def evaluator(g, p, model, threads=None, convention="integral"):
     def run():
-        result = pidjax.evaluate(g, p, delay_model=model, threads=threads, convention=convention)
+        result = pidjax.evaluate(g, p, delay_model=DELAY_MODELS[model], threads=threads, convention=convention)
         result.ise.block_until_ready()
         return result
 

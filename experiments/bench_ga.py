@@ -51,7 +51,7 @@ def pygad_rate(cells, population, generations):
     """Evaluations per second of pygad with the python-control fitness."""
     evaluations, seconds = 0, 0.0
     for delay, index in cells:
-        ku, tu = (float(v) for v in pidjax.ultimate(pidjax.FOPDT(1.0, 1.0, delay), delay_model="dfr2"))
+        ku, tu = (float(v) for v in pidjax.ultimate(pidjax.FOPDT(1.0, 1.0, delay), delay_model=pidjax.DFR2()))
         space = [{"low": 0.0, "high": ku}, {"low": 0.0, "high": 2 * ku / tu}, {"low": 0.0, "high": 0.25 * ku * tu}]
         count = [0]
 
@@ -85,13 +85,14 @@ def main():
     load = _bench.load_average()
     delays = paper.DELAYS[:2] if args.quick else paper.DELAYS
     generations = 10 if args.quick else 300
-    settings = {**paper.PAPER_MODE, "population": 100, "generations": generations}
+    ga = pidjax.GA(population=100, generations=generations)
     cells = len(delays) * len(pidjax.INDEX_NAMES)
     study = {"delays": list(delays), "cells": cells, "population": 100, "generations": generations}
 
     def run(refine):
         start = time.perf_counter()
-        table = pidjax.sweep(delays, pidjax.INDEX_NAMES, 1, refine=refine, **settings)
+        search = (ga, pidjax.Refine()) if refine else ga
+        table = pidjax.sweep(delays, pidjax.INDEX_NAMES, 1, loop=paper.LOOP, search=search)
         return table, time.perf_counter() - start
 
     table, first = run(False)

@@ -24,12 +24,14 @@ import jax
 jax.config.update("jax_enable_x64", True)
 import numpy as np
 import pidjax
+from pidjax.models.delay import delay_model_of
 
 delays, seeds, chunk, population, generations, model = json.loads(sys.argv[1])
 start = time.perf_counter()
 table = pidjax.sweep(
     np.linspace(0.05, 1.0, delays), pidjax.INDEX_NAMES, seeds, chunk=chunk,
-    population=population, generations=generations, refine=False, delay_model=model,
+    loop=pidjax.Loop(delay_model=delay_model_of(model)),
+    search=pidjax.GA(population=population, generations=generations),
 )
 seconds = time.perf_counter() - start
 assert len(table) == delays * 5 * seeds and all(r.gains is not None for r in table.results)

@@ -34,6 +34,7 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 import pidjax  # noqa: E402
+from pidjax.models.delay import delay_model_of  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 
@@ -52,7 +53,8 @@ def converged(delays, index, model, fresh):
         if stored["key"] == key:
             print(f"converged references from {path.name}")
             return np.array(stored["reference"])
-    sweep = pidjax.sweep(delays, [index], 2, **model)
+    loop = pidjax.Loop(delay_model=delay_model_of(model["delay_model"], model.get("pade_order", 4)))
+    sweep = pidjax.sweep(delays, [index], 2, loop=loop)
     reference = [min(r.value for r in sweep.results if r.delay == d) for d in delays]
     RESULTS.mkdir(exist_ok=True)
     path.write_text(json.dumps({"key": key, "reference": reference}, indent=1))
@@ -73,10 +75,13 @@ def main():
 
     delays = np.linspace(0.20, 0.30, args.steps)
     plants = [pidjax.FOPDT(1.0, 1.0, float(d)) for d in delays]
+    # By name, as the reference files record it.
     model = {"delay_model": args.delay_model, "pade_order": args.pade_order}
 
-    sizes = {"population": args.population, "generations": args.generations, "search_model": args.search_model}
-    retuner = pidjax.Retuner(plants[0], args.index, **sizes, **model)
+    loop = pidjax.Loop(delay_model=delay_model_of(args.delay_model, args.pade_order))
+    search = pidjax.GA(population=args.population, generations=args.generations)
+    search_model = None if args.search_model is None else delay_model_of(args.search_model, args.pade_order)
+    retuner = pidjax.Retuner(plants[0], args.index, loop=loop, search=search, search_model=search_model)
     latencies, values = [], []
     for k, plant in enumerate(plants):
         start = time.perf_counter()

@@ -28,7 +28,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import pidjax
-from pidjax import _api, _loop, _quadrature
+from pidjax.analysis import evaluation as _api
+from pidjax.sim import loop as _loop
+from pidjax.sim import quadrature as _quadrature
 
 jax.config.update("jax_enable_x64", True)
 
@@ -40,7 +42,7 @@ CALLS = 10
 def variants():
     """Compiled chunk functions by name, and their arguments."""
     plant = pidjax.FOPDT(1.0, 1.0, DELAY)
-    zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant, delay_model="dfr2"), float)
+    zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant, delay_model=pidjax.DFR2()), float)
     gains = jnp.asarray(zn * np.random.default_rng(0).uniform(0.5, 1.2, size=(MEMBERS, 3)))
     args = _api._prepare(gains, plant, pidjax.PIDOptions())[:3]
     default_fast, split = _api.RESOLVED_FAST_DELAYS, _quadrature.absolute_integrals

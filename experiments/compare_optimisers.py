@@ -31,9 +31,11 @@ from evosax.algorithms import CMA_ES
 jax.config.update("jax_enable_x64", True)
 
 import pidjax  # noqa: E402
-from pidjax import _tune, paper  # noqa: E402
+from pidjax import paper  # noqa: E402
+from pidjax.tuning import tune as _tune  # noqa: E402
 
-SETTINGS = {k: v for k, v in paper.PAPER_MODE.items()}
+# The fitness's settings: paper mode's loop (the ideal PID, no options).
+SETTINGS = {k: v for k, v in paper.LOOP.keywords().items() if k != "options"}
 
 
 def cells(quick):
@@ -46,11 +48,8 @@ def ga_values(grid, seeds, generations, warm):
         sorted({d for d, _ in grid}),
         pidjax.INDEX_NAMES,
         seeds,
-        population=100,
-        generations=generations,
-        warm_start=warm,
-        refine=False,
-        **SETTINGS,
+        loop=paper.LOOP,
+        search=pidjax.GA(population=100, generations=generations, warm_start=warm),
     )
     return np.array([r["ga_value"] for r in table.rows]).reshape(len(grid), seeds)
 
@@ -59,13 +58,13 @@ def cma_values(grid, seeds, generations, warm):
     runs = [(d, n, s) for d, n in grid for s in range(seeds)]
     delays = np.array([r[0] for r in runs])
     plant = pidjax.FOPDT(np.ones_like(delays), np.ones_like(delays), delays)
-    lower, upper, _, _ = _tune._box("auto", "log-time", plant, "dfr2", 4)
+    lower, upper, _, _ = _tune._box("auto", "log-time", plant, paper.LOOP.delay_model)
     width = upper - lower
     picks = jnp.asarray([pidjax.INDEX_NAMES.index(r[1]) for r in runs])
-    goal = _tune.SETPOINT_GOAL
-    fitness = _tune._fitness_fn(plant, picks, dict(SETTINGS, pade_order=4), "log-time", (), None, goal, None)
+    target = _tune.SETPOINT_TARGET
+    fitness = _tune._fitness_fn(plant, picks, SETTINGS, "log-time", (), None, target, None)
     if warm:
-        starts = _tune._encode(np.asarray(pidjax.warm_start(plant, "dfr2")), "log-time")
+        starts = _tune._encode(np.asarray(pidjax.warm_start(plant, paper.LOOP.delay_model)), "log-time")
         values = np.asarray(fitness(jnp.asarray(starts)))
         best = starts[np.arange(len(runs)), np.argmin(values, axis=1)]
         mean = np.clip((best - lower) / width, 0.0, 1.0)

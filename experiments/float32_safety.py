@@ -43,6 +43,7 @@ import numpy as np  # noqa: E402
 from _bench import RESULTS, load_average, timed  # noqa: E402
 
 import pidjax  # noqa: E402
+from pidjax.models.delay import delay_model_of  # noqa: E402
 
 SEED = 0
 FACTORS = (0.3, 1.2)
@@ -93,7 +94,7 @@ def controllers(plant, model, n, rng):
     Both runs get these float32 values (the float64 run exactly), so that the
     comparison measures the computation, not the rounding of the gains.
     """
-    zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant, delay_model=model, pade_order=PADE_ORDER))
+    zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant, delay_model=delay_model_of(model, PADE_ORDER)))
     return (zn * rng.uniform(*FACTORS, size=(n, *zn.shape))).astype(np.float32)
 
 
@@ -139,7 +140,7 @@ def index_row(what, setting, plant, model, rng, args, **common):
     gains = controllers(plant, model, args.controllers, rng)
 
     def run(g, p):
-        return pidjax.evaluate(g, p, delay_model=model, pade_order=PADE_ORDER, **common)
+        return pidjax.evaluate(g, p, delay_model=delay_model_of(model, PADE_ORDER), **common)
 
     r64, r32, speedup = both(run, gains, plant, args.repeats)
     stable64, stable32 = np.asarray(r64.stable), np.asarray(r32.stable)
@@ -212,12 +213,14 @@ def sweeps(args):
     The second seed's sweep reuses the first one's compilation, so its wall time
     is the warm one; its values give the GA's own spread.
     """
-    settings = {"population": args.population, "generations": args.generations, "refine": False}
+    search = pidjax.GA(population=args.population, generations=args.generations)
     tables, seconds = {}, {}
     for dtype in pidjax.PRECISIONS:
         for seed in (0, 1):
             start = time.perf_counter()
-            tables[dtype, seed] = pidjax.sweep(TUNE_DELAYS, TUNE_INDICES, [seed], precision=dtype, **settings).results
+            tables[dtype, seed] = pidjax.sweep(
+                TUNE_DELAYS, TUNE_INDICES, [seed], search=search, precision=dtype
+            ).results
             seconds[dtype, seed] = time.perf_counter() - start
     return tables, seconds
 

@@ -35,17 +35,11 @@ def main():
     parser.add_argument("--output", default=None, help="JSON file (default results/ga_paper_cells*.json)")
     args = parser.parse_args()
     load = _bench.load_average()
-    start = time.perf_counter()
-    table = pidjax.sweep(
-        paper.DELAYS,
-        pidjax.INDEX_NAMES,
-        args.seeds,
-        population=100,
-        generations=args.generations,
-        encoding=args.encoding,
-        warm_start=not args.no_warm_start,
-        **paper.PAPER_MODE,
+    ga = pidjax.GA(
+        population=100, generations=args.generations, encoding=args.encoding, warm_start=not args.no_warm_start
     )
+    start = time.perf_counter()
+    table = pidjax.sweep(paper.DELAYS, pidjax.INDEX_NAMES, args.seeds, loop=paper.LOOP, search=(ga, pidjax.Refine()))
     seconds = time.perf_counter() - start
     published = paper.table2_ga()
     rows = table.rows

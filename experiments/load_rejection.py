@@ -42,10 +42,10 @@ def _value(gains, plant, index, objective, options=None):
     return np.asarray(getattr(values, index.lower()))
 
 
-def zhuang_atherton_check(delays, settings):
+def zhuang_atherton_check(delays, search):
     rows = []
     for target, objective in TARGETS.items():
-        table = pidjax.sweep(delays, list(CRITERIA.values()), 1, objective=objective, **settings)
+        table = pidjax.sweep(delays, list(CRITERIA.values()), 1, goal=pidjax.Goal(objective=objective), search=search)
         found = {(r.delay, r.index): r for r in table.results}
         for criterion, index in CRITERIA.items():
             plant = pidjax.FOPDT(1.0, 1.0, np.asarray(delays))
@@ -71,23 +71,23 @@ def zhuang_atherton_check(delays, settings):
     return rows
 
 
-def amigo_check(delays, settings):
+def amigo_check(delays, search):
     rows = []
     for delay in delays:
         plant = pidjax.FOPDT(1.0, 1.0, float(delay))
         gains = np.asarray(pidjax.rules.amigo(plant))
         options = pidjax.rules.options("amigo", plant)
         ms = float(pidjax.margins(gains, plant).ms)
-        load_tuned = pidjax.tune(plant, "IAE", objective="load", constraints={"ms": ms}, **settings)
+        load_tuned = pidjax.tune(
+            plant, "IAE", goal=pidjax.Goal(objective="load", constraints={"ms": ms}), search=search
+        )
         # AMIGO's structure: no setpoint in the derivative (c = 0).
         two_dof = pidjax.tune(
             plant,
             "IAE",
-            objective="combined",
-            tune_setpoint_weight=True,
-            constraints={"ms": ms},
-            options=pidjax.PIDOptions(derivative_setpoint_weight=0.0),
-            **settings,
+            loop=pidjax.Loop(options=pidjax.PIDOptions(derivative_setpoint_weight=0.0)),
+            goal=pidjax.Goal(objective="combined", constraints={"ms": ms}, tune_setpoint_weight=True),
+            search=search,
         )
         row = {"delay": float(delay), "amigo_ms": ms, "amigo_b": float(options.setpoint_weight)}
         row["amigo_load_iae"] = float(_value(gains, plant, "IAE", "load"))
@@ -110,9 +110,11 @@ def main():
     parser.add_argument("--out", help="folder for load_rejection.json")
     args = parser.parse_args()
     settings = {"population": args.population, "generations": args.generations}
+    # The GA of these sizes, then the gradient refinement.
+    search = (pidjax.GA(**settings), pidjax.Refine())
     start = time.perf_counter()
-    za = zhuang_atherton_check(args.delays, settings)
-    amigo = amigo_check(args.delays, settings)
+    za = zhuang_atherton_check(args.delays, search)
+    amigo = amigo_check(args.delays, search)
     seconds = time.perf_counter() - start
 
     print("Zhuang-Atherton optimum rules against pidjax's GA (true dead time, ratio GA / rule):")

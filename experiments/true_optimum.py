@@ -95,7 +95,8 @@ def main():
     rows = []
     for index in args.indices[:1] if args.quick else args.indices:
         start = time.perf_counter()
-        tuned = pidjax.tune(plant, index, generations=30 if args.quick else 300)
+        search = (pidjax.GA(generations=30 if args.quick else 300), pidjax.Refine())
+        tuned = pidjax.tune(plant, index, search=search)
         tune_s = time.perf_counter() - start
         true_value = float(reference(np.asarray(tuned.gains), delay, index)[0])
         starts = np.concatenate([np.asarray(tuned.gains)[None], zn[None] * np.asarray(STARTS)[:, None]])

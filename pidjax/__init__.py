@@ -1,7 +1,8 @@
 """pidjax: fast, batched PID tuning and evaluation for plants with dead time."""
 
-from . import paper, rules
-from ._api import (
+from pidjax import paper, rules
+from pidjax.analysis.constraints import CONSTRAINT_PENALTY, CONSTRAINTS
+from pidjax.analysis.evaluation import (
     STEP_INPUTS,
     Trajectory,
     available_cores,
@@ -12,28 +13,27 @@ from ._api import (
     step_metrics,
     ultimate,
 )
-from ._constraints import CONSTRAINT_PENALTY, CONSTRAINTS
-from ._controller import PIDOptions
-from ._delay import DELAY_MODELS
-from ._frequency import Margins
-from ._ga import GAConfig, GAParams, GAState, GATrace, evolve
-from ._loop import DIVERGENCE_BOUND
-from ._measures import CONVENTIONS, INDEX_NAMES, UNSTABLE_PENALTY, Indices, StepMetrics, step_metrics_from_response
-from ._pareto import ParetoFront, pareto
-from ._plants import FOPDT, IPDT, SOPDT
-from ._refine import Refinement, refine
-from ._results import SweepTable, Tuning
-from ._retune import Retuner
-from ._tune import (
-    ENCODINGS,
-    OBJECTIVES,
-    PRECISIONS,
-    SETPOINT_WEIGHT_RANGE,
-    SWEEP_CHUNK,
-    sweep,
-    tune,
-    warm_start,
+from pidjax.analysis.frequency import Margins
+from pidjax.analysis.measures import (
+    CONVENTIONS,
+    INDEX_NAMES,
+    UNSTABLE_PENALTY,
+    Indices,
+    StepMetrics,
+    step_metrics_from_response,
 )
+from pidjax.models.controller import PIDOptions
+from pidjax.models.delay import DFR2, Exact, Pade
+from pidjax.models.plants import FOPDT, IPDT, SOPDT
+from pidjax.optim.ga import GAConfig, GAParams, GAState, GATrace, evolve
+from pidjax.optim.refine import Refinement, refine
+from pidjax.scale.sweep import SWEEP_CHUNK, sweep
+from pidjax.sim.loop import DIVERGENCE_BOUND
+from pidjax.tuning.pareto import ParetoFront, pareto
+from pidjax.tuning.results import SweepTable, Tuning
+from pidjax.tuning.retune import RETUNE_GA, Retuner
+from pidjax.tuning.settings import ENCODINGS, GA, OBJECTIVES, Goal, Loop, Refine
+from pidjax.tuning.tune import PRECISIONS, SETPOINT_WEIGHT_RANGE, tune, warm_start
 
 __version__ = "0.1.0"
 
@@ -41,22 +41,29 @@ __all__ = [
     "CONSTRAINTS",
     "CONSTRAINT_PENALTY",
     "CONVENTIONS",
-    "DELAY_MODELS",
+    "DFR2",
     "DIVERGENCE_BOUND",
     "ENCODINGS",
+    "Exact",
     "FOPDT",
+    "GA",
     "GAConfig",
     "GAParams",
     "GAState",
     "GATrace",
+    "Goal",
     "INDEX_NAMES",
     "IPDT",
     "OBJECTIVES",
     "PRECISIONS",
     "Indices",
+    "Loop",
     "Margins",
     "PIDOptions",
+    "Pade",
     "ParetoFront",
+    "RETUNE_GA",
+    "Refine",
     "Refinement",
     "Retuner",
     "SETPOINT_WEIGHT_RANGE",

@@ -43,3 +43,15 @@ def check_positive_float(name, value):
     if not (math.isfinite(value) and value > 0):
         raise ValueError(f"{name} must be a positive finite number; got {value!r}")
     return value
+
+
+def check_sampling(dt, horizon):
+    """``(dt, horizon, n_samples)``: the sample time, the last sample time and
+    the samples at ``k dt`` for ``k = 0 ... floor(horizon / dt)``."""
+    dt = check_positive_float("dt", dt)
+    horizon = check_positive_float("horizon", horizon)
+    if horizon < dt:
+        raise ValueError(f"horizon must be at least dt ({dt}); got {horizon}")
+    # Tolerant of rounding: 15 / 0.01 is 1499.9999999999998.
+    n_samples = int(math.floor(horizon / dt + 1e-9)) + 1
+    return dt, horizon, n_samples

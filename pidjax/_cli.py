@@ -11,7 +11,7 @@ import sys
 import jax
 import numpy as np
 
-from ._measures import CONVENTIONS
+from pidjax.analysis.measures import CONVENTIONS
 
 
 def _finite_or_none(value):
@@ -19,20 +19,21 @@ def _finite_or_none(value):
     return value if math.isfinite(value) else None
 
 
-def _report(gains, plant, delay_model, convention, dt, horizon, options=None):
-    """Indices, step measures and margins of one batch, as plain Python rows."""
-    from ._tune import measure
+def _loop(args, dt=None, horizon=None, options=None):
+    """The loop the arguments name (``dt`` and ``horizon`` where they fix them)."""
+    from pidjax.models.delay import delay_model_of
+    from pidjax.tuning.settings import Loop
 
-    indices, steps, margin = measure(
-        np.asarray(gains),
-        plant,
-        delay_model=delay_model,
-        convention=convention,
-        pade_order=4,
-        dt=dt,
-        horizon=horizon,
-        options=options,
-    )
+    dt = args.dt if dt is None else dt
+    horizon = args.horizon if horizon is None else horizon
+    return Loop(delay_model_of(args.delay_model), args.convention, dt, horizon, options)
+
+
+def _report(gains, plant, loop):
+    """Indices, step measures and margins of one batch, as plain Python rows."""
+    from pidjax.tuning.tune import measure
+
+    indices, steps, margin = measure(np.asarray(gains), plant, loop)
     rows = []
     for i in range(np.shape(gains)[0]):
         row = {"delay": float(np.broadcast_to(plant.delay, np.shape(gains)[:1])[i])}
@@ -77,11 +78,12 @@ def _table(rows, extra=(), first=None):
 
 
 def _demo(args):
-    from . import FOPDT, paper, rules
+    from pidjax import FOPDT, paper, rules
 
     plant = FOPDT(1.0, 1.0, np.asarray(paper.DELAYS))
-    gains = np.asarray(rules.ziegler_nichols_closed_loop(plant, delay_model=args.delay_model))
-    rows = _report(gains, plant, args.delay_model, args.convention, paper.DT, paper.HORIZON)
+    loop = _loop(args, paper.DT, paper.HORIZON)
+    gains = np.asarray(rules.ziegler_nichols_closed_loop(plant, delay_model=loop.delay_model))
+    rows = _report(gains, plant, loop)
     published = paper.table2("ziegler_nichols")
     compare = args.delay_model == "dfr2" and args.convention == "paper"
     for row in rows:
@@ -102,7 +104,7 @@ def _demo(args):
 
 
 def _evaluate(args):
-    from . import FOPDT
+    from pidjax import FOPDT
 
     try:
         gains = np.array([float(v) for v in args.gains.split(",")])
@@ -111,7 +113,7 @@ def _evaluate(args):
     if gains.shape != (3,):
         raise ValueError(f"--gains must be three numbers Kp,Ki,Kd; got {args.gains!r}")
     plant = FOPDT(args.gain, args.time_constant, args.delay)
-    rows = _report(gains[None], plant, args.delay_model, args.convention, args.dt, args.horizon)
+    rows = _report(gains[None], plant, _loop(args))
     if args.json:
         print(json.dumps(rows[0], indent=2))
     else:
@@ -144,31 +146,39 @@ def _progress(args):
     return _ProgressBar() if wanted else None
 
 
+def _options(args):
+    """The controller's options the arguments name, or None (the ideal PID)."""
+    if args.filter_time is None and args.output_limits is None:
+        return None
+    from pidjax.models.controller import PIDOptions
+
+    limits = None if args.output_limits is None else tuple(args.output_limits)
+    return PIDOptions(filter_time=args.filter_time, output_limits=limits)
+
+
 def _ga_settings(args):
+    """The keywords of ``tune`` and ``sweep`` the arguments name."""
+    from pidjax.tuning.settings import GA, Goal, Refine
+
+    ga = GA(
+        population=args.population,
+        generations=args.generations,
+        encoding=args.encoding,
+        warm_start=not args.no_warm_start,
+    )
     settings = {
-        "delay_model": args.delay_model,
-        "convention": args.convention,
-        "population": args.population,
-        "generations": args.generations,
-        "encoding": args.encoding,
-        "warm_start": not args.no_warm_start,
-        "refine": not args.no_refine,
-        "refine_steps": args.refine_steps,
-        "dt": args.dt,
-        "horizon": args.horizon,
+        "loop": _loop(args, options=_options(args)),
+        "goal": Goal(
+            objective=args.objective,
+            load_weight=args.load_weight,
+            constraints=dict(args.constraint) if args.constraint else None,
+            tune_setpoint_weight=args.tune_setpoint_weight,
+        ),
+        "search": ga if args.no_refine else (ga, Refine(steps=args.refine_steps)),
         "progress": _progress(args),
     }
     if args.bounds is not None:
         settings["bounds"] = [args.bounds[:3], args.bounds[3:]]
-    if args.constraint:
-        settings["constraints"] = dict(args.constraint)
-    settings.update(objective=args.objective, load_weight=args.load_weight)
-    settings["tune_setpoint_weight"] = args.tune_setpoint_weight
-    if args.filter_time is not None or args.output_limits is not None:
-        from ._controller import PIDOptions
-
-        limits = None if args.output_limits is None else tuple(args.output_limits)
-        settings["options"] = PIDOptions(filter_time=args.filter_time, output_limits=limits)
     return settings
 
 
@@ -182,8 +192,8 @@ def _constraint(text):
 
 
 def _tune(args):
-    from . import FOPDT, tune
-    from ._results import plain
+    from pidjax import FOPDT, tune
+    from pidjax.tuning.results import plain
 
     plant = FOPDT(args.gain, args.time_constant, args.delay)
     result = tune(plant, args.index, seed=args.seed, **_ga_settings(args))
@@ -218,10 +228,9 @@ def _tune(args):
 
 
 def _rules(args):
-    from . import FOPDT, rules, tune
+    from pidjax import FOPDT, rules, tune
 
     plant = FOPDT(args.gain, args.time_constant, args.delay)
-    sampling = (args.delay_model, args.convention, args.dt, args.horizon)
     rows = []
     for name, rule in rules.RULES.items():
         try:
@@ -229,9 +238,9 @@ def _rules(args):
         except ValueError as error:
             rows.append({"rule": name, "error": str(error)})
             continue
-        rows.append({"rule": name, **_report(gains, plant, *sampling, rules.options(name, plant))[0]})
+        rows.append({"rule": name, **_report(gains, plant, _loop(args, options=rules.options(name, plant)))[0]})
     if args.with_ga:
-        from ._controller import PIDOptions
+        from pidjax.models.controller import PIDOptions
 
         settings = _ga_settings(args)
         result = tune(plant, args.index, **settings)
@@ -239,8 +248,9 @@ def _rules(args):
         if result.gains is None:
             rows.append({"rule": label, "error": "no stable candidate"})
         else:
-            options = (settings.get("options") or PIDOptions())._replace(setpoint_weight=result.setpoint_weight)
-            rows.append({"rule": label, **_report(np.array(result.gains)[None], plant, *sampling, options)[0]})
+            options = (settings["loop"].options or PIDOptions())._replace(setpoint_weight=result.setpoint_weight)
+            gains = np.array(result.gains)[None]
+            rows.append({"rule": label, **_report(gains, plant, _loop(args, options=options))[0]})
     if args.json:
         print(json.dumps(rows, indent=2))
         return
@@ -255,7 +265,7 @@ def _rules(args):
 
 
 def _paper(args):
-    from ._paper_study import run_paper_study
+    from pidjax.studies.paper_study import run_paper_study
 
     bar = _progress(args)
     settings = {"seeds": args.seeds, "generations": 30 if args.quick else 300, "progress": bar}
@@ -289,8 +299,8 @@ def _paper(args):
 
 
 def _sweep(args):
-    from . import paper, sweep
-    from ._plants import FOPDT
+    from pidjax import paper, sweep
+    from pidjax.models.plants import FOPDT
 
     delays = args.delays if args.delays else list(paper.DELAYS)
     table = sweep(

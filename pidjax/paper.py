@@ -2,8 +2,10 @@
 
 "PID Parameters Optimization by Using Genetic Algorithm": FOPDT plant
 ``exp(-L s) / (s + 1)``, ideal PID, unit step, error sampled every 0.01 s up to
-15 s, delay approximated by the second-order DFR series (``delay_model="dfr2"``)
-and indices as plain sums (``convention="paper"``).
+15 s, delay approximated by the second-order DFR series (``DFR2()``) and
+indices as plain sums (``convention="paper"``): :data:`LOOP`. The study
+``pidjax paper`` runs a GA of 100 members and no gradient stage
+(:data:`SEARCH`).
 """
 
 from __future__ import annotations
@@ -11,10 +13,19 @@ from __future__ import annotations
 import csv
 from importlib import resources
 
+from pidjax.models.delay import DFR2
+from pidjax.tuning.settings import GA, Loop
+
 DELAYS = (0.01, 0.025, 0.05, 0.075, 0.1, 0.25, 0.5, 0.75, 1.0)
 DT = 0.01
 HORIZON = 15.0
-PAPER_MODE = {"delay_model": "dfr2", "convention": "paper", "dt": DT, "horizon": HORIZON}
+LOOP = Loop(delay_model=DFR2(), convention="paper", dt=DT, horizon=HORIZON)
+"""The paper's loop: the DFR approximant, the indices as plain sums of the
+0.01 s samples up to 15 s."""
+SEARCH = GA(population=100, generations=300)
+"""The study's search: 100 members as the paper's GA, no gradient stage;
+pidjax's own encoding and warm start (the study's other arms take the
+paper's gains and uniform start)."""
 INDEX_COLUMNS = ("MSE", "IAE", "ISE", "ITAE", "ITSE")
 
 

@@ -19,10 +19,11 @@ import warnings
 import jax.numpy as jnp
 import numpy as np
 
-from ._api import ultimate
-from ._checks import concrete
-from ._controller import PIDOptions
-from ._plants import FOPDT, IPDT, SOPDT
+from pidjax._checks import concrete
+from pidjax.analysis.evaluation import EXACT, ultimate
+from pidjax.models.controller import PIDOptions
+from pidjax.models.delay import DelayModel
+from pidjax.models.plants import FOPDT, IPDT, SOPDT
 
 
 def _standard(kc, ti, td):
@@ -46,18 +47,18 @@ def _fopdt(name, plant):
     return jnp.asarray(plant.gain, float), jnp.asarray(plant.time_constant, float), delay
 
 
-def ziegler_nichols_closed_loop(plant, *, delay_model: str = "exact", pade_order: int = 4):
+def ziegler_nichols_closed_loop(plant, *, delay_model: DelayModel = EXACT):
     """Ziegler-Nichols ultimate-gain PID: ``Kp = 0.6 Ku``, ``Ti = Tu / 2``, ``Td = Tu / 8``.
 
     Ku and Tu are taken at the phase crossover of the plant with the chosen
-    delay model (the paper used its DFR approximant, ``delay_model="dfr2"``).
+    delay model (the paper used its DFR approximant, ``delay_model=pidjax.DFR2()``).
     Any plant with a phase crossover (FOPDT, SOPDT, IPDT with L > 0).
 
     References:
         J. G. Ziegler and N. B. Nichols, "Optimum settings for automatic
         controllers", Trans. ASME 64 (1942) 759-768.
     """
-    ku, tu = ultimate(plant, delay_model=delay_model, pade_order=pade_order)
+    ku, tu = ultimate(plant, delay_model=delay_model)
     return _standard(0.6 * ku, tu / 2.0, tu / 8.0)
 
 

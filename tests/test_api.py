@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import pidjax
-from pidjax import _api
+from pidjax.analysis import evaluation as _api
 
 PLANT = pidjax.FOPDT(1.0, 1.0, 0.1)
 GAINS = np.array([[9.0, 40.0, 0.4], [5.0, 10.0, 0.2], [2.0, 3.0, 0.1], [7.0, 20.0, 0.3]])
@@ -15,15 +15,15 @@ GAINS = np.array([[9.0, 40.0, 0.4], [5.0, 10.0, 0.2], [2.0, 3.0, 0.1], [7.0, 20.
 def test_broadcasting_gains_against_plants():
     delays = np.array([0.05, 0.1, 0.5])
     plant = pidjax.FOPDT(1.0, 1.0, delays)
-    result = pidjax.evaluate(GAINS[:, None, :], plant, delay_model="dfr2")
+    result = pidjax.evaluate(GAINS[:, None, :], plant, delay_model=pidjax.DFR2())
     assert result.ise.shape == (4, 3)
     for i in range(4):
         for j, delay in enumerate(delays):
-            single = pidjax.evaluate(GAINS[i], pidjax.FOPDT(1.0, 1.0, delay), delay_model="dfr2")
+            single = pidjax.evaluate(GAINS[i], pidjax.FOPDT(1.0, 1.0, delay), delay_model=pidjax.DFR2())
             np.testing.assert_allclose(float(result.ise[i, j]), float(single.ise), rtol=1e-12)
 
 
-@pytest.mark.parametrize("model", ["exact", "dfr2"])
+@pytest.mark.parametrize("model", [pidjax.Exact(), pidjax.DFR2()], ids=["exact", "dfr2"])
 def test_vmap_equals_loop(model):
     batched = jax.vmap(lambda g: pidjax.evaluate(g, PLANT, delay_model=model).itae)(jnp.asarray(GAINS))
     looped = [float(pidjax.evaluate(g, PLANT, delay_model=model).itae) for g in GAINS]
@@ -44,12 +44,12 @@ def test_jit_with_traced_gains_and_delay():
 
 
 def test_second_call_does_not_recompile():
-    pidjax.evaluate(GAINS, PLANT, delay_model="dfr2")
+    pidjax.evaluate(GAINS, PLANT, delay_model=pidjax.DFR2())
     before = _api._evaluate_flat._cache_size()
-    pidjax.evaluate(GAINS * 1.01, PLANT, delay_model="dfr2")
+    pidjax.evaluate(GAINS * 1.01, PLANT, delay_model=pidjax.DFR2())
     # Another plant on the same integration grid: the delay within the same
     # unit of the fast stretch (see _api._rational_phases), a slower lag.
-    pidjax.evaluate(GAINS * 0.9, pidjax.FOPDT(1.5, 2.0, 0.101), delay_model="dfr2")
+    pidjax.evaluate(GAINS * 0.9, pidjax.FOPDT(1.5, 2.0, 0.101), delay_model=pidjax.DFR2())
     assert _api._evaluate_flat._cache_size() == before
 
 
@@ -62,7 +62,7 @@ def test_bitwise_reproducible():
 
 # float32 leaves a steady-state bias of a few 1e-6 in y, which the time-weighted
 # indices integrate to up to about 1 %.
-@pytest.mark.parametrize("model,rtol", [("dfr2", 2e-2), ("exact", 2e-2)])
+@pytest.mark.parametrize("model,rtol", [(pidjax.DFR2(), 2e-2), (pidjax.Exact(), 2e-2)], ids=["dfr2-0.02", "exact-0.02"])
 def test_float32_against_float64(model, rtol):
     """float32 follows float32 gains; its indices agree with float64 to ``rtol``."""
     rng = np.random.default_rng(0)
@@ -87,7 +87,7 @@ def test_ultimate_against_closed_form():
         assert float(tu) == pytest.approx(2 * np.pi / w, rel=1e-10)
 
 
-@pytest.mark.parametrize("model", ["dfr2", "exact"])
+@pytest.mark.parametrize("model", [pidjax.DFR2(), pidjax.Exact()], ids=["dfr2", "exact"])
 @pytest.mark.parametrize("index,rtol,step", [("ise", 1e-6, 1e-4), ("itse", 1e-6, 1e-4), ("itae", 1e-4, 1e-6)])
 def test_gradient_matches_finite_differences(model, index, rtol, step):
     """Reverse-mode gradients through the whole simulation. |e| has kinks where
@@ -140,9 +140,9 @@ def test_threads_match_one_thread(monkeypatch):
     rng = np.random.default_rng(3)
     gains = np.array([3.0, 4.0, 0.2]) * rng.uniform(0.5, 1.2, size=(7, 1, 3))
     for plant, model in [
-        (pidjax.FOPDT(1.0, 1.0, np.array([0.02, 0.1, 0.3])), "exact"),
-        (pidjax.FOPDT(1.0, 1.0, 0.1), "exact"),
-        (pidjax.FOPDT(1.0, 1.0, np.array([0.05, 0.2])), "dfr2"),
+        (pidjax.FOPDT(1.0, 1.0, np.array([0.02, 0.1, 0.3])), pidjax.Exact()),
+        (pidjax.FOPDT(1.0, 1.0, 0.1), pidjax.Exact()),
+        (pidjax.FOPDT(1.0, 1.0, np.array([0.05, 0.2])), pidjax.DFR2()),
     ]:
         one = pidjax.evaluate(gains, plant, delay_model=model, threads=1)
         three = pidjax.evaluate(gains, plant, delay_model=model, threads=3)
@@ -219,7 +219,7 @@ def test_delay_line_of_blocks_matches_per_member_rows(monkeypatch, plant, option
     rows of a ring of internal steps gives the same responses, to round-off."""
     gains = _same_responses_when_patched(monkeypatch, plant, options, "delay_line_block", lambda *args: 0)
     monkeypatch.undo()
-    *_, p, o, _ = _api._common(gains, plant, "exact", 4, options)
+    *_, p, o, _ = _api._common(gains, plant, pidjax.Exact(), options)
     cfg, _ = _api._loop_config(p, options or pidjax.PIDOptions(), "exact", 4, 0.01, 1501, None, None, False)
     assert cfg.slots >= 1
 
@@ -240,7 +240,7 @@ def test_float32_delays_count_as_whole_steps():
     takes the aligned one-substep scheme that the float64 delay takes."""
     for dtype in (np.float32, np.float64):
         plant = pidjax.FOPDT(dtype(1.0), dtype(1.0), dtype(0.1))
-        *_, p, o, _ = _api._common(GAINS.astype(dtype), plant, "exact", 4, None)
+        *_, p, o, _ = _api._common(GAINS.astype(dtype), plant, pidjax.Exact(), None)
         cfg, _ = _api._loop_config(p, pidjax.PIDOptions(), "exact", 4, 0.01, 1501, None, None, False)
         assert (cfg.substeps, cfg.aligned, cfg.common_steps) == (1, True, 10)
 
@@ -248,11 +248,11 @@ def test_float32_delays_count_as_whole_steps():
 @pytest.mark.parametrize(
     "settings",
     [
-        {"delay_model": "exact"},
-        {"delay_model": "exact", "options": pidjax.PIDOptions(filter_time=0.02), "step": "load"},
-        {"delay_model": "exact", "options": pidjax.PIDOptions(output_limits=(-20.0, 20.0))},
-        {"delay_model": "dfr2"},
-        {"delay_model": "pade", "step": "load"},
+        {"delay_model": pidjax.Exact()},
+        {"delay_model": pidjax.Exact(), "options": pidjax.PIDOptions(filter_time=0.02), "step": "load"},
+        {"delay_model": pidjax.Exact(), "options": pidjax.PIDOptions(output_limits=(-20.0, 20.0))},
+        {"delay_model": pidjax.DFR2()},
+        {"delay_model": pidjax.Pade(), "step": "load"},
     ],
     ids=["exact", "exact-filter-load", "exact-limits", "dfr2", "pade-load"],
 )

@@ -84,7 +84,7 @@ def test_progress_bar_reaches_the_end(capsys):
 
 def test_tune_bad_input_exits_with_message(capsys):
     assert main(["tune", "--delay", "0.1", *GA_ARGS[:-3], "--refine-steps", "0"]) == 2
-    assert "refine_steps" in capsys.readouterr().err
+    assert "Refine.steps" in capsys.readouterr().err
 
 
 def test_rules_json_lists_every_rule_and_the_ga_last(capsys):
@@ -118,11 +118,11 @@ def test_load_objective_arguments(capsys):
     run reports b's range beside the gains' box, the tuned setpoint weight
     and the load step's index."""
     assert main(["tune", "--delay", "0.25", "--objective", "load", "--tune-setpoint-weight", *GA_ARGS]) == 2
-    assert "tune_setpoint_weight=True needs objective" in capsys.readouterr().err
+    assert "Goal.tune_setpoint_weight=True needs objective" in capsys.readouterr().err
     assert main(["tune", "--delay", "0.25", "--output-limits", "1", "-1", *GA_ARGS]) == 2
     assert "u_min < u_max" in capsys.readouterr().err
     assert main(["tune", "--delay", "0.25", "--objective", "combined", "--load-weight", "0", *GA_ARGS]) == 2
-    assert "load_weight must be a number in (0, 1000]" in capsys.readouterr().err
+    assert "Goal.load_weight must be a number in (0, 1000]" in capsys.readouterr().err
     args = ["--objective", "combined", "--load-weight", "2", "--tune-setpoint-weight", "--filter-time", "0.02"]
     assert main(["tune", "--delay", "0.25", *args, *GA_ARGS]) == 0
     out = capsys.readouterr().out

@@ -7,19 +7,21 @@ import numpy as np
 import pytest
 
 import pidjax
-from pidjax import _constraints, _tune
+from pidjax.analysis import constraints as _constraints
+from pidjax.tuning import tune as _tune
 
 PLANT = pidjax.FOPDT(1.0, 1.0, 0.25)
 # The rational Pade model, so that python-control builds the very same loop.
-MODEL = {"delay_model": "pade", "pade_order": 6}
-SMALL = {"population": 20, "generations": 10, "refine_steps": 10, **MODEL}
+MODEL = {"delay_model": pidjax.Pade(6)}
+GA = pidjax.GA(population=20, generations=10)
+SMALL = {"loop": pidjax.Loop(**MODEL), "search": (GA, pidjax.Refine(steps=10))}
 BOUNDS = {"ms": 1.5, "gain_margin": 2.5, "phase_margin": 50.0, "overshoot": 5.0}
 
 
 def _loop(gains):
     kp, ki, kd = gains
     controller = control.tf([kd, kp, ki], [1.0, 0.0])
-    num, den = control.pade(PLANT.delay, MODEL["pade_order"])
+    num, den = control.pade(PLANT.delay, MODEL["delay_model"].order)
     return controller * control.tf([1.0], [1.0, 1.0]) * control.tf(num, den)
 
 
@@ -50,7 +52,7 @@ def _meets_bounds(result, limits=BOUNDS):
 def test_constrained_tune_with_refinement_meets_every_bound():
     """IAE tuned under every constraint, the refinement on: the bounds hold
     on python-control's loop (see _meets_bounds)."""
-    result = pidjax.tune(PLANT, "IAE", constraints=BOUNDS, **SMALL)
+    result = pidjax.tune(PLANT, "IAE", goal=pidjax.Goal(constraints=BOUNDS), **SMALL)
     assert result.status == "ok" and result.row()["constraints_met"] is True
     _meets_bounds(result)
 
@@ -78,15 +80,18 @@ BAD = [
     ({"ms": [1.3, 1.4]}, "finite number"),
     ({"overshoot": float("nan")}, "finite"),
     ({"ms": "1.4"}, "finite number"),
-    ([("ms", 1.4)], "dict"),
+    # Not a dict: Goal itself refuses it, when it is made.
+    ([("ms", 1.4)], "Goal.constraints must be a dict"),
 ]
+# The test ids of the messages before Goal named its field.
+IDS = [m for _, m in BAD[:-1]] + ["dict"]
 
 
-@pytest.mark.parametrize(("constraints", "message"), BAD, ids=[m for _, m in BAD])
+@pytest.mark.parametrize(("constraints", "message"), BAD, ids=IDS)
 def test_bad_constraints_raise_before_compiling(constraints, message):
     size = _tune._compiled.cache_info().currsize
     with pytest.raises(ValueError, match=message):
-        pidjax.tune(PLANT, "IAE", constraints=constraints, **SMALL)
+        pidjax.tune(PLANT, "IAE", goal=pidjax.Goal(constraints=constraints), **SMALL)
     assert _tune._compiled.cache_info().currsize == size
 
 
@@ -99,8 +104,8 @@ def test_pareto_front_under_every_constraint():
     unconstrained IAE optimum here has Ms 1.90, so the Ms bounds are
     active."""
     others = {k: v for k, v in BOUNDS.items() if k != "ms"}
-    settings = {k: v for k, v in SMALL.items() if k != "refine_steps"}
-    front = pidjax.pareto(PLANT, "IAE", levels=[1.3, 1.5], constraints=others, refine=False, **settings)
+    settings = {**SMALL, "search": GA}
+    front = pidjax.pareto(PLANT, "IAE", levels=[1.3, 1.5], goal=pidjax.Goal(constraints=others), **settings)
     assert [r["ms_bound"] for r in front.rows] == [1.3, 1.5]
     for bound, result in zip((1.3, 1.5), front.results, strict=True):
         assert result.status == "ok"
@@ -116,7 +121,7 @@ def test_pareto_front_under_every_constraint():
     with pytest.raises(ValueError, match="levels must be"):
         pidjax.pareto(PLANT, "IAE", levels=[0.9], **SMALL)
     with pytest.raises(ValueError, match="must not hold 'ms'"):
-        pidjax.pareto(PLANT, "IAE", constraints={"ms": 1.4}, **SMALL)
+        pidjax.pareto(PLANT, "IAE", goal=pidjax.Goal(constraints={"ms": 1.4}), **SMALL)
 
 
 @pytest.mark.slow
@@ -124,7 +129,8 @@ def test_ms_bound_holds_on_the_true_dead_time():
     """Tuned with the exact delay under Ms <= 1.4: python-control's Ms of the
     loop with a Pade approximant of order 10 (accurate far past the
     crossover) is within 0.1 % of pidjax's and meets the bound to 0.1 %."""
-    result = pidjax.tune(PLANT, "IAE", constraints={"ms": 1.4}, population=20, generations=10, refine_steps=10)
+    goal, search = pidjax.Goal(constraints={"ms": 1.4}), (GA, pidjax.Refine(steps=10))
+    result = pidjax.tune(PLANT, "IAE", goal=goal, search=search)
     assert result.status == "ok"
     kp, ki, kd = result.gains
     num, den = control.pade(PLANT.delay, 10)

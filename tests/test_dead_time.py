@@ -79,7 +79,7 @@ def test_exact_and_rational_differ_at_the_start():
     plant = pidjax.FOPDT(1.0, 1.0, 0.1)
     gains = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant))
     exact = np.asarray(pidjax.simulate(gains, plant).output)
-    dfr = np.asarray(pidjax.simulate(gains, plant, delay_model="dfr2").output)
+    dfr = np.asarray(pidjax.simulate(gains, plant, delay_model=pidjax.DFR2()).output)
     assert np.all(exact[:10] == 0.0)
     assert dfr[0] > 0.3
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import pidjax
-from pidjax import _ga, paper
+from pidjax import paper
+from pidjax.optim import ga as _ga
 
 LOWER = jnp.array([0.0, -1.0, 2.0])
 UPPER = jnp.array([10.0, 1.0, 3.0])
@@ -209,7 +210,7 @@ def test_paper_mode_runs_reach_the_papers_ga_values():
     pick = jnp.array([pidjax.INDEX_NAMES.index(name.lower()) for _, name in cells])
 
     def fitness(gains):
-        indices = pidjax.evaluate(gains, plant, **paper.PAPER_MODE)
+        indices = pidjax.evaluate(gains, plant, **paper.LOOP.keywords())
         values = jnp.stack([getattr(indices, name) for name in pidjax.INDEX_NAMES])
         return jnp.take_along_axis(values, pick[None, :, None], axis=0)[0]
 

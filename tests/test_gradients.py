@@ -17,11 +17,11 @@ UNALIGNED = pidjax.FOPDT(1.0, 1.0, np.array([0.0997, 0.9973]))
 @pytest.mark.parametrize(
     "settings",
     [
-        dict(paper.PAPER_MODE),
-        {"delay_model": "exact", "convention": "integral"},
+        paper.LOOP.keywords(),
+        {"delay_model": pidjax.Exact(), "convention": "integral"},
         # Delays that no substeps near the default align: each integrated on
         # its own grid, the horizon's last step cut short (see _delay_grid).
-        {"delay_model": "exact", "convention": "integral", "plant": UNALIGNED},
+        {"delay_model": pidjax.Exact(), "convention": "integral", "plant": UNALIGNED},
     ],
     ids=["paper", "exact", "exact-own-grid"],
 )

@@ -16,12 +16,12 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import pidjax
-from pidjax import _tune
+from pidjax.tuning import tune as _tune
 
 BATCH = 16
 PROFILE = settings(deadline=None, suppress_health_check=[HealthCheck.too_slow])
 SAMPLING = st.sampled_from([(0.01, 5.0), (0.02, 15.0)])
-MODELS = st.sampled_from([("dfr2", 4), ("pade", 6)])
+MODELS = st.sampled_from([pidjax.DFR2(), pidjax.Pade(6)])
 
 
 def _positive(low, high):
@@ -58,8 +58,7 @@ def test_no_nan_from_any_plant_or_gains(plant, gains, sampling, model):
     """Every index is finite, non-negative and at most the penalty; the
     trajectory is finite; a loop the verdict calls unstable has the penalty."""
     dt, horizon = sampling
-    delay_model, order = model
-    common = {"delay_model": delay_model, "pade_order": order, "dt": dt, "horizon": horizon}
+    common = {"delay_model": model, "dt": dt, "horizon": horizon}
     for step in pidjax.STEP_INPUTS:
         indices = pidjax.evaluate(gains, plant, step=step, **common)
         for name in pidjax.INDEX_NAMES:
@@ -69,7 +68,7 @@ def test_no_nan_from_any_plant_or_gains(plant, gains, sampling, model):
     response = pidjax.simulate(gains, plant, **common)
     for signal in (response.output, response.control, response.error):
         assert np.all(np.isfinite(np.asarray(signal)))
-    margins = pidjax.margins(gains, plant, delay_model=delay_model, pade_order=order)
+    margins = pidjax.margins(gains, plant, delay_model=model)
     for name in ("gain_margin", "phase_margin", "delay_margin", "ms", "stability_margin"):
         assert not np.any(np.isnan(np.asarray(getattr(margins, name)))), name
 
@@ -92,9 +91,8 @@ def test_stability_verdicts_agree_with_the_margins(plant, seed, model):
     """Simulation and frequency response agree on stability for controllers
     around the ultimate gain (half stable, half not), except within 2 % of
     the edge: the gain margin then says how far it is."""
-    delay_model, order = model
     assume(plant.gain > 0)
-    common = {"delay_model": delay_model, "pade_order": order}
+    common = {"delay_model": model}
     ku, tu = (float(v) for v in pidjax.ultimate(plant, **common))
     assume(math.isfinite(ku) and math.isfinite(tu) and ku < 1e6)
     rng = np.random.default_rng(seed)
@@ -157,7 +155,7 @@ def test_any_box_is_accepted_or_refused_clearly(lower, width):
     for encoding in pidjax.ENCODINGS:
         valid = np.all(box[0] <= box[1]) and (encoding == "gains" or np.all(box[0] > 0))
         if valid:
-            _tune._box(box, encoding, plant, "exact", 4)
+            _tune._box(box, encoding, plant, pidjax.Exact())
         else:
             with pytest.raises(ValueError, match="bounds"):
-                _tune._box(box, encoding, plant, "exact", 4)
+                _tune._box(box, encoding, plant, pidjax.Exact())

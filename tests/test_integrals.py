@@ -21,8 +21,9 @@ from loops import closed_loop, delay_polynomials, load_loop, plant_polynomials
 from reference import dead_time_integrals, extrapolated, rational_integrals
 
 import pidjax
-from pidjax import _api
-from pidjax._measures import UNSTABLE_PENALTY, indices_from_response
+from pidjax.analysis import evaluation as _api
+from pidjax.analysis.measures import UNSTABLE_PENALTY, indices_from_response
+from pidjax.models.delay import delay_model_of
 
 NAMES = ("ise", "iae", "itae", "itse")
 # The rational models' integrals are exact up to the split of |e| at its sign
@@ -36,7 +37,9 @@ HERMITE_TOLERANCE = 1e-4
 DELAYS = (0.001, *PAPER_DELAYS, 5.0)
 
 
-def ziegler_nichols(delay, delay_model="dfr2"):
+def ziegler_nichols(delay, delay_model=None):
+    if delay_model is None:
+        delay_model = pidjax.DFR2()
     ku, tu = (float(v) for v in pidjax.ultimate(pidjax.FOPDT(1.0, 1.0, delay), delay_model=delay_model))
     return np.array([0.6 * ku, 1.2 * ku / tu, 0.075 * ku * tu])
 
@@ -51,7 +54,7 @@ def controllers(delay, options=None):
     strong = np.array([0.6 / delay**0.9, 1.0 / delay**0.8, min(0.68, 0.3 + delay)])
     gains = np.vstack([zn, random, strong])
     plant = pidjax.FOPDT(1.0, 1.0, delay)
-    return gains, np.asarray(pidjax.is_stable(gains, plant, delay_model="dfr2", options=options))
+    return gains, np.asarray(pidjax.is_stable(gains, plant, delay_model=pidjax.DFR2(), options=options))
 
 
 def rational_reference(gains, delay, model, step, filter_time=None, horizon=15.0):
@@ -77,7 +80,7 @@ def test_split_of_a_sign_change_against_quadrature():
     measured 3.3e-4 (omega h)^3 at 0.05 and 0.2, 4.1e-4 at 1."""
     from scipy import integrate, optimize
 
-    from pidjax._quadrature import absolute_integrals
+    from pidjax.sim.quadrature import absolute_integrals
 
     h = 0.01
     rng = np.random.default_rng(0)
@@ -126,7 +129,7 @@ def test_split_of_a_lobe_against_quadrature():
     to 0.3 of ``h max |e|``."""
     from scipy import integrate, optimize
 
-    from pidjax._quadrature import absolute_integrals
+    from pidjax.sim.quadrature import absolute_integrals
 
     h = 0.01
     rng = np.random.default_rng(0)
@@ -174,7 +177,7 @@ def test_dfr2_integrals_where_the_error_dips_through_zero_inside_a_step():
     # off, 4e-9.
     gains = np.array([11.585111389591498, 49.45984874466437, 0.45103714163009])
     plant = pidjax.FOPDT(1.0, 1.0, 0.1)
-    got = pidjax.evaluate(gains, plant, delay_model="dfr2", convention="integral")
+    got = pidjax.evaluate(gains, plant, delay_model=pidjax.DFR2(), convention="integral")
     num, den = closed_loop(gains, plant_polynomials("fopdt"), delay_polynomials("dfr2", 0.1))
     reference = rational_integrals(num, den, 15.0)
     for name in NAMES:
@@ -188,7 +191,7 @@ def test_split_gradient_through_a_lobe_matches_central_differences():
     import jax
     import jax.numpy as jnp
 
-    from pidjax._quadrature import absolute_integrals
+    from pidjax.sim.quadrature import absolute_integrals
 
     h = 0.01
     # p(x) = -0.2 + 2.4 x - 2.4 x^2: both ends -0.2, its crest 0.4 at x = 1/2.
@@ -220,7 +223,7 @@ def test_split_gradient_is_finite_where_the_discriminant_rounds_to_zero():
     import jax
     import jax.numpy as jnp
 
-    from pidjax._quadrature import absolute_integrals
+    from pidjax.sim.quadrature import absolute_integrals
 
     h = 0.01
     with jax.enable_x64(True):
@@ -252,7 +255,7 @@ def test_rational_integrals_are_the_integrals_of_the_continuous_error(step, filt
     }
     for dt in (0.01, 0.001):
         got = pidjax.evaluate(
-            gains, plant, delay_model="dfr2", dt=dt, options=options, step=step, convention="integral"
+            gains, plant, delay_model=pidjax.DFR2(), dt=dt, options=options, step=step, convention="integral"
         )
         for (i, k), reference in references.items():
             assert bool(got.stable[i, k])
@@ -269,11 +272,12 @@ def test_integrals_at_a_delay_of_ten_time_constants(model):
     # detunings of it with Kd K / T = 0.51 and 0.17.
     delay, horizon = 10.0, 100.0
     plant = pidjax.FOPDT(1.0, 1.0, delay)
-    zn = ziegler_nichols(delay, model)
+    delay_model = delay_model_of(model)
+    zn = ziegler_nichols(delay, delay_model)
     gains = zn * np.array([[0.6, 0.6, 0.3], [0.4, 0.5, 0.1]])
-    assert np.all(np.asarray(pidjax.is_stable(gains, plant, delay_model=model)))
+    assert np.all(np.asarray(pidjax.is_stable(gains, plant, delay_model=delay_model)))
     for step in ("setpoint", "load"):
-        got = pidjax.evaluate(gains, plant, delay_model=model, horizon=horizon, step=step)
+        got = pidjax.evaluate(gains, plant, delay_model=delay_model, horizon=horizon, step=step)
         if model == "exact":
             # 400 and 800 nodes per delay: 40 and 80 per time constant.
             references = dead_time_reference(gains, delay, horizon, step, nodes=400)
@@ -298,7 +302,9 @@ def test_rational_load_integrals_at_the_smallest_delay():
     # it before the kernel integrated the deviation from the equilibrium.
     delay = 0.001
     gains = ziegler_nichols(delay)
-    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model="dfr2", step="load", convention="integral")
+    got = pidjax.evaluate(
+        gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model=pidjax.DFR2(), step="load", convention="integral"
+    )
     reference = rational_reference(gains, delay, "dfr2", "load")
     for name in NAMES:
         assert relative(getattr(got, name), reference[name]) < RATIONAL_TOLERANCE, name
@@ -308,7 +314,7 @@ def test_pade_integrals_and_mse():
     delay = 0.05
     gains, _ = controllers(delay)
     gains = gains[:3]
-    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model="pade", pade_order=4, convention="integral")
+    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model=pidjax.Pade(4), convention="integral")
     for k, g in enumerate(gains):
         reference = rational_reference(g, delay, "pade", "setpoint")
         for name in NAMES:
@@ -325,7 +331,7 @@ def test_pade_load_integrals_resolve_the_approximant(delay):
     gains, stable = controllers(delay)
     gains = gains[:3][stable[:3]]
     plant = pidjax.FOPDT(1.0, 1.0, delay)
-    got = pidjax.evaluate(gains, plant, delay_model="pade", pade_order=4, step="load", convention="integral")
+    got = pidjax.evaluate(gains, plant, delay_model=pidjax.Pade(4), step="load", convention="integral")
     for k, g in enumerate(gains):
         reference = rational_reference(g, delay, "pade", "load")
         for name in NAMES:
@@ -339,21 +345,21 @@ def test_rational_delay_groups_match_single_delay_calls():
     delays = np.array([0.01, 0.05, 0.5, 2.0])
     gains = np.array([[3.0, 2.0, 0.1], [1.2, 0.5, 0.05]])
     plant = pidjax.FOPDT(1.0, 1.0, delays[:, None])
-    together = pidjax.evaluate(gains, plant, delay_model="dfr2")
+    together = pidjax.evaluate(gains, plant, delay_model=pidjax.DFR2())
     for i, delay in enumerate(delays):
-        alone = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model="dfr2")
+        alone = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model=pidjax.DFR2())
         for name in ("mse", *NAMES):
             np.testing.assert_allclose(getattr(together, name)[i], getattr(alone, name), rtol=RATIONAL_TOLERANCE)
     size = _api._grouped._cache_size()
-    pidjax.evaluate(gains, plant, delay_model="dfr2")
+    pidjax.evaluate(gains, plant, delay_model=pidjax.DFR2())
     assert _api._grouped._cache_size() == size
 
 
 def test_sampled_convention_is_the_trapezoid_of_the_samples():
     gains = ziegler_nichols(0.1)
     plant = pidjax.FOPDT(1.0, 1.0, 0.1)
-    response = pidjax.simulate(gains, plant, delay_model="dfr2")
-    got = pidjax.evaluate(gains, plant, delay_model="dfr2", convention="sampled")
+    response = pidjax.simulate(gains, plant, delay_model=pidjax.DFR2())
+    got = pidjax.evaluate(gains, plant, delay_model=pidjax.DFR2(), convention="sampled")
     error = np.asarray(response.error)
     assert float(got.ise) == pytest.approx(np.trapezoid(error**2, dx=0.01), rel=1e-12)
     assert float(got.itae) == pytest.approx(np.trapezoid(response.time * np.abs(error), dx=0.01), rel=1e-12)
@@ -407,7 +413,7 @@ def test_a_delay_between_samples_is_aligned_by_the_default():
     # substeps: the default finds them, and the scheme is second order there.
     delay, horizon = 0.337, 8.0
     plant = pidjax.FOPDT(1.0, 1.0, delay)
-    gains = ziegler_nichols(delay, "exact")
+    gains = ziegler_nichols(delay, pidjax.Exact())
     reference = dead_time_reference(gains, delay, horizon, nodes=337)
     got = pidjax.evaluate(gains, plant, horizon=horizon, convention="integral")
     for name in NAMES:
@@ -423,7 +429,7 @@ def test_a_delay_no_substeps_align_takes_its_own_grid(delay):
     # The horizon a whole number of delays, for the reference's grid.
     horizon = {0.00997: 2.991, 0.0997: 9.97, 0.3331: 9.993}[delay]
     plant = pidjax.FOPDT(1.0, 1.0, delay)
-    zn = ziegler_nichols(delay, "exact")
+    zn = ziegler_nichols(delay, pidjax.Exact())
     strong = np.array([0.6 / delay**0.9, 1.0 / delay**0.8, min(0.68, 0.3 + delay)])
     gains = np.vstack([zn, 0.7 * zn, strong])
     gains = gains[np.asarray(pidjax.is_stable(gains, plant))]
@@ -444,7 +450,7 @@ def test_the_delay_grid_ends_at_the_horizon():
     # loop, against a Pade-10 loop (see below), which has no grid.
     delay, horizon, filter_time = 0.0997, 0.5, 0.05
     options = pidjax.PIDOptions(filter_time=filter_time)
-    gains = ziegler_nichols(delay, "exact") * np.array([[1.0, 1.0, 1.0], [0.6, 0.8, 0.5]])
+    gains = ziegler_nichols(delay, pidjax.Exact()) * np.array([[1.0, 1.0, 1.0], [0.6, 0.8, 0.5]])
     got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), horizon=horizon, options=options, convention="integral")
     cfg, _ = _api._loop_config(
         pidjax.FOPDT(1.0, 1.0, delay), options, "exact", 4, 0.01, 51, None, None, False, integrals=True
@@ -469,7 +475,7 @@ def test_the_delay_grid_ends_at_the_horizon_with_an_ideal_derivative(horizon):
     plant = pidjax.FOPDT(1.0, 1.0, delay)
     gains = np.vstack(
         [
-            ziegler_nichols(delay, "exact"),
+            ziegler_nichols(delay, pidjax.Exact()),
             [0.6 / delay**0.9, 1.0 / delay**0.8, 0.3 + delay],
             [7.758190191463591, 7.4617825954073185, 0.2964049238764801],
         ]
@@ -488,7 +494,7 @@ def test_delays_no_substeps_align_in_one_batch():
     # on the sample grid and its indices are evaluate's.
     delays = np.array([0.0997, 0.1, 0.0997])
     plant = pidjax.FOPDT(1.0, 1.0, delays)
-    gains = np.stack([ziegler_nichols(float(v), "exact") for v in delays]) * np.array([[1.0], [1.0], [0.7]])
+    gains = np.stack([ziegler_nichols(float(v), pidjax.Exact()) for v in delays]) * np.array([[1.0], [1.0], [0.7]])
     together = pidjax.evaluate(gains, plant, horizon=3.0, convention="integral")
     trajectory = pidjax.simulate(gains, plant, horizon=3.0, convention="integral")
     assert trajectory.output.shape == (3, 301)
@@ -510,7 +516,7 @@ def test_a_traced_delay_takes_a_grid_of_its_own(dt, substeps):
     # delays, a whole number of the reference's steps but not of pidjax's
     # (37 steps per delay at 0.01 s and 3 substeps: 4454.8 of them).
     delay, horizon = 0.125, 15.05
-    zn = ziegler_nichols(delay, "exact")
+    zn = ziegler_nichols(delay, pidjax.Exact())
     gains = np.vstack([zn, 0.7 * zn, [0.6 / delay**0.9, 1.0 / delay**0.8, 0.3 + delay]])
     assert np.all(np.asarray(pidjax.is_stable(gains, pidjax.FOPDT(1.0, 1.0, delay))))
 
@@ -531,7 +537,7 @@ def test_gradient_on_a_grid_of_its_own_matches_central_differences():
     # The traced delay's grid, its last part of a step included (L = 0.2219
     # at 3 substeps: 66 steps per delay, 4462.2 steps in 15 s).
     delay = 0.2219
-    gains = ziegler_nichols(delay, "exact")
+    gains = ziegler_nichols(delay, pidjax.Exact())
 
     def itae(g, d):
         return pidjax.evaluate(g, pidjax.FOPDT(1.0, 1.0, d), substeps=3, max_delay=0.3).itae
@@ -550,7 +556,7 @@ def test_a_traced_delay_shorter_than_the_least_step_takes_the_penalty():
     # One step of h = L < dt / substeps: the horizon would need more steps
     # than the kernel runs, so the index is not computed but penalised.
     # So does one beyond max_delay (the delay line would not hold it), or NaN.
-    gains = ziegler_nichols(0.1, "exact")
+    gains = ziegler_nichols(0.1, pidjax.Exact())
     evaluate = jax.jit(lambda d: pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, d), substeps=2, max_delay=0.3))
     for delay in (0.004, 0.0, 0.31, np.nan):
         outside = evaluate(jnp.asarray(delay))
@@ -568,7 +574,7 @@ def test_unaligned_delays_beyond_the_kernels_of_one_call(monkeypatch):
     monkeypatch.setattr(_api, "MAX_DELAY_GROUPS", 1)
     delays = np.array([0.0997, 0.3331, 0.0])
     plant = pidjax.FOPDT(1.0, 1.0, delays)
-    gains = np.stack([ziegler_nichols(max(float(v), 0.01), "exact") for v in delays])
+    gains = np.stack([ziegler_nichols(max(float(v), 0.01), pidjax.Exact()) for v in delays])
     together = pidjax.evaluate(gains, plant, horizon=3.0)
     settings = {"delay_model": "exact", "pade_order": 4, "dt": 0.01, "n_samples": 301, "substeps": None}
     settings.update(max_delay=None, with_trajectory=False, integrals=True)
@@ -619,9 +625,9 @@ def test_indices_do_not_depend_on_the_sample_time():
     gains = ziegler_nichols(0.1)
     limits = pidjax.PIDOptions(output_limits=(-5.0, 5.0))
     for kwargs, tolerance in (
-        ({"delay_model": "dfr2"}, RATIONAL_TOLERANCE),
-        ({"delay_model": "exact"}, DEAD_TIME_TOLERANCE),
-        ({"delay_model": "exact", "options": limits, "substeps": 10}, DEAD_TIME_TOLERANCE),
+        ({"delay_model": pidjax.DFR2()}, RATIONAL_TOLERANCE),
+        ({"delay_model": pidjax.Exact()}, DEAD_TIME_TOLERANCE),
+        ({"delay_model": pidjax.Exact(), "options": limits, "substeps": 10}, DEAD_TIME_TOLERANCE),
     ):
         coarse = pidjax.evaluate(gains, plant, dt=0.01, **kwargs, convention="integral")
         fine_kwargs = dict(kwargs)

@@ -45,7 +45,7 @@ def test_anti_windup_reduces_overshoot():
     assert overshoot("back-calculation") < 0.7 * none
 
 
-@pytest.mark.parametrize("model", ["dfr2", "pade"])
+@pytest.mark.parametrize("model", [pidjax.DFR2(), pidjax.Pade()], ids=["dfr2", "pade"])
 def test_limits_with_rational_delay(model):
     options = pidjax.PIDOptions(filter_time=0.02, output_limits=(-1e9, 1e9))
     digital = pidjax.evaluate(GAINS, PLANT, delay_model=model, options=options, substeps=40)

@@ -3,6 +3,8 @@ and the dead-time reference, its closed-form integral, tuning for it (alone,
 combined with the setpoint response, the setpoint weight tuned jointly),
 the control-effort constraint and its Pareto front."""
 
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -11,14 +13,17 @@ from loops import controller_polynomials, delay_polynomials, load_loop, plant_of
 from reference import dead_time_reference, rational_integrals
 
 import pidjax
-from pidjax import _api, _tune
+from pidjax.analysis import evaluation as _api
+from pidjax.tuning import tune as _tune
 
 DT, HORIZON = 0.01, 15.0
 TIME = np.arange(int(round(HORIZON / DT)) + 1) * DT
 GAINS = np.array([[1.2, 0.9, 0.3], [0.8, 0.6, 0.0], [2.0, 1.5, 0.5]])
 PLANT = pidjax.FOPDT(1.0, 1.0, 0.25)
-MODEL = {"delay_model": "pade", "pade_order": 6}
-SMALL = {"population": 20, "generations": 10, "refine_steps": 10, **MODEL}
+MODEL = {"delay_model": pidjax.Pade(6)}
+LOOP = pidjax.Loop(**MODEL)
+GA = pidjax.GA(population=20, generations=10)
+SMALL = {"loop": LOOP, "search": (GA, pidjax.Refine(steps=10))}
 
 
 def _scipy_step(num, den):
@@ -26,7 +31,11 @@ def _scipy_step(num, den):
     return y
 
 
-@pytest.mark.parametrize("kind,model", [("fopdt", "dfr2"), ("sopdt", "pade"), ("ipdt", "pade")])
+@pytest.mark.parametrize(
+    "kind,model",
+    [("fopdt", pidjax.DFR2()), ("sopdt", pidjax.Pade()), ("ipdt", pidjax.Pade())],
+    ids=["fopdt-dfr2", "sopdt-pade", "ipdt-pade"],
+)
 @pytest.mark.parametrize("filter_time", [None, 0.05])
 def test_rational_load_step_matches_scipy(kind, model, filter_time):
     """Rational delay models: the sampled load response is scipy's
@@ -38,7 +47,8 @@ def test_rational_load_step_matches_scipy(kind, model, filter_time):
     ours = pidjax.simulate(gains, plant, delay_model=model, step="load", options=options)
     assert np.all(np.asarray(ours.stable))
     for g, y in zip(gains, np.asarray(ours.output), strict=True):
-        num, den = load_loop(g, plant_polynomials(kind, 1.0, 1.0, 0.5), delay_polynomials(model, 0.3, 4), filter_time)
+        delay = delay_polynomials(model.name, 0.3, model.order)
+        num, den = load_loop(g, plant_polynomials(kind, 1.0, 1.0, 0.5), delay, filter_time)
         np.testing.assert_allclose(y, _scipy_step(num, den), atol=1e-10)
     np.testing.assert_array_equal(np.asarray(ours.error), -np.asarray(ours.output))
 
@@ -61,13 +71,14 @@ def test_exact_load_step_matches_dead_time_reference(delay):
     [
         # The trapezoidal rule on the samples: O(dt^2) at the kink of y at
         # t = L, where y' jumps.
-        ("exact", pidjax.PIDOptions(), 3e-5),
-        ("exact", pidjax.PIDOptions(filter_time=0.05), 3e-5),
-        ("dfr2", pidjax.PIDOptions(filter_time=0.05), 3e-5),
+        (pidjax.Exact(), pidjax.PIDOptions(), 3e-5),
+        (pidjax.Exact(), pidjax.PIDOptions(filter_time=0.05), 3e-5),
+        (pidjax.DFR2(), pidjax.PIDOptions(filter_time=0.05), 3e-5),
         # The sampled-data controller integrates by forward Euler at the
         # internal step: its integral is 1 / Ki up to that step.
-        ("exact", pidjax.PIDOptions(filter_time=0.05, output_limits=(-100.0, 100.0)), 2e-3),
+        (pidjax.Exact(), pidjax.PIDOptions(filter_time=0.05, output_limits=(-100.0, 100.0)), 2e-3),
     ],
+    ids=["exact-options0-3e-05", "exact-options1-3e-05", "dfr2-options2-3e-05", "exact-options3-0.002"],
 )
 def test_load_integral_is_one_over_ki(model, options, rtol):
     """Closed form: with integral action the integrator must cancel the
@@ -102,29 +113,34 @@ def test_load_float32_against_float64():
         np.testing.assert_allclose(np.asarray(getattr(f32, name)), np.asarray(getattr(f64, name)), rtol=2e-2)
 
 
+def _with_options(options, **changes):
+    """SMALL with the loop's options (and other settings) changed."""
+    return {**SMALL, "loop": dataclasses.replace(LOOP, options=options), **changes}
+
+
 def test_bad_step_and_goal_arguments():
     """Misuse raises ValueError naming the argument, before any compilation."""
     with pytest.raises(ValueError, match="step must be one of 'setpoint', 'load'"):
         pidjax.evaluate(GAINS, PLANT, step="disturbance")
     with pytest.raises(ValueError, match="step must be one of"):
         pidjax.simulate(GAINS, PLANT, step=None)
-    with pytest.raises(ValueError, match="objective must be one of"):
-        pidjax.tune(PLANT, objective="regulation", **SMALL)
+    with pytest.raises(ValueError, match="Goal.objective must be one of"):
+        pidjax.tune(PLANT, goal=pidjax.Goal(objective="regulation"), **SMALL)
     for weight in (0.0, -1.0, float("inf"), 1e4, True, "1", np.array([1.0])):
-        with pytest.raises(ValueError, match=r"load_weight must be a number in \(0, 1000\]"):
-            pidjax.tune(PLANT, objective="combined", load_weight=weight, **SMALL)
-    with pytest.raises(ValueError, match="tune_setpoint_weight=True needs objective"):
-        pidjax.tune(PLANT, objective="load", tune_setpoint_weight=True, **SMALL)
-    with pytest.raises(ValueError, match="tune_setpoint_weight must be True or False"):
-        pidjax.tune(PLANT, tune_setpoint_weight=1, **SMALL)
-    with pytest.raises(ValueError, match="options.filter_time must be one number"):
-        pidjax.tune(PLANT, options=pidjax.PIDOptions(filter_time=np.array([0.1, 0.2])), **SMALL)
+        with pytest.raises(ValueError, match=r"Goal.load_weight must be a number in \(0, 1000\]"):
+            pidjax.tune(PLANT, goal=pidjax.Goal(objective="combined", load_weight=weight), **SMALL)
+    with pytest.raises(ValueError, match="Goal.tune_setpoint_weight=True needs objective"):
+        pidjax.tune(PLANT, goal=pidjax.Goal(objective="load", tune_setpoint_weight=True), **SMALL)
+    with pytest.raises(ValueError, match="Goal.tune_setpoint_weight must be True or False"):
+        pidjax.tune(PLANT, goal=pidjax.Goal(tune_setpoint_weight=1), **SMALL)
+    with pytest.raises(ValueError, match="Loop.options.filter_time must be one number"):
+        pidjax.tune(PLANT, **_with_options(pidjax.PIDOptions(filter_time=np.array([0.1, 0.2]))))
     with pytest.raises(ValueError, match="options.setpoint_weight must be real numbers"):
-        pidjax.tune(PLANT, options=pidjax.PIDOptions(setpoint_weight="high"), **SMALL)
+        pidjax.tune(PLANT, **_with_options(pidjax.PIDOptions(setpoint_weight="high")))
     with pytest.raises(ValueError, match=r"options.output_limits\[0\] must be real numbers"):
-        pidjax.tune(PLANT, options=pidjax.PIDOptions(output_limits=(None, 2.0)), **SMALL)
-    with pytest.raises(ValueError, match="options must be a pidjax.PIDOptions"):
-        pidjax.sweep([0.1], options={"filter_time": 0.1}, **SMALL)
+        pidjax.tune(PLANT, **_with_options(pidjax.PIDOptions(output_limits=(None, 2.0))))
+    with pytest.raises(ValueError, match="Loop.options must be None or a pidjax.PIDOptions"):
+        pidjax.sweep([0.1], **_with_options({"filter_time": 0.1}))
 
 
 def test_combined_objective_with_the_setpoint_weight_tuned():
@@ -133,7 +149,8 @@ def test_combined_objective_with_the_setpoint_weight_tuned():
     closed-form integrals of the same Pade loop to 1e-5 relative; b lies in
     [0, 1]; a second call with the same shapes does not recompile. (The
     refinement through the load response runs in the Zhuang-Atherton test.)"""
-    settings = {**SMALL, "objective": "combined", "load_weight": 2.0, "tune_setpoint_weight": True, "refine": False}
+    goal = pidjax.Goal(objective="combined", load_weight=2.0, tune_setpoint_weight=True)
+    settings = {**SMALL, "goal": goal, "search": GA}
     result = pidjax.tune(PLANT, "IAE", **settings)
     assert result.status == "ok" and result.objective == "combined"
     b = result.setpoint_weight
@@ -164,8 +181,8 @@ def test_load_objective_rejects_loads_better():
     """objective='load' tunes for the load: its load IAE is below that of the
     setpoint-tuned controller (by more than 10 % here), whose setpoint IAE
     in turn is the lower one."""
-    settings = {**SMALL, "generations": 30, "refine_steps": 50}
-    for_load = pidjax.tune(PLANT, "IAE", objective="load", **settings)
+    settings = {**SMALL, "search": (dataclasses.replace(GA, generations=30), pidjax.Refine(steps=50))}
+    for_load = pidjax.tune(PLANT, "IAE", goal=pidjax.Goal(objective="load"), **settings)
     for_setpoint = pidjax.tune(PLANT, "IAE", **settings)
     load_of_setpoint = float(pidjax.evaluate(for_setpoint.gains, PLANT, step="load", **MODEL).iae)
     assert for_load.value < 0.9 * load_of_setpoint
@@ -190,7 +207,7 @@ def test_control_effort_front():
     bound loosens, and the table and plot render."""
     options = pidjax.PIDOptions(filter_time=0.02)
     levels = [2.0, 4.0]
-    front = pidjax.pareto(PLANT, "IAE", levels, against="control", options=options, refine=False, **SMALL)
+    front = pidjax.pareto(PLANT, "IAE", levels, against="control", **_with_options(options, search=GA))
     assert [r["control_bound"] for r in front.rows] == levels
     for bound, result, row in zip(levels, front.results, front.rows, strict=True):
         assert result.status == "ok" and result.constraints["control"]["met"]
@@ -208,7 +225,7 @@ def test_control_effort_front():
     with pytest.raises(ValueError, match="against must be one of"):
         pidjax.pareto(PLANT, "IAE", [1.0], against="effort", **SMALL)
     with pytest.raises(ValueError, match="must not hold 'control'"):
-        pidjax.pareto(PLANT, "IAE", [1.0], against="control", constraints={"control": 2.0}, **SMALL)
+        pidjax.pareto(PLANT, "IAE", [1.0], against="control", goal=pidjax.Goal(constraints={"control": 2.0}), **SMALL)
 
 
 @pytest.mark.slow
@@ -217,7 +234,7 @@ def test_tuning_through_a_saturating_actuator():
     reported effort is the limit and the reported index is the one the
     limited simulation gives the tuned gains."""
     options = pidjax.PIDOptions(output_limits=(-2.0, 2.0))
-    result = pidjax.tune(PLANT, "IAE", options=options, **SMALL)
+    result = pidjax.tune(PLANT, "IAE", **_with_options(options))
     assert result.status == "ok" and result.step["peak_control"] <= 2.0 + 1e-12
     check = pidjax.evaluate(result.gains, PLANT, options=options, **MODEL)
     np.testing.assert_allclose(result.value, float(check.iae), rtol=1e-9)
@@ -232,6 +249,7 @@ def test_load_ise_optimum_matches_zhuang_atherton():
     plant = PLANT._replace(delay=0.5)
     rule = np.asarray(pidjax.rules.zhuang_atherton(plant, criterion="ISE", target="disturbance"))
     published = float(pidjax.evaluate(rule, plant, step="load").ise)
-    result = pidjax.tune(plant, "ISE", objective="load", population=30, generations=40, refine_steps=50)
+    search = (pidjax.GA(population=30, generations=40), pidjax.Refine(steps=50))
+    result = pidjax.tune(plant, "ISE", goal=pidjax.Goal(objective="load"), search=search)
     assert result.value <= 1.005 * published
     np.testing.assert_allclose(result.gains, rule, rtol=0.1)

@@ -9,6 +9,7 @@ import scipy.optimize
 from loops import delay_polynomials, exact_loop, open_loop, plant_polynomials
 
 import pidjax
+from pidjax.models.delay import delay_model_of
 
 RTOL = 1e-5
 
@@ -18,9 +19,10 @@ def test_rational_margins_match_python_control(model, order):
     rng = np.random.default_rng(order)
     delay = 0.3
     plant = pidjax.FOPDT(1.0, 1.0, delay)
-    zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant, delay_model=model, pade_order=order))
+    delay_model = delay_model_of(model, order)
+    zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant, delay_model=delay_model))
     gains = zn * rng.uniform(0.3, 1.0, size=(5, 3))
-    ours = pidjax.margins(gains, plant, delay_model=model, pade_order=order)
+    ours = pidjax.margins(gains, plant, delay_model=delay_model)
     assert bool(np.all(ours.stable))
     for i, g in enumerate(gains):
         loop = open_loop(g, plant_polynomials("fopdt"), delay_polynomials(model, delay, order))

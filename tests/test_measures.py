@@ -7,11 +7,11 @@ import pytest
 import pidjax
 
 
-@pytest.mark.parametrize("model", ["dfr2", "exact"])
+@pytest.mark.parametrize("model", [pidjax.DFR2(), pidjax.Exact()], ids=["dfr2", "exact"])
 def test_step_info_agrees(model):
     rng = np.random.default_rng(3)
     plant = pidjax.FOPDT(1.0, 1.0, 0.25)
-    zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant, delay_model="dfr2"))
+    zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant, delay_model=pidjax.DFR2()))
     gains = zn * rng.uniform(0.3, 1.0, size=(6, 3))
     trajectory = pidjax.simulate(gains, plant, delay_model=model)
     ours = pidjax.step_metrics(gains, plant, delay_model=model)

@@ -45,9 +45,9 @@ def test_robust_notebook_runs():
     """Slow: its parts (constraints, fronts, load, saturation, retuning) each
     have default tests of their own."""
     small = {
-        '{"population": 100, "generations": 300}': '{"population": 12, "generations": 6, "refine": False}',
+        "(pidjax.GA(population=100, generations=300), pidjax.Refine())": "pidjax.GA(population=12, generations=6)",
         '"first_generations": 300': '"first_generations": 6',
-        '"generations": 20,': '"generations": 3,',
+        "pidjax.GA(population=40, generations=20)": "pidjax.GA(population=40, generations=3)",
         "STEPS = 30": "STEPS = 4",
     }
     namespace = _run("robust.ipynb", small)

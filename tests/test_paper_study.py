@@ -8,10 +8,11 @@ import pytest
 import scipy.stats
 
 import pidjax
-from pidjax import _paper_beyond, paper
+from pidjax import paper
 from pidjax._cli import main
-from pidjax._measures import INDEX_NAMES
-from pidjax._paper_study import reconstruct_iterative_method
+from pidjax.analysis.measures import INDEX_NAMES
+from pidjax.studies import paper_beyond as _paper_beyond
+from pidjax.studies.paper_study import reconstruct_iterative_method
 
 
 def test_iterative_method_is_reconstructed_from_its_table2_row():
@@ -22,13 +23,13 @@ def test_iterative_method_is_reconstructed_from_its_table2_row():
     gains, residual = reconstruct_iterative_method()
     assert gains.shape == (9, 3) and np.all(residual < 0.01)
     plant = pidjax.FOPDT(1.0, 1.0, np.asarray(paper.DELAYS))
-    values = pidjax.evaluate(gains, plant, **paper.PAPER_MODE)
+    values = pidjax.evaluate(gains, plant, **paper.LOOP.keywords())
     assert np.all(np.asarray(values.stable))
     published = paper.table2("iterative_method")
     for j, delay in enumerate(paper.DELAYS):
         ratio = float(values.ise[j]) / published[delay]["ISE"]
         assert abs(np.log(ratio)) < 0.03
-    sm = np.mean(np.asarray(pidjax.margins(gains, plant, delay_model="dfr2").stability_margin))
+    sm = np.mean(np.asarray(pidjax.margins(gains, plant, delay_model=pidjax.DFR2()).stability_margin))
     np.testing.assert_allclose(sm, paper.table1()["stability_margin"]["iterative_method"], rtol=0.02)
 
 
@@ -82,7 +83,7 @@ def _check_true_delay_tables(folder):
         ]
     )
     plant = pidjax.FOPDT(1.0, 1.0, np.array([float(r["delay"]) for r in picked]))
-    values = pidjax.evaluate(gains, plant, **_paper_beyond.TRUE_MODE)
+    values = pidjax.evaluate(gains, plant, **_paper_beyond.TRUE_LOOP.keywords())
     for k, row in enumerate(picked):
         np.testing.assert_allclose(float(row["true"]), float(getattr(values, row["index"].lower())[k]), rtol=1e-9)
     value = {(r["method"], r["delay"], r["index"], m): r[m] for r in indices for m in ("dfr", "true")}
@@ -96,7 +97,7 @@ def _check_true_delay_tables(folder):
         np.testing.assert_allclose(float(row["kendall_tau"]), tau, rtol=1e-12)
 
 
-SMALL_GA = {"population": 6, "generations": 3}
+SMALL_GA = pidjax.GA(population=6, generations=3)
 
 
 def test_bounds_study_counts_runs_against_the_best_any_arm_found():
@@ -105,15 +106,15 @@ def test_bounds_study_counts_runs_against_the_best_any_arm_found():
     is 1 and none is below), the paper-box arm searches the ZN/IM box, and
     the totals add the cells up."""
     delays = np.asarray(paper.DELAYS)
-    zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(pidjax.FOPDT(1.0, 1.0, delays), delay_model="dfr2"))
+    zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(pidjax.FOPDT(1.0, 1.0, delays), delay_model=pidjax.DFR2()))
     box = _paper_beyond.paper_style_bounds(zn, zn * [0.8, 0.5, 0.7])
     np.testing.assert_allclose(box[:, 0], zn * [0.4, 0.25, 0.35])
     np.testing.assert_allclose(box[:, 1], zn * 2)
-    default = pidjax.sweep(paper.DELAYS, INDEX_NAMES, 2, refine=False, **SMALL_GA, **paper.PAPER_MODE)
+    default = pidjax.sweep(paper.DELAYS, INDEX_NAMES, 2, loop=paper.LOOP, search=SMALL_GA)
     cells = {}
     for result in default.results:
         cells.setdefault((result.delay, result.index), []).append(result)
-    study = _paper_beyond.bounds_study(cells, box, 2, SMALL_GA["generations"], population=SMALL_GA["population"])
+    study = _paper_beyond.bounds_study(cells, box, 2, SMALL_GA.generations, population=SMALL_GA.population)
     rows = study["rows"]
     assert len(rows) == 45 * 3
     for j, delay in enumerate(paper.DELAYS):
@@ -135,16 +136,16 @@ def test_true_delay_reoptimised_is_the_true_optimum_of_its_cells():
     optimum is the exact-model index of its gains (1e-9 relative), and the
     excess of the DFR optimum is computed from the two values."""
     delays = np.asarray(paper.DELAYS)
-    zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(pidjax.FOPDT(1.0, 1.0, delays), delay_model="dfr2"))
+    zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(pidjax.FOPDT(1.0, 1.0, delays), delay_model=pidjax.DFR2()))
     gains = {f"ga_{n.upper()}": zn * 0.6 for n in INDEX_NAMES}
     labels = {m: m.replace("ga_", "GA ") for m in gains}
     check = _paper_beyond.true_delay_check(gains, labels)
-    result = _paper_beyond.true_delay_reoptimised(check, 1, SMALL_GA["generations"], population=SMALL_GA["population"])
+    result = _paper_beyond.true_delay_reoptimised(check, 1, SMALL_GA.generations, population=SMALL_GA.population)
     rows = result["rows"]
     assert len(rows) == 45
     found = np.array([[r["kp_true"], r["ki_true"], r["kd_true"]] for r in rows])
     plant = pidjax.FOPDT(1.0, 1.0, np.array([r["delay"] for r in rows]))
-    values = pidjax.evaluate(found, plant, **_paper_beyond.TRUE_MODE)
+    values = pidjax.evaluate(found, plant, **_paper_beyond.TRUE_LOOP.keywords())
     for k, row in enumerate(rows):
         np.testing.assert_allclose(row["true_optimum"], float(getattr(values, row["index"].lower())[k]), rtol=1e-9)
         excess = 100 * (row["dfr_optimum_on_true"] / row["true_optimum"] - 1)

@@ -18,10 +18,10 @@ def absurd_gains(rng, count):
 @pytest.mark.parametrize(
     "model,plant",
     [
-        ("exact", pidjax.FOPDT(1.0, 1.0, 0.1)),
-        pytest.param("dfr2", pidjax.FOPDT(1.0, 1.0, 0.1), marks=pytest.mark.slow),
-        ("pade", pidjax.SOPDT(2.0, 1.0, 0.3, 0.2)),
-        ("exact", pidjax.IPDT(0.5, 0.3)),
+        pytest.param(pidjax.Exact(), pidjax.FOPDT(1.0, 1.0, 0.1), id="exact-plant0"),
+        pytest.param(pidjax.DFR2(), pidjax.FOPDT(1.0, 1.0, 0.1), marks=pytest.mark.slow, id="dfr2-plant1"),
+        pytest.param(pidjax.Pade(), pidjax.SOPDT(2.0, 1.0, 0.3, 0.2), id="pade-plant2"),
+        pytest.param(pidjax.Exact(), pidjax.IPDT(0.5, 0.3), id="exact-plant3"),
     ],
 )
 def test_thousands_of_absurd_gains_stay_finite(model, plant):
@@ -67,7 +67,7 @@ def test_indices_never_below_zero(convention):
     -1e-13 (found by the heavy hypothesis profile); every index is >= 0."""
     gains = np.array([[5.40845585e07, 2.14659123e07, 3.55372709e07], [1.34587542e08, 7.81311401e07, 2.64455630e07]])
     indices = pidjax.evaluate(
-        gains, pidjax.IPDT(1.0, 0.0), delay_model="dfr2", dt=0.01, horizon=5.0, convention=convention
+        gains, pidjax.IPDT(1.0, 0.0), delay_model=pidjax.DFR2(), dt=0.01, horizon=5.0, convention=convention
     )
     assert np.all(np.asarray(indices.stable))
     for name in pidjax.INDEX_NAMES:

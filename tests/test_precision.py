@@ -19,7 +19,8 @@ import pidjax
 
 PLANT = pidjax.FOPDT(1.0, 1.0, 0.01)
 GAINS = np.array([[8.0, 20.0, 0.8], [6.0, 10.0, 0.5], [4.0, 6.0, 0.2]])
-SMALL = {"population": 12, "generations": 5, "refine": False, "delay_model": "dfr2"}
+DFR2_LOOP = pidjax.Loop(delay_model=pidjax.DFR2())
+SMALL = {"search": pidjax.GA(population=12, generations=5), "loop": DFR2_LOOP}
 
 
 def test_evaluate_without_x64_is_float64_arithmetic():
@@ -28,31 +29,33 @@ def test_evaluate_without_x64_is_float64_arithmetic():
     float32 arithmetic, whose ITAE here is more than 1e-5 off (rounding
     the float64 result to float32 would be 1e-7 off). A second call
     does not recompile."""
-    reference = pidjax.evaluate(GAINS, PLANT, delay_model="dfr2")
+    reference = pidjax.evaluate(GAINS, PLANT, delay_model=pidjax.DFR2())
     with jax.enable_x64(False):
-        default = pidjax.evaluate(GAINS, PLANT, delay_model="dfr2")
-        asked = pidjax.evaluate(GAINS.astype(np.float32), PLANT, delay_model="dfr2")
-        trajectory = pidjax.simulate(GAINS, PLANT, delay_model="dfr2")
-        margin = pidjax.margins(GAINS, PLANT, delay_model="dfr2")
-        step = pidjax.step_metrics(GAINS, PLANT, delay_model="dfr2")
-        size = pidjax._api._evaluate_flat._cache_size()
-        pidjax.evaluate(GAINS * 1.1, PLANT, delay_model="dfr2")
-        assert pidjax._api._evaluate_flat._cache_size() == size
+        default = pidjax.evaluate(GAINS, PLANT, delay_model=pidjax.DFR2())
+        asked = pidjax.evaluate(GAINS.astype(np.float32), PLANT, delay_model=pidjax.DFR2())
+        trajectory = pidjax.simulate(GAINS, PLANT, delay_model=pidjax.DFR2())
+        margin = pidjax.margins(GAINS, PLANT, delay_model=pidjax.DFR2())
+        step = pidjax.step_metrics(GAINS, PLANT, delay_model=pidjax.DFR2())
+        size = pidjax.analysis.evaluation._evaluate_flat._cache_size()
+        pidjax.evaluate(GAINS * 1.1, PLANT, delay_model=pidjax.DFR2())
+        assert pidjax.analysis.evaluation._evaluate_flat._cache_size() == size
     assert default.itae.dtype == asked.itae.dtype == trajectory.output.dtype == margin.ms.dtype == jnp.float32
     for name in pidjax.INDEX_NAMES:
         np.testing.assert_allclose(getattr(default, name), getattr(reference, name), rtol=1e-6)
     assert np.max(np.abs(np.asarray(asked.itae) / np.asarray(reference.itae) - 1)) > 1e-5
-    np.testing.assert_allclose(margin.ms, pidjax.margins(GAINS, PLANT, delay_model="dfr2").ms, rtol=1e-6)
-    full = pidjax.step_metrics(GAINS, PLANT, delay_model="dfr2")
+    np.testing.assert_allclose(margin.ms, pidjax.margins(GAINS, PLANT, delay_model=pidjax.DFR2()).ms, rtol=1e-6)
+    full = pidjax.step_metrics(GAINS, PLANT, delay_model=pidjax.DFR2())
     np.testing.assert_allclose(step.overshoot_percent, full.overshoot_percent, rtol=1e-6)
-    np.testing.assert_allclose(trajectory.output, pidjax.simulate(GAINS, PLANT, delay_model="dfr2").output, atol=1e-6)
+    np.testing.assert_allclose(
+        trajectory.output, pidjax.simulate(GAINS, PLANT, delay_model=pidjax.DFR2()).output, atol=1e-6
+    )
 
 
 def test_traced_float32_stays_float32():
     """Inside a caller's float32 trace the arithmetic is the tracer's."""
     with jax.enable_x64(False):
-        traced = jax.jit(lambda g: pidjax.evaluate(g, PLANT, delay_model="dfr2").itae)(jnp.asarray(GAINS))
-        direct = pidjax.evaluate(GAINS.astype(np.float32), PLANT, delay_model="dfr2").itae
+        traced = jax.jit(lambda g: pidjax.evaluate(g, PLANT, delay_model=pidjax.DFR2()).itae)(jnp.asarray(GAINS))
+        direct = pidjax.evaluate(GAINS.astype(np.float32), PLANT, delay_model=pidjax.DFR2()).itae
     assert traced.dtype == jnp.float32
     np.testing.assert_allclose(traced, direct, rtol=1e-5)
 
@@ -65,13 +68,17 @@ def test_tuning_is_float64_whatever_the_flag():
     on = pidjax.tune(PLANT, "ITAE", **SMALL)
     with jax.enable_x64(False):
         off = pidjax.tune(PLANT, "ITAE", **SMALL)
-        retuned_off = pidjax.Retuner(PLANT, "ITAE", population=8, first_generations=4, delay_model="dfr2").update(PLANT)
+        retuned_off = pidjax.Retuner(
+            PLANT, "ITAE", search=pidjax.GA(population=8, generations=20), first_generations=4, loop=DFR2_LOOP
+        ).update(PLANT)
     assert (off.gains, off.value, off.indices) == (on.gains, on.value, on.indices)
-    retuned_on = pidjax.Retuner(PLANT, "ITAE", population=8, first_generations=4, delay_model="dfr2").update(PLANT)
+    retuned_on = pidjax.Retuner(
+        PLANT, "ITAE", search=pidjax.GA(population=8, generations=20), first_generations=4, loop=DFR2_LOOP
+    ).update(PLANT)
     assert retuned_off == retuned_on
     single = pidjax.tune(PLANT, "ITAE", precision="float32", **SMALL)
     assert single.status == "ok"
-    itae = float(pidjax.evaluate(np.asarray(single.gains), PLANT, delay_model="dfr2").itae)
+    itae = float(pidjax.evaluate(np.asarray(single.gains), PLANT, delay_model=pidjax.DFR2()).itae)
     np.testing.assert_allclose(single.indices["itae"], itae, rtol=1e-9)
     assert single.value != pytest.approx(itae, rel=1e-6)
 

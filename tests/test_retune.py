@@ -1,5 +1,7 @@
 """pidjax.Retuner: continuing the GA on a drifting plant."""
 
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
@@ -10,7 +12,8 @@ COMPILES = []
 jax.monitoring.register_event_duration_secs_listener(
     lambda name, *_, **__: COMPILES.append(name) if name.endswith("backend_compile_duration") else None
 )
-SMALL = {"population": 16, "generations": 4, "first_generations": 12, "delay_model": "pade"}
+GA = pidjax.GA(population=16, generations=4)
+SMALL = {"search": GA, "first_generations": 12, "loop": pidjax.Loop(delay_model=pidjax.Pade())}
 
 
 def test_retuner_follows_a_drifting_delay_without_recompiling():
@@ -31,7 +34,7 @@ def test_retuner_follows_a_drifting_delay_without_recompiling():
     first = run()
     assert not COMPILES
     for delay, result in zip(delays, first, strict=True):
-        value = pidjax.evaluate(result["gains"], pidjax.FOPDT(1.0, 1.0, delay), delay_model="pade").itae
+        value = pidjax.evaluate(result["gains"], pidjax.FOPDT(1.0, 1.0, delay), delay_model=pidjax.Pade()).itae
         np.testing.assert_allclose(result["value"], float(value), rtol=1e-9)
     assert [r["value"] for r in run()] == [r["value"] for r in first]
 
@@ -40,7 +43,7 @@ def test_retuner_rejects_bad_plants():
     retuner = pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), "ITAE", **SMALL)
     with pytest.raises(ValueError, match="plant must be a FOPDT"):
         retuner.update(pidjax.SOPDT(1.0, 1.0, 0.5, 0.2))
-    exact = pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), "ITAE", population=16, generations=4, first_generations=12)
+    exact = pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), "ITAE", search=GA, first_generations=12)
     with pytest.raises(ValueError, match="max_delay"):
         exact.update(pidjax.FOPDT(1.0, 1.0, 0.5))
     # Its least internal step is 0.01 s (5 per half the first delay, 0.02 s,
@@ -52,13 +55,13 @@ def test_retuner_rejects_bad_plants():
 
 
 def test_retuner_searching_a_surrogate_reports_the_true_dead_time():
-    """search_model='pade': the GA runs on the Pade surrogate, and each
+    """search_model=Pade(): the GA runs on the Pade surrogate, and each
     update's value is the exact-delay index of its gains (to 1e-6: the
     retuner's traced delay on a grid of its own against the evaluator's
     step aligned to the delay, both fourth order); no compilation after the
     first two updates."""
     retuner = pidjax.Retuner(
-        pidjax.FOPDT(1.0, 1.0, 0.2), "ITAE", population=16, generations=4, first_generations=12, search_model="pade"
+        pidjax.FOPDT(1.0, 1.0, 0.2), "ITAE", search=GA, first_generations=12, search_model=pidjax.Pade()
     )
     delays = [0.2, 0.22, 0.24]
     results = []
@@ -70,9 +73,16 @@ def test_retuner_searching_a_surrogate_reports_the_true_dead_time():
     for delay, result in zip(delays, results, strict=True):
         exact = float(pidjax.evaluate(result["gains"], pidjax.FOPDT(1.0, 1.0, delay)).itae)
         np.testing.assert_allclose(result["value"], exact, rtol=1e-6)
-    with pytest.raises(ValueError, match="search_model must be one of"):
-        pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), search_model="exact")
-    with pytest.raises(ValueError, match="search_model needs delay_model 'exact'"):
-        pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), delay_model="dfr2", search_model="pade")
-    with pytest.raises(ValueError, match="verified must be at most population"):
-        pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), population=4, search_model="pade", verified=5)
+    with pytest.raises(ValueError, match=r"search_model must be None, pidjax\.DFR2\(\) or pidjax\.Pade\(order\)"):
+        pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), search_model=pidjax.Exact())
+    with pytest.raises(ValueError, match=r"search_model needs the loop's delay model Exact\(\)"):
+        pidjax.Retuner(
+            pidjax.FOPDT(1.0, 1.0, 0.2), loop=pidjax.Loop(delay_model=pidjax.DFR2()), search_model=pidjax.Pade()
+        )
+    with pytest.raises(ValueError, match=r"verified must be at most the population \(4\)"):
+        pidjax.Retuner(
+            pidjax.FOPDT(1.0, 1.0, 0.2),
+            search=dataclasses.replace(pidjax.RETUNE_GA, population=4),
+            search_model=pidjax.Pade(),
+            verified=5,
+        )

@@ -1,5 +1,6 @@
 """Large sweeps: chunks of runs, checkpoints that survive a killed process."""
 
+import dataclasses
 import os
 import signal
 import socket
@@ -11,14 +12,17 @@ import pytest
 
 import pidjax
 
-SMALL = {"population": 8, "generations": 4, "refine": False, "delay_model": "dfr2"}
+SMALL = {"loop": pidjax.Loop(delay_model=pidjax.DFR2()), "search": pidjax.GA(population=8, generations=4)}
 GRID = ([0.1, 0.2, 0.3], ["IAE", "ITAE"], 2)
+# The settings objects' reprs, which the child scripts below evaluate.
+SETTINGS_IMPORT = "from pidjax import DFR2, GA, Exact, Loop, Pade"
 
 CHILD = """
 import os, pathlib, signal, sys
 import jax
 jax.config.update("jax_enable_x64", True)
 import pidjax
+{imports}
 
 folder = pathlib.Path(sys.argv[1])
 
@@ -39,7 +43,7 @@ def test_killed_sweep_resumes_with_identical_results(tmp_path):
     second chunk, leaves the first chunk (and no partial file); run again with the same arguments it loads
     that chunk, runs the rest, and its table equals an uninterrupted sweep's."""
     folder = tmp_path / "checkpoint"
-    script = textwrap.dedent(CHILD).format(grid=repr(GRID)[1:-1], small=repr(SMALL))
+    script = textwrap.dedent(CHILD).format(grid=repr(GRID)[1:-1], small=repr(SMALL), imports=SETTINGS_IMPORT)
     child = subprocess.run([sys.executable, "-c", script, str(folder)], capture_output=True, text=True, timeout=600)
     assert child.returncode == -signal.SIGKILL, child.stderr
     assert sorted(os.listdir(folder)) == ["chunk_00000.json", "manifest.json"]
@@ -52,6 +56,11 @@ def test_killed_sweep_resumes_with_identical_results(tmp_path):
     assert [r.trace.mean.tolist() for r in again.results] == [r.trace.mean.tolist() for r in uninterrupted.results]
 
 
+def _search(**changes):
+    """SMALL with its GA changed (checked as it is made)."""
+    return {**SMALL, "search": dataclasses.replace(SMALL["search"], **changes)}
+
+
 def test_checkpoint_of_another_sweep_and_bad_chunks(tmp_path):
     """A folder holding another sweep's chunks, a file as the folder and a
     bad chunk raise ValueError before anything runs."""
@@ -60,7 +69,7 @@ def test_checkpoint_of_another_sweep_and_bad_chunks(tmp_path):
     with pytest.raises(ValueError, match="holds another sweep"):
         pidjax.sweep([0.2], ["IAE"], 1, chunk=1, checkpoint=folder, **SMALL)
     with pytest.raises(ValueError, match="holds another sweep"):
-        pidjax.sweep([0.1], ["IAE"], 1, chunk=1, checkpoint=folder, **{**SMALL, "generations": 5})
+        pidjax.sweep([0.1], ["IAE"], 1, chunk=1, checkpoint=folder, **_search(generations=5))
     (tmp_path / "file").write_text("")
     with pytest.raises(ValueError, match="checkpoint must be a folder"):
         pidjax.sweep([0.1], ["IAE"], 1, checkpoint=tmp_path / "file", **SMALL)
@@ -69,17 +78,19 @@ def test_checkpoint_of_another_sweep_and_bad_chunks(tmp_path):
     for chunk in (0, 2.5, True):
         with pytest.raises(ValueError, match="chunk must be an integer >= 1"):
             pidjax.sweep([0.1], ["IAE"], 1, chunk=chunk, **SMALL)
-    with pytest.raises(ValueError, match="population"):
-        pidjax.sweep([0.1], ["IAE"], 1, checkpoint=tmp_path / "fresh", **{**SMALL, "population": 1})
+    with pytest.raises(ValueError, match="GA.population"):
+        pidjax.sweep([0.1], ["IAE"], 1, checkpoint=tmp_path / "fresh", **_search(population=1))
     assert not (tmp_path / "fresh").exists()
 
 
 DEVICES = """
+import dataclasses
 import os
 import jax
 jax.config.update("jax_enable_x64", True)
 import numpy as np
 import pidjax
+{imports}
 
 assert len(jax.devices()) == 4, jax.devices()
 small = {small}
@@ -88,7 +99,7 @@ small = {small}
 # delays from 0.1 to 1 s had compiled one program per chunk.
 delays = [0.7, 0.8, 0.9, 1.0, 1.1]
 for model in {models}:
-    settings = {{**small, "delay_model": model}}
+    settings = {{**small, "loop": dataclasses.replace(small["loop"], delay_model=model)}}
     # 10 runs in chunks of 3: four chunks, the last repeating its last run,
     # one per device, at once.
     four = pidjax.sweep(delays, ["IAE"], 2, chunk=3, **settings)
@@ -97,7 +108,7 @@ for model in {models}:
         assert four.to_csv() == fewer.to_csv(), (model, count)
         assert all(np.array_equal(a.trace.best, b.trace.best) for a, b in zip(four.results, fewer.results))
     # Begun on four devices, two of its chunks lost, resumed on one.
-    folder = {folder!r} + "/" + model
+    folder = {folder!r} + "/" + model.name
     pidjax.sweep(delays, ["IAE"], 2, chunk=3, checkpoint=folder, **settings)
     for lost in (1, 3):
         os.remove(f"{{folder}}/chunk_{{lost:05d}}.json")
@@ -117,7 +128,9 @@ def _flags(devices):
 
 def _four_devices(models, folder):
     env = {**os.environ, "XLA_FLAGS": _flags(4), "JAX_PLATFORMS": "cpu"}
-    script = textwrap.dedent(DEVICES).format(small=repr(SMALL), models=repr(models), folder=str(folder))
+    script = textwrap.dedent(DEVICES).format(
+        small=repr(SMALL), models=repr(models), folder=str(folder), imports=SETTINGS_IMPORT
+    )
     child = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=900, env=env)
     assert child.returncode == 0, child.stderr[-3000:]
     assert child.stdout.strip().endswith("identical")
@@ -131,35 +144,40 @@ def test_sweep_over_four_devices_matches_one(tmp_path):
     against one device in a single chunk the gains are the same and the
     indices agree to 1e-12 (a batch of another size rounds its sums
     differently). The rational model."""
-    _four_devices(("dfr2",), tmp_path)
+    _four_devices((pidjax.DFR2(),), tmp_path)
 
 
 @pytest.mark.slow
 def test_sweep_over_four_devices_matches_one_with_the_exact_delay(tmp_path):
     """As above with the true dead time, whose kernel compiles for each
     chunk's own delays."""
-    _four_devices(("exact",), tmp_path)
+    _four_devices((pidjax.Exact(),), tmp_path)
 
 
 HOST = """
+import dataclasses
 import sys
 import jax
 jax.config.update("jax_enable_x64", True)
 port, process, folder, out = sys.argv[1:]
 jax.distributed.initialize(f"127.0.0.1:{{port}}", num_processes=2, process_id=int(process))
 import pidjax
+{imports}
 
 assert jax.process_count() == 2 and len(jax.local_devices()) == 2
 small = {{**{small}, "distributed": True}}
 try:
     # Process 1 asks for another sweep: both refuse, neither hangs.
-    pidjax.sweep({grid}, chunk=2, **{{**small, "generations": 4 + int(process)}})
+    other = dataclasses.replace(small["search"], generations=4 + int(process))
+    pidjax.sweep({grid}, chunk=2, **{{**small, "search": other}})
 except ValueError as error:
     print("refused:", error)
 try:
     # One chunk, process 0's, which fails: process 1 (with nothing to run)
-    # hears of it rather than wait.
-    pidjax.sweep([0.1], ["IAE"], 1, precision="float16", **small)
+    # hears of it rather than wait. (A bad precision no longer reaches the
+    # chunk: every process refuses it up front. The automatic box fails
+    # inside the chunk, on the plant of delay 0.)
+    pidjax.sweep([0.0], ["IAE"], 1, **small)
 except (ValueError, RuntimeError) as error:
     print("failed:", type(error).__name__, error)
 table = pidjax.sweep({grid}, chunk=2, checkpoint=folder, **small)
@@ -183,7 +201,7 @@ def test_sweep_shared_by_two_processes(tmp_path):
     A sweep with different arguments in the two raises ValueError in both;
     a failure in one process raises in both."""
     env = {**os.environ, "XLA_FLAGS": _flags(2), "JAX_PLATFORMS": "cpu"}
-    script = textwrap.dedent(HOST).format(small=repr(SMALL), grid=repr(GRID)[1:-1])
+    script = textwrap.dedent(HOST).format(small=repr(SMALL), grid=repr(GRID)[1:-1], imports=SETTINGS_IMPORT)
     port, folder = str(_free_port()), str(tmp_path / "checkpoint")
     outs = [tmp_path / f"table{p}.csv" for p in range(2)]
     logs = [(tmp_path / f"stdout{p}", tmp_path / f"stderr{p}") for p in range(2)]
@@ -197,7 +215,7 @@ def test_sweep_shared_by_two_processes(tmp_path):
             assert child.wait(timeout=600) == 0, stderr.read_text()[-3000:]
             printed = stdout.read_text()
             assert "refused: sweep: every process of a jax.distributed job" in printed
-        assert "failed: ValueError precision must be one of" in logs[0][0].read_text()
+        assert "failed: ValueError bounds='auto' derives the box" in logs[0][0].read_text()
         assert "failed: RuntimeError sweep: processes [0] of the jax.distributed job failed" in logs[1][0].read_text()
     finally:
         for child in children:

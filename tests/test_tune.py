@@ -6,6 +6,7 @@ and experiments/ga_paper_cells.py.
 """
 
 import csv
+import dataclasses
 import io
 import json
 
@@ -15,9 +16,12 @@ import numpy as np
 import pytest
 
 import pidjax
-from pidjax import _tune
+from pidjax.tuning import tune as _tune
 
-SMALL = {"population": 12, "generations": 6, "refine_steps": 4, "delay_model": "dfr2", "convention": "paper"}
+LOOP = pidjax.Loop(delay_model=pidjax.DFR2(), convention="paper")
+GA = pidjax.GA(population=12, generations=6)
+REFINE = pidjax.Refine(steps=4)
+SMALL = {"loop": LOOP, "search": (GA, REFINE)}
 PLANT = pidjax.FOPDT(1.0, 1.0, 0.25)
 
 
@@ -41,21 +45,21 @@ def test_tune_result_is_the_evaluators_value_inside_the_box():
     result = pidjax.tune(PLANT, "ITAE", **SMALL)
     assert result.status == "ok" and result.index == "ITAE"
     gains = np.array(result.gains)
-    mode = {k: SMALL[k] for k in ("delay_model", "convention")}
+    mode = {"delay_model": LOOP.delay_model, "convention": LOOP.convention}
     indices = pidjax.evaluate(gains, PLANT, **mode)
     np.testing.assert_allclose(result.value, float(indices.itae), rtol=1e-9)
     for name in pidjax.INDEX_NAMES:
         np.testing.assert_allclose(result.indices[name], float(getattr(indices, name)), rtol=1e-9)
     assert result.value <= result.ga_value
     np.testing.assert_allclose(result.improvement, 1 - result.value / result.ga_value, rtol=1e-12)
-    step = pidjax.step_metrics(gains, PLANT, delay_model="dfr2")
+    step = pidjax.step_metrics(gains, PLANT, delay_model=pidjax.DFR2())
     np.testing.assert_allclose(result.step["overshoot_percent"], float(step.overshoot_percent), rtol=1e-9)
-    margin = pidjax.margins(gains, PLANT, delay_model="dfr2")
+    margin = pidjax.margins(gains, PLANT, delay_model=pidjax.DFR2())
     np.testing.assert_allclose(result.margins["ms"], float(margin.ms), rtol=1e-9)
     kp, ti, td = gains[0], gains[0] / gains[1], gains[2] / gains[0]
     assert np.all(np.array([kp, ti, td]) >= np.array(result.lower) * (1 - 1e-12))
     assert np.all(np.array([kp, ti, td]) <= np.array(result.upper) * (1 + 1e-12))
-    assert result.trace.best.shape == (SMALL["generations"],)
+    assert result.trace.best.shape == (GA.generations,)
     assert np.all(np.diff(result.trace.best) <= 0)
     np.testing.assert_allclose(result.trace.best[-1], result.ga_value, rtol=0)
 
@@ -64,7 +68,7 @@ def test_auto_box_is_the_ultimate_point_multiples():
     """bounds="auto" in the log-time encoding: Kp in [0.01, 1] Ku, Ti in
     [0.05, 50] Tu, Td in [0.001, 1] Tu, Ku and Tu of the chosen delay model."""
     result = pidjax.tune(PLANT, "ISE", **SMALL)
-    ku, tu = (float(v) for v in pidjax.ultimate(PLANT, delay_model="dfr2"))
+    ku, tu = (float(v) for v in pidjax.ultimate(PLANT, delay_model=pidjax.DFR2()))
     np.testing.assert_allclose(result.lower, [0.01 * ku, 0.05 * tu, 0.001 * tu], rtol=1e-12)
     np.testing.assert_allclose(result.upper, [ku, 50 * tu, tu], rtol=1e-12)
 
@@ -85,27 +89,26 @@ def test_warm_start_members_enter_the_initial_population():
     """With one generation (the initial population only) and no refinement,
     the GA's value is at most that of the best classical controller
     (Ziegler-Nichols, IMC) placed in it."""
-    settings = dict(SMALL, generations=1, refine=False)
+    settings = dict(SMALL, search=dataclasses.replace(GA, generations=1))
     result = pidjax.tune(PLANT, "IAE", **settings)
-    starts = np.asarray(pidjax.warm_start(pidjax.FOPDT(1.0, 1.0, np.array([0.25])), "dfr2"))[0]
-    values = np.asarray(pidjax.evaluate(starts, PLANT, delay_model="dfr2", convention="paper").iae)
+    starts = np.asarray(pidjax.warm_start(pidjax.FOPDT(1.0, 1.0, np.array([0.25])), pidjax.DFR2()))[0]
+    values = np.asarray(pidjax.evaluate(starts, PLANT, delay_model=pidjax.DFR2(), convention="paper").iae)
     assert result.ga_value <= values.min() * (1 + 1e-9)
-    zn = pidjax.rules.ziegler_nichols_closed_loop(PLANT, delay_model="dfr2")
+    zn = pidjax.rules.ziegler_nichols_closed_loop(PLANT, delay_model=pidjax.DFR2())
     np.testing.assert_allclose(starts[0], np.asarray(zn), rtol=1e-12)
 
 
 def test_no_stable_candidate_is_reported_not_hidden():
     """A box of gains far above the ultimate gain holds no stable loop: no
     gains, the status says so, and the table row has empty gains."""
-    ku = float(pidjax.ultimate(pidjax.FOPDT(1.0, 1.0, 1.0), delay_model="dfr2")[0])
+    ku = float(pidjax.ultimate(pidjax.FOPDT(1.0, 1.0, 1.0), delay_model=pidjax.DFR2())[0])
     box = [[20 * ku, 0.0, 0.0], [30 * ku, 1.0, 0.01]]
     result = pidjax.tune(
         pidjax.FOPDT(1.0, 1.0, 1.0),
         "ISE",
         bounds=box,
-        encoding="gains",
-        refine=False,
-        **{k: v for k, v in SMALL.items() if k != "refine_steps"},
+        loop=LOOP,
+        search=dataclasses.replace(GA, encoding="gains"),
     )
     assert result.gains is None and result.status == "no stable candidate"
     assert result.indices is None and result.ga_value == pidjax.UNSTABLE_PENALTY
@@ -132,31 +135,46 @@ def test_sweep_rows_match_independent_tunes_and_tables_round_trip():
     assert table.to_markdown().count("\n") == 10
 
 
+def _loop(**changes):
+    return {"loop": dataclasses.replace(LOOP, **changes)}
+
+
+def _ga(**changes):
+    return {"search": (dataclasses.replace(GA, **changes), REFINE)}
+
+
+def _refine(**changes):
+    return {"search": (GA, dataclasses.replace(REFINE, **changes))}
+
+
+# (test id, the keywords of tune, built inside the test: a settings object
+# checks itself when it is made; the message).
 BAD = [
-    ({"index": "IAEX"}, "index"),
-    ({"delay_model": "foo"}, "delay_model"),
-    ({"convention": "sum"}, "convention"),
-    ({"population": 1}, "population"),
-    ({"generations": 0}, "generations"),
-    ({"encoding": "bits"}, "encoding"),
-    ({"bounds": [[1, 1, 1], [0, 2, 2]]}, "lower <= upper"),
-    ({"bounds": [[0, 0, 0], [np.inf, 1, 1]]}, "finite"),
-    ({"bounds": [[0.1, 0.1], [1, 1]]}, "bounds"),
-    ({"bounds": "wide"}, "bounds"),
-    ({"bounds": [[0, 0.1, 0.1], [1, 1, 1]]}, "log-time"),
-    ({"operators": {"crossover_of_doom": 2}}, "unknown operator"),
-    ({"refine_steps": 0}, "refine_steps"),
-    ({"optimizer": "adam"}, "optimizer"),
-    ({"seed": -1}, "seed"),
-    ({"selection_pressure": 1.5}, "selection_pressure"),
+    ("index", lambda: {"index": "IAEX"}, "index"),
+    ("delay_model", lambda: _loop(delay_model="foo"), "Loop.delay_model"),
+    ("convention", lambda: _loop(convention="sum"), "Loop.convention"),
+    ("population", lambda: _ga(population=1), "GA.population"),
+    ("generations", lambda: _ga(generations=0), "GA.generations"),
+    ("encoding", lambda: _ga(encoding="bits"), "GA.encoding"),
+    ("lower <= upper", lambda: {"bounds": [[1, 1, 1], [0, 2, 2]]}, "lower <= upper"),
+    ("finite", lambda: {"bounds": [[0, 0, 0], [np.inf, 1, 1]]}, "finite"),
+    ("bounds", lambda: {"bounds": [[0.1, 0.1], [1, 1]]}, "bounds"),
+    ("bounds", lambda: {"bounds": "wide"}, "bounds"),
+    ("log-time", lambda: {"bounds": [[0, 0.1, 0.1], [1, 1, 1]]}, "log-time"),
+    ("unknown operator", lambda: _ga(operators={"crossover_of_doom": 2}), "GA.operators: unknown operator"),
+    ("refine_steps", lambda: _refine(steps=0), "Refine.steps"),
+    ("optimizer", lambda: _refine(optimizer="adam"), "optimizer"),
+    ("seed", lambda: {"seed": -1}, "seed"),
+    ("selection_pressure", lambda: _ga(selection_pressure=1.5), "GA.selection_pressure"),
 ]
 
 
-@pytest.mark.parametrize(("kwargs", "message"), BAD, ids=[m for _, m in BAD])
-def test_bad_input_raises_before_compiling(kwargs, message):
+@pytest.mark.parametrize(("build", "message"), [b[1:] for b in BAD], ids=[b[0] for b in BAD])
+def test_bad_input_raises_before_compiling(build, message):
     size = _study_cache()
-    settings = dict(SMALL, **{k: v for k, v in kwargs.items() if k != "index"})
     with pytest.raises(ValueError, match=message):
+        kwargs = build()
+        settings = dict(SMALL, **{k: v for k, v in kwargs.items() if k != "index"})
         pidjax.tune(PLANT, kwargs.get("index", "ISE"), **settings)
     assert _study_cache() == size
 
@@ -173,7 +191,7 @@ def test_bad_plants_and_sweep_arguments():
     with pytest.raises(ValueError, match="index"):
         pidjax.sweep([0.1], ["ISE", "XYZ"], **SMALL)
     with pytest.raises(ValueError, match=r"\(2, 2, 3\), one per delay"):
-        pidjax.sweep([0.1, 0.25], bounds=np.ones((3, 2, 3)), encoding="gains", **SMALL)
+        pidjax.sweep([0.1, 0.25], bounds=np.ones((3, 2, 3)), **{**SMALL, **_ga(encoding="gains")})
 
 
 def test_tune_with_the_exact_dead_time():
@@ -181,7 +199,7 @@ def test_tune_with_the_exact_dead_time():
     the gains (1e-9 relative, see above), the refinement's gradient goes through the
     exact kernel, and a repeat with the same delay compiles nothing."""
     plant = pidjax.FOPDT(1.0, 1.0, 0.1)
-    settings = {k: v for k, v in SMALL.items() if k not in ("delay_model", "convention")}
+    settings = {k: v for k, v in SMALL.items() if k != "loop"}
     result = pidjax.tune(plant, "ISE", **settings)
     np.testing.assert_allclose(result.value, float(pidjax.evaluate(np.array(result.gains), plant).ise), rtol=1e-9)
     assert result.value <= result.ga_value

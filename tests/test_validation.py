@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import pidjax
-from pidjax import _api
+from pidjax.analysis import evaluation as _api
 
 PLANT = pidjax.FOPDT(1.0, 1.0, 0.1)
 GAINS = np.array([1.0, 1.0, 0.1])
@@ -37,8 +37,9 @@ def no_compilation(monkeypatch):
         ({"gains": np.array([1.0, np.nan, 0.0])}, "gains"),
         ({"convention": "textbook"}, "convention"),
         ({"delay_model": "pade7"}, "delay_model"),
-        ({"pade_order": 7}, "pade_order"),
-        ({"pade_order": 0}, "pade_order"),
+        # A delay model's own argument is checked as the model is built.
+        (lambda: {"delay_model": pidjax.Pade(7)}, "Pade order"),
+        (lambda: {"delay_model": pidjax.Pade(0)}, "Pade order"),
         ({"options": pidjax.PIDOptions(filter_time=0.0)}, "options.filter_time"),
         ({"options": pidjax.PIDOptions(output_limits=(1.0, -1.0))}, "options.output_limits"),
         ({"options": pidjax.PIDOptions(output_limits=(-1.0, 1.0), antiwindup="none")}, "options.antiwindup"),
@@ -50,8 +51,8 @@ def no_compilation(monkeypatch):
     ],
 )
 def test_evaluate_rejects(kwargs, argument):
-    call = {"gains": GAINS, "plant": PLANT, **kwargs}
     with pytest.raises(ValueError, match=argument.replace(".", r"\.")):
+        call = {"gains": GAINS, "plant": PLANT, **(kwargs() if callable(kwargs) else kwargs)}
         pidjax.evaluate(call.pop("gains"), call.pop("plant"), **call)
 
 

@@ -1,0 +1,54 @@
+"""The PID controller structure shared by every simulation path.
+
+Gains are always an array ``(..., 3)`` in the order (Kp, Ki, Kd). Everything
+else about the controller lives in :class:`PIDOptions`: its numeric fields may
+be traced and batched, while whether a derivative filter or actuator limits
+exist at all is structural (it changes the state dimension or the simulation
+path) and is decided from Python values.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from jax.typing import ArrayLike
+
+ANTIWINDUP_MODES = ("clamping", "back-calculation")
+
+
+class PIDOptions(NamedTuple):
+    """Structure of the PID around the gains (Kp, Ki, Kd).
+
+    ``u = Kp (b r - y) + Ki integral(r - y) + Kd d/dt (c r - y)``, the
+    derivative optionally filtered as ``Kd s / (filter_time s + 1)``.
+
+    Attributes:
+        filter_time: time constant of the derivative filter; ``None`` (the
+            paper's ideal derivative) for none.
+        setpoint_weight: ``b``, weight of the setpoint in the proportional term.
+        derivative_setpoint_weight: ``c``, weight of the setpoint in the
+            derivative term; 1 (the paper's) makes the setpoint step kick the
+            derivative.
+        output_limits: ``None`` or ``(u_min, u_max)`` actuator limits. With
+            limits the PID runs as a sampled-data controller at the internal
+            step (zero-order hold), see the documentation's discretisation notes.
+        antiwindup: ``"clamping"`` (conditional integration) or
+            ``"back-calculation"``; only used with ``output_limits``.
+        tracking_time: back-calculation time constant ``Tt``; ``None`` takes
+            ``sqrt(Ti Td)`` (``Ti`` when there is no derivative).
+    """
+
+    filter_time: ArrayLike | None = None
+    setpoint_weight: ArrayLike = 1.0
+    derivative_setpoint_weight: ArrayLike = 1.0
+    output_limits: tuple[ArrayLike, ArrayLike] | None = None
+    antiwindup: str = "clamping"
+    tracking_time: ArrayLike | None = None
+
+    @property
+    def has_filter(self) -> bool:
+        return self.filter_time is not None
+
+    @property
+    def has_limits(self) -> bool:
+        return self.output_limits is not None

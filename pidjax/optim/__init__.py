@@ -1,0 +1,2 @@
+"""The optimisers, independent of the loop: the GA (GAOT's operators) and the
+gradient refinement."""

@@ -1,0 +1,103 @@
+"""Checkpoints of a long sweep: each finished chunk of runs as one JSON file,
+written atomically, so that a killed sweep resumes where it stopped."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pathlib
+import tempfile
+
+import numpy as np
+
+from pidjax.optim.ga import GATrace
+from pidjax.tuning.results import Tuning
+
+MANIFEST = "manifest.json"
+FORMAT = 1
+
+
+def tuning_record(result) -> dict:
+    """A :class:`pidjax.Tuning` as JSON-ready data (floats exactly, by repr)."""
+    record = {}
+    for name, value in vars(result).items():
+        if name == "trace":
+            value = {field: np.asarray(v, float).tolist() for field, v in value._asdict().items()}
+        elif isinstance(value, tuple):
+            value = list(value)
+        record[name] = value
+    return record
+
+
+def tuning_from_record(record: dict):
+    """The :class:`pidjax.Tuning` of :func:`tuning_record`."""
+    values = dict(record)
+    values["trace"] = GATrace(*(np.asarray(values["trace"][f], float) for f in GATrace._fields))
+    for name in ("gains", "lower", "upper"):
+        if values[name] is not None:
+            values[name] = tuple(values[name])
+    return Tuning(**values)
+
+
+def fingerprint(description: dict) -> str:
+    """A digest of everything that fixes a sweep's results."""
+    text = json.dumps(description, sort_keys=True, default=repr)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _atomic_write(path: pathlib.Path, text: str) -> None:
+    """Write ``text`` to ``path`` so that a reader sees all of it or nothing:
+    a temporary file in the same folder, flushed to disk, then renamed."""
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "w") as stream:
+            stream.write(text)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        if os.path.exists(temporary):
+            os.unlink(temporary)
+        raise
+
+
+class Checkpoint:
+    """A folder of finished chunks of one sweep.
+
+    ``manifest.json`` holds the sweep's fingerprint and its chunking; a
+    folder holding another sweep's chunks raises ValueError rather than mix
+    them. ``chunk_00003.json`` holds the :class:`pidjax.Tuning` records of
+    chunk 3, in run order.
+    """
+
+    def __init__(self, folder, digest: str, chunks: int, runs: int):
+        self.folder = pathlib.Path(folder)
+        if self.folder.exists() and not self.folder.is_dir():
+            raise ValueError(f"checkpoint must be a folder; {str(self.folder)!r} is a file")
+        self.manifest = {"format": FORMAT, "fingerprint": digest, "chunks": chunks, "runs": runs}
+        path = self.folder / MANIFEST
+        if path.exists() and json.loads(path.read_text()) != self.manifest:
+            raise ValueError(
+                f"checkpoint {str(self.folder)!r} holds another sweep (different settings, grid or chunk); "
+                "give a new folder, or delete this one to start over"
+            )
+
+    def _path(self, index: int) -> pathlib.Path:
+        return self.folder / f"chunk_{index:05d}.json"
+
+    def load(self, index: int):
+        """Chunk ``index``'s results, or None when it has not finished."""
+        path = self._path(index)
+        if not path.exists():
+            return None
+        return [tuning_from_record(r) for r in json.loads(path.read_text())]
+
+    def save(self, index: int, results) -> None:
+        # The folder and its manifest appear with the first finished chunk,
+        # once the sweep's arguments have passed every check.
+        path = self.folder / MANIFEST
+        if not path.exists():
+            self.folder.mkdir(parents=True, exist_ok=True)
+            _atomic_write(path, json.dumps(self.manifest, indent=2))
+        _atomic_write(self._path(index), json.dumps([tuning_record(r) for r in results]))

@@ -1,0 +1,177 @@
+"""Results and their writers: a tuned controller (:class:`Tuning`), the
+table of a sweep (:class:`SweepTable`) and plain CSV, Markdown and JSON.
+A leaf: it imports nothing of the layers that produce results."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pidjax.analysis.measures import INDEX_NAMES
+from pidjax.optim.ga import GATrace
+
+
+@dataclass(frozen=True)
+class Tuning:
+    """One tuned controller.
+
+    Attributes:
+        gains: ``(Kp, Ki, Kd)``, or None when no candidate the GA met was
+            stable (``status = "no stable candidate"``).
+        index: the index minimised. value: its value at ``gains`` (after the
+            refinement when on). ga_value: the GA's best value.
+        improvement: relative decrease by the refinement, ``1 - value /
+            ga_value`` (0 without it).
+        indices, step, margins: every index, the step measures and the margins
+            of ``gains`` (see :class:`Indices`, :class:`StepMetrics`,
+            :class:`Margins`), as floats; None without gains.
+        trace: the GA's :class:`GATrace`, arrays of ``(generations,)``.
+        lower, upper: the search box in the encoding's units (Kp, Ki, Kd for
+            ``"gains"``; Kp, Ti, Td for ``"log-time"``).
+        delay, seed, encoding, status: the run's settings and outcome
+            (``"ok"``, ``"constraints not met"`` or ``"no stable candidate"``).
+        constraints: per constraint of the tuning, its ``bound``, the
+            ``value`` the gains reach and whether it is ``met`` (value None,
+            not met, without gains); None without constraints. When one is
+            not met, ``value`` and ``ga_value`` (and so ``improvement``) are
+            those of the penalised objective (see
+            :data:`pidjax.CONSTRAINT_PENALTY`).
+        objective: what ``value`` is the index of (see :data:`OBJECTIVES`).
+        setpoint_weight: the controller's ``b``: tuned (within
+            :data:`SETPOINT_WEIGHT_RANGE`, then also the last entry of
+            ``lower`` and ``upper``) or the options'.
+        load: the indices of the response to a unit load step and its
+            ``peak`` (the largest ``|y|``) for the objectives ``"load"`` and
+            ``"combined"``; None otherwise or without gains.
+    """
+
+    gains: tuple | None
+    index: str
+    value: float
+    ga_value: float
+    improvement: float
+    indices: dict | None
+    step: dict | None
+    margins: dict | None
+    trace: GATrace = field(repr=False)
+    lower: tuple = ()
+    upper: tuple = ()
+    delay: float = 0.0
+    seed: int = 0
+    encoding: str = "log-time"
+    status: str = "ok"
+    constraints: dict | None = None
+    objective: str = "setpoint"
+    setpoint_weight: float = 1.0
+    load: dict | None = None
+
+    def row(self) -> dict:
+        """The flat record a :class:`SweepTable` holds."""
+        row = {"delay": self.delay, "index": self.index, "seed": self.seed, "status": self.status}
+        row.update(objective=self.objective, setpoint_weight=self.setpoint_weight)
+        row.update({f"load_{k}": v for k, v in (self.load or {}).items()})
+        row.update(dict(zip(("kp", "ki", "kd"), self.gains or (None,) * 3, strict=True)))
+        row.update(ga_value=self.ga_value, value=self.value, improvement_percent=100 * self.improvement)
+        for group in (self.indices, self.step, self.margins):
+            row.update(group or {})
+        if self.constraints is not None:
+            row["constraints_met"] = all(c["met"] for c in self.constraints.values())
+        return row
+
+
+MARGIN_COLUMNS = ("gain_margin", "phase_margin", "delay_margin", "ms", "stability_margin")
+STEP_COLUMNS = ("overshoot_percent", "settling_time", "rise_time", "peak_time", "steady_state_error", "peak_control")
+LOAD_FIELDS = INDEX_NAMES + ("peak",)
+COLUMNS = (
+    ("delay", "index", "seed", "status", "objective", "kp", "ki", "kd", "setpoint_weight")
+    + ("ga_value", "value", "improvement_percent")
+    + INDEX_NAMES
+    + STEP_COLUMNS
+    + MARGIN_COLUMNS
+    + ("stable", "constraints_met")
+    + tuple(f"load_{name}" for name in LOAD_FIELDS)
+)
+
+
+class SweepTable:
+    """One row per delay x index x seed (see :data:`COLUMNS`); ``results``
+    holds the :class:`Tuning` objects, traces included. Infinite margins and
+    missing values are written as empty CSV cells, ``null`` in JSON."""
+
+    columns = COLUMNS
+
+    def __init__(self, results: Sequence[Tuning]):
+        self.results = list(results)
+        self.rows = [{name: r.row().get(name) for name in COLUMNS} for r in self.results]
+
+    def __len__(self):
+        return len(self.rows)
+
+    def __iter__(self):
+        return iter(self.rows)
+
+    def __repr__(self):
+        return f"SweepTable({len(self)} rows)\n" + self.to_markdown(digits=4)
+
+    def to_json(self, path=None, **json_kwargs) -> str:
+        text = json.dumps([{k: plain(v) for k, v in row.items()} for row in self.rows], **json_kwargs)
+        return written(path, text)
+
+    def to_csv(self, path=None) -> str:
+        return written(path, csv_text(self.rows, COLUMNS))
+
+    def to_markdown(self, path=None, digits: int = 6) -> str:
+        return written(path, markdown_text(self.rows, COLUMNS, digits))
+
+    def by_cell(self) -> dict:
+        """The results by ``(delay, index)``, each cell's runs in seed order."""
+        cells = {}
+        for result in self.results:
+            cells.setdefault((result.delay, result.index), []).append(result)
+        return cells
+
+
+def plain(value):
+    """``value`` with a non-finite float as None (JSON null, an empty cell)."""
+    if isinstance(value, (float, np.floating)) and not math.isfinite(value):
+        return None
+    return value
+
+
+def csv_text(rows, columns) -> str:
+    """Rows of dicts as CSV; missing and non-finite values as empty cells."""
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: ("" if plain(row[k]) is None else row[k]) for k in columns})
+    return buffer.getvalue()
+
+
+def markdown_text(rows, columns, digits: int = 6) -> str:
+    """Rows of dicts as a Markdown table; floats to ``digits`` significant digits."""
+
+    def cell(value):
+        value = plain(value)
+        if value is None:
+            return "-"
+        if isinstance(value, float):
+            return f"{value:.{digits}g}"
+        return str(value)
+
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(cell(row[k]) for k in columns) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def written(path, text):
+    if path is not None:
+        with open(path, "w", encoding="utf-8") as handle:
+            handle.write(text)
+    return text

@@ -1,0 +1,231 @@
+"""Retuning as the plant drifts: each update continues the GA from the last
+population on the new plant, in one compiled call of fixed shape."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pidjax._checks import check_integer
+from pidjax.analysis.evaluation import UNALIGNED_REFINEMENT, _least_member_step, _time_scales, points_per_delay
+from pidjax.analysis.measures import INDEX_NAMES, UNSTABLE_PENALTY
+from pidjax.models.controller import PIDOptions
+from pidjax.models.delay import DFR2, Exact, Pade
+from pidjax.optim.ga import GAParams, _evolve
+from pidjax.tuning.settings import DEFAULT_LOOP, GA, Loop
+from pidjax.tuning.tune import SETPOINT_TARGET, _box, _fitness_fn, _indices_of, _single, decode, warm_members
+
+RETUNE_GA = GA(population=40, generations=20)
+"""The :class:`Retuner`'s GA by default: a small population, 20 generations
+an update (the first update runs ``first_generations``)."""
+
+
+@functools.partial(jax.jit, static_argnames=("config", "settings", "shape"))
+def _generations(key, population, plant, picks, lower, upper, config, settings, shape):
+    """``config.generations`` GA generations from ``population`` on ``plant``
+    (a batch of one run, as the tuner's); ``shape``: GAOT's selection
+    pressure q and non-uniform shape b."""
+    fitness = _fitness_fn(plant, picks, dict(settings), "log-time", (), None, SETPOINT_TARGET, None)
+    params = GAParams(lower, upper, jnp.full((1,), shape[0]), jnp.full((1,), shape[1]))
+    state, _ = _evolve(key[None], params, fitness, config, population[None])
+    return state.population[0], state.fitness[0], state.best[0], state.best_fitness[0]
+
+
+@functools.partial(jax.jit, static_argnames=("settings",))
+def _verified(candidates, plant, picks, settings):
+    """The best of ``candidates`` (k, 3) by the index on the delivered delay
+    model, and that index."""
+    fitness = _fitness_fn(plant, picks, dict(settings), "log-time", (), None, SETPOINT_TARGET, None)
+    values = fitness(candidates[None])[0]
+    best = jnp.argmin(values)
+    return candidates[best], values[best]
+
+
+def _traced_substeps(plant, delay, dt, convention):
+    """Default substeps for a traced delay that may drift down to half the
+    first: on the integrals the evaluator's least step of a grid of its own
+    for each delay (see ``_least_member_step``), at half the delay; on the
+    sampled conventions the linear model's nodes, refined as the evaluator
+    refines a delay that is not a whole number of steps (a drifting one
+    rarely is)."""
+    if convention == "integral":
+        least = _least_member_step(None, None, delay / 2, _time_scales(plant, PIDOptions()))
+        return math.ceil(dt / least * (1 - 1e-9))
+    return UNALIGNED_REFINEMENT * math.ceil(points_per_delay(False) * dt / (delay / 2))
+
+
+class Retuner:
+    """An index-optimal PID kept up to date as the plant drifts.
+
+    The first :meth:`update` runs ``first_generations`` of the GA from a warm
+    start (as :func:`pidjax.tune`, in its automatic log-time box); every later
+    one continues from the last population, clipped to the new plant's box,
+    for ``generations`` more on the new plant. Shapes never change, so after the first two
+    updates (one compilation each) an update compiles nothing, for any
+    plant of the same kind.
+
+    With the exact delay model the dead time is traced, which needs a fixed
+    least internal step ``dt / substeps`` and a delay buffer: ``substeps``
+    (default for the integrals: 5 internal steps per half the first delay
+    and per plant time constant; each update's delay then takes a grid of
+    its own, ``h = L / floor(L substeps / dt)``, as :func:`pidjax.evaluate`
+    gives a traced delay; for the sampled conventions 10 per half the first
+    delay, times 4, the evaluator's refinement for a delay that is not a
+    whole number of steps) and ``max_delay`` (default: twice the first
+    delay); a delay beyond ``max_delay``, or shorter than ``dt / substeps``,
+    raises ValueError.
+
+    ``search_model`` (``Pade(order)`` or ``DFR2()``, with the loop's
+    ``Exact()`` delay) runs the GA on that rational surrogate of the dead
+    time, about ten times cheaper per generation, and hands back the best of
+    the surrogate's ``verified`` best members by the index on the true dead
+    time: the value reported is always that of the loop's delay model.
+
+    Args:
+        plant: the first plant (``FOPDT``, ``SOPDT`` or ``IPDT``, scalar fields).
+        index: the index to minimise.
+        loop: as in :func:`pidjax.tune`, for the ideal PID (no options).
+        search: the GA (:data:`RETUNE_GA` by default; its encoding must be
+            ``"log-time"``): its population and the generations of every
+            update after the first, which runs ``first_generations``.
+        search_model: None (the GA searches the loop's delay model) or a
+            rational model the GA searches instead, see above. verified: how
+            many of its best members are checked on the loop's delay model.
+        substeps, max_delay: the traced delay's least step and largest value,
+            see above.
+        seed: fixes every update's result, given the sequence of plants.
+    """
+
+    def __init__(
+        self,
+        plant,
+        index: str = "ITAE",
+        *,
+        loop: Loop = DEFAULT_LOOP,
+        search: GA = RETUNE_GA,
+        first_generations: int = 300,
+        search_model=None,
+        verified: int = 4,
+        substeps: int | None = None,
+        max_delay: float | None = None,
+        seed: int = 0,
+    ):
+        _single(plant)
+        (self.index,) = _indices_of([index])
+        if not isinstance(loop, Loop) or loop.options is not None:
+            raise ValueError(f"loop must be a pidjax.Loop of the ideal PID (options None); got {loop!r}")
+        if not isinstance(search, GA) or search.encoding != "log-time":
+            raise ValueError(f"search must be a pidjax.GA of encoding 'log-time'; got {search!r}")
+        self._kind = type(plant)
+        with jax.enable_x64(True):
+            # Seeds above 2**32 keep their own keys, as in tune.
+            self._key = jax.random.PRNGKey(check_integer("seed", seed, 0))
+        first = GA(**{**vars(search), "generations": check_integer("first_generations", first_generations, 1)})
+        self._configs = [first.config(), search.config()]
+        self._shape = (float(search.selection_pressure), float(search.non_uniform_shape))
+        dt, convention = loop.dt, loop.convention
+        settings = {"delay_model": loop.delay_model, "convention": convention, "dt": dt, "horizon": loop.horizon}
+        if isinstance(loop.delay_model, Exact):
+            delay = float(plant.delay)
+            if delay <= 0:
+                raise ValueError("Retuner with the Exact() delay model needs a first plant with a positive delay")
+            self.max_delay = 2.0 * delay if max_delay is None else float(max_delay)
+            if not (np.isfinite(self.max_delay) and self.max_delay >= delay):
+                raise ValueError(f"max_delay must be finite and at least the first delay {delay:g}; got {max_delay!r}")
+            if substeps is None:
+                substeps = _traced_substeps(plant, delay, dt, convention)
+            settings.update(substeps=check_integer("substeps", substeps, 1), max_delay=self.max_delay)
+            self.least_delay = dt / substeps
+        else:
+            self.max_delay = self.least_delay = None
+        self._settings = tuple(sorted(settings.items()))
+        self._search = None
+        if search_model is not None:
+            if not isinstance(search_model, (DFR2, Pade)):
+                raise ValueError(
+                    f"search_model must be None, pidjax.DFR2() or pidjax.Pade(order); got {search_model!r}"
+                )
+            if not isinstance(loop.delay_model, Exact):
+                raise ValueError(f"search_model needs the loop's delay model Exact(); got {loop.delay_model!r}")
+            self._verified = check_integer("verified", verified, 1)
+            if self._verified > search.population:
+                raise ValueError(f"verified must be at most the population ({search.population}); got {verified}")
+            surrogate = {**settings, "delay_model": search_model}
+            self._search = tuple(sorted((k, v) for k, v in surrogate.items() if k not in ("substeps", "max_delay")))
+        self._delay_model = loop.delay_model
+        self._population = self._fitness = None
+        self._bests = []
+        self.updates = 0
+
+    def _predicted(self, fields):
+        """The last population, its worst members replaced by the best
+        carried along the drift: the optimum moves smoothly with the plant,
+        so the last two bests extrapolate to the new plant (the full step
+        and half of it)."""
+        population = self._population.copy()
+        if len(self._bests) == 2:
+            (older, older_best), (last, last_best) = self._bests
+            before, now = np.linalg.norm(last - older), np.linalg.norm(fields - last)
+            if before > 0:
+                step = (last_best - older_best) * (now / before)
+                worst = np.argsort(self._fitness)[-2:]
+                population[worst] = [last_best + step, last_best + 0.5 * step]
+        return population
+
+    def update(self, plant) -> dict:
+        """Retune for ``plant``; returns ``{"gains", "value", "index", "updates"}``
+        (``gains`` None when no stable controller was met)."""
+        if not isinstance(plant, self._kind):
+            raise ValueError(f"plant must be a {self._kind.__name__}, as the first; got {type(plant).__name__}")
+        fields = _single(plant)
+        # The kernel's own tolerance of a whole step (see member_grid).
+        least = None if self.least_delay is None else self.least_delay * (1 - 1e-9)
+        if self.max_delay is not None and not least <= float(plant.delay) <= self.max_delay:
+            raise ValueError(
+                f"plant.delay must be in [dt / substeps = {self.least_delay:g}, max_delay = {self.max_delay:g}]; "
+                f"got {float(plant.delay)}"
+            )
+        # float64 whatever jax_enable_x64 says, as tune and sweep.
+        with jax.enable_x64(True):
+            return self._update(plant, fields)
+
+    def _update(self, plant, fields) -> dict:
+        batch = type(plant)(*(v[None] for v in fields))
+        lower, upper, _, _ = _box("auto", "log-time", batch, self._delay_model)
+        first = self._population is None
+        config = self._configs[0] if first else self._configs[1]
+        if first:
+            # The GA draws the uniform members itself; these replace the first ones.
+            warm = warm_members(batch, "log-time", config.population, self._delay_model)
+            population = np.zeros((0, 3)) if warm is None else warm[0]
+        else:
+            population = self._predicted(np.asarray(fields, float))
+        self._key, key = jax.random.split(self._key)
+        traced = type(plant)(*(jnp.asarray(v, float) for v in batch))
+        picks = jnp.asarray([INDEX_NAMES.index(self.index)])
+        settings = self._settings if self._search is None else self._search
+        population, fitness, best, value = _generations(
+            key,
+            jnp.asarray(population),
+            traced,
+            picks,
+            jnp.asarray(lower),
+            jnp.asarray(upper),
+            config,
+            settings,
+            self._shape,
+        )
+        if self._search is not None:
+            candidates = population[jnp.argsort(fitness)[: self._verified]]
+            best, value = _verified(candidates, traced, picks, self._settings)
+        self._population, self._fitness = np.asarray(population), np.asarray(fitness)
+        value = float(value)
+        if value < UNSTABLE_PENALTY:
+            self._bests = [*self._bests[-1:], (np.asarray(fields, float), np.asarray(best))]
+        self.updates += 1
+        gains = tuple(float(g) for g in np.asarray(decode(best, "log-time"))) if value < UNSTABLE_PENALTY else None
+        return {"gains": gains, "value": value, "index": self.index.upper(), "updates": self.updates}

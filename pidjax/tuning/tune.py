@@ -1,0 +1,607 @@
+"""Tuning: GA runs over delays x indices x seeds in one compiled call, the
+optional gradient refinement, and a report of every result."""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import functools
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pidjax import rules
+from pidjax._checks import check_choice, check_integer
+from pidjax.analysis.constraints import check_constraints, needs_response, penalised, response_measures
+from pidjax.analysis.constraints import report as _constraint_report
+from pidjax.analysis.evaluation import EXACT, _check_options, _check_plant, evaluate, margins, simulate
+from pidjax.analysis.evaluation import ultimate as _ultimate
+from pidjax.analysis.measures import INDEX_NAMES, UNSTABLE_PENALTY, StepMetrics
+from pidjax.models.controller import PIDOptions
+from pidjax.models.delay import DelayModel, Exact
+from pidjax.models.plants import FOPDT, SOPDT
+from pidjax.optim.ga import GAParams, GATrace, _check, _evolve
+from pidjax.optim.refine import check_settings
+from pidjax.optim.refine import refine as _refine
+from pidjax.tuning.progress import Reporter, tick
+from pidjax.tuning.results import (
+    LOAD_FIELDS,
+    MARGIN_COLUMNS,
+    STEP_COLUMNS,
+    Tuning,
+)
+from pidjax.tuning.settings import DEFAULT_GOAL, DEFAULT_LOOP, DEFAULT_SEARCH, GA, Goal, Loop, Refine, check_search
+
+# The setpoint weight's range when it is tuned, a fourth gene.
+SETPOINT_WEIGHT_RANGE = (0.0, 1.0)
+PRECISIONS = ("float64", "float32")
+"""The GA's and the refinement's arithmetic in :func:`tune`, :func:`sweep`
+and :func:`pidjax.pareto`: float64 by default, whatever ``jax_enable_x64`` says (the
+time-weighted indices of a float32 loop at short delays or long horizons are
+off by percents to orders of magnitude, see the documentation's precision notes); the
+report is float64 either way."""
+
+# bounds="auto": multiples of the plant's ultimate gain Ku and period Tu.
+AUTO_LOG_TIME = ((0.01, 1.0), (0.05, 50.0), (0.001, 1.0))  # Kp / Ku, Ti / Tu, Td / Tu
+AUTO_GAINS = (1.0, 2.0, 0.25)  # upper Kp / Ku, Ki / (Ku / Tu), Kd / (Ku Tu); lower 0
+# IMC closed-loop time constants of the warm start, in units of the delay.
+WARM_START_TAU = (0.25, 0.5, 1.0, 2.0)
+
+
+class Target(NamedTuple):
+    """What the compiled study minimises, static and hashable: the
+    objective, whether the setpoint weight is a gene, and the controller's
+    options (scalars)."""
+
+    objective: str
+    tune_setpoint_weight: bool
+    options: PIDOptions
+
+
+def _check_target(goal: Goal, options) -> Target:
+    """The static target of ``goal`` with ``options`` (one controller's)."""
+    options = _check_options(options)
+
+    def scalar(name, value):
+        if value is None:
+            return None
+        array = None if isinstance(value, jax.core.Tracer) else np.asarray(value)
+        if array is None or array.ndim != 0:
+            raise ValueError(f"Loop.options.{name} must be one number for tune and sweep; got {value!r}")
+        return float(array)
+
+    limits = options.output_limits
+    fixed = options._replace(
+        filter_time=scalar("filter_time", options.filter_time),
+        setpoint_weight=scalar("setpoint_weight", options.setpoint_weight),
+        derivative_setpoint_weight=scalar("derivative_setpoint_weight", options.derivative_setpoint_weight),
+        output_limits=None if limits is None else tuple(scalar("output_limits", v) for v in limits),
+        tracking_time=scalar("tracking_time", options.tracking_time),
+    )
+    if goal.tune_setpoint_weight:
+        # The gene replaces the options' weight: one compilation for any.
+        fixed = fixed._replace(setpoint_weight=1.0)
+    return Target(goal.objective, goal.tune_setpoint_weight, fixed)
+
+
+SETPOINT_TARGET = Target("setpoint", False, PIDOptions())
+
+
+# ---------------------------------------------------------------- encodings
+
+
+def decode(genes, encoding: str):
+    """Gains ``(..., 3)`` of chromosomes in ``encoding`` (see :data:`ENCODINGS`)."""
+    if encoding == "gains":
+        return genes
+    e = jnp.exp(genes)
+    return jnp.stack([e[..., 0], e[..., 0] / e[..., 1], e[..., 0] * e[..., 2]], axis=-1)
+
+
+def _encode(gains, encoding):
+    """Chromosomes of positive-gain controllers, numpy."""
+    if encoding == "gains":
+        return gains
+    kp, ki, kd = gains[..., 0], gains[..., 1], gains[..., 2]
+    return np.stack([np.log(kp), np.log(kp / ki), np.log(kd / kp)], axis=-1)
+
+
+def _box(bounds, encoding, plant, delay_model):
+    """The gene box ``(runs, 3)`` each, and the box in the encoding's units."""
+    if isinstance(bounds, str):
+        if bounds != "auto":
+            raise ValueError(f"bounds must be 'auto' or a (2, 3) array (lower; upper); got {bounds!r}")
+        delay = np.asarray(plant.delay, float)
+        if np.any(delay <= 0) or np.any(np.asarray(plant.gain, float) <= 0):
+            raise ValueError(
+                "bounds='auto' derives the box from the plant's ultimate gain and period, which need a positive "
+                "delay and gain; pass bounds as a (2, 3) array for this plant"
+            )
+        ku, tu = (np.asarray(v) for v in _ultimate(plant, delay_model=delay_model))
+        if encoding == "gains":
+            kp, ki, kd = AUTO_GAINS
+            upper = np.stack([kp * ku, ki * ku / tu, kd * ku * tu], axis=-1)
+            lower = np.zeros_like(upper)
+        else:
+            scale = np.stack([ku, tu, tu], axis=-1)
+            lower = scale * np.array([f[0] for f in AUTO_LOG_TIME])
+            upper = scale * np.array([f[1] for f in AUTO_LOG_TIME])
+    else:
+        try:
+            box = np.asarray(bounds, float)
+        except (TypeError, ValueError):
+            raise ValueError(f"bounds must be 'auto' or a (2, 3) array (lower; upper); got {bounds!r}") from None
+        runs = np.shape(plant.delay)[0]
+        # sweep passes one box per run (runs, 2, 3), expanded from one per delay.
+        if box.shape != (2, 3) and box.shape != (runs, 2, 3):
+            raise ValueError(f"bounds must be 'auto' or a (2, 3) array (lower; upper); got shape {box.shape}")
+        if not np.all(np.isfinite(box)):
+            raise ValueError("bounds must be finite")
+        lower, upper = np.broadcast_to(box[..., 0, :], (runs, 3)), np.broadcast_to(box[..., 1, :], (runs, 3))
+        if np.any(lower > upper):
+            bad = np.flatnonzero(np.any(lower > upper, axis=1))[0]
+            raise ValueError(
+                f"bounds must have lower <= upper in every gene; got lower {lower[bad]}, upper {upper[bad]}"
+            )
+        if encoding == "log-time" and np.any(lower <= 0):
+            low = lower.min(axis=0)
+            raise ValueError(f"bounds of encoding 'log-time' are (Kp, Ti, Td) and must be > 0; got lower {low}")
+    if encoding == "gains":
+        return lower, upper, lower, upper
+    return np.log(lower), np.log(upper), lower, upper
+
+
+def warm_start(plant, delay_model: DelayModel = EXACT):
+    """Classical controllers for the initial population: Ziegler-Nichols
+    (closed loop) and, for FOPDT and SOPDT plants, IMC at ``tau_c`` of
+    :data:`WARM_START_TAU` times the delay. ``(runs, members, 3)`` gains."""
+    members = [np.asarray(rules.ziegler_nichols_closed_loop(plant, delay_model=delay_model))]
+    if isinstance(plant, (FOPDT, SOPDT)):
+        delay = np.asarray(plant.delay, float)
+        members += [np.asarray(rules.imc(plant, tau_c=tau * delay)) for tau in WARM_START_TAU]
+    return np.stack(members, axis=-2)
+
+
+def warm_members(plant, encoding, population, delay_model):
+    """The :func:`warm_start` controllers usable in every run (finite, positive
+    gains), as chromosomes ``(runs, members, 3)`` of at most ``population``
+    members; None when there are none."""
+    starts = warm_start(plant, delay_model)
+    usable = np.all(np.isfinite(starts) & (starts > 0), axis=(0, 2))
+    if not np.any(usable):
+        return None
+    return _encode(starts[:, usable], encoding)[:, :population]
+
+
+# ---------------------------------------------------------------- the study
+
+
+def _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds, target: Target, load_weights):
+    """The GA's objective of chromosomes ``(runs, members, genes)``: the
+    picked index of the target's response(s), penalised where a constraint
+    fails. Each response is simulated once: the step constraints, which
+    bound the setpoint step response, are measured on the very response
+    whose index is the setpoint objective. ``settings``: keywords of
+    :func:`pidjax.evaluate` (its delay model, convention, dt, horizon)."""
+    sampling = {k: v for k, v in settings.items() if k != "convention"}
+    with_response = needs_response(constraint_names)
+
+    def pick(values):
+        stacked = jnp.stack([getattr(values, name) for name in INDEX_NAMES], axis=-1)
+        return jnp.take_along_axis(stacked, picks[:, None, None], axis=-1)[..., 0]
+
+    def fitness(genes):  # (runs, members, genes) -> (runs, members)
+        gains = decode(genes[..., :3], encoding)
+        # numpy for a closed-over plant, which must stay concrete (see _compiled).
+        members = type(plant)(*(v[:, None] for v in plant))
+        options = target.options
+        if target.tune_setpoint_weight:
+            options = options._replace(setpoint_weight=genes[..., 3])
+        response = None
+        if with_response:
+            response = simulate(gains, members, options=options, convention=settings["convention"], **sampling)
+        if target.objective == "load":
+            objective = None
+        elif with_response:
+            objective = pick(response.indices)
+        else:
+            objective = pick(evaluate(gains, members, options=options, **settings))
+        if target.objective != "setpoint":
+            load = pick(evaluate(gains, members, options=options, step="load", **settings))
+            if objective is None:
+                objective = load
+            else:
+                # One loop: unstable in both responses or in neither.
+                combined = objective + load_weights[:, None] * load
+                unstable = (objective >= UNSTABLE_PENALTY) | (load >= UNSTABLE_PENALTY)
+                objective = jnp.where(unstable, UNSTABLE_PENALTY, jnp.minimum(combined, UNSTABLE_PENALTY))
+        if not constraint_names:
+            return objective
+        per_run = [bounds[:, None, i] for i in range(len(constraint_names))]
+        delay_model = sampling["delay_model"]
+        return penalised(
+            objective,
+            gains,
+            members,
+            constraint_names,
+            per_run,
+            delay_model=delay_model,
+            options=options,
+            response=response,
+        )
+
+    return fitness
+
+
+@functools.lru_cache(maxsize=32)
+def _compiled(settings_items, config, encoding, steps, optimizer, plant_key, constraint_names, target):
+    """The jitted GA and refinement for one static setting.
+
+    The exact delay model aligns its internal step to the delays, and
+    actuator limits size their delay line from them, so those are part of
+    the key (``plant_key``) and closed over; otherwise the rational models
+    take the plant as an argument and do not compile again for new delays.
+    Progress goes out on the ``channel`` argument (see ``pidjax.tuning.progress``), so a
+    new callable compiles nothing.
+    """
+    settings = dict(settings_items)
+    fixed = None if plant_key is None else plant_key[0](*(np.asarray(v) for v in plant_key[1]))
+
+    @jax.jit
+    def study(keys, plant, picks, params, initial, bounds, load_weights, channel):
+        plant = fixed if fixed is not None else plant
+        fitness = _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds, target, load_weights)
+        state, trace = _evolve(
+            keys, params, fitness, config, initial, on_generation=lambda g: tick(channel, 0, g, config.generations)
+        )
+        return state.best, state.best_fitness, trace
+
+    @jax.jit
+    def polish(start, plant, picks, lower, upper, bounds, load_weights, channel):
+        plant = fixed if fixed is not None else plant
+        fitness = _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds, target, load_weights)
+        return _refine(
+            lambda genes: fitness(genes[:, None, :])[:, 0],
+            start,
+            lower,
+            upper,
+            optimizer=optimizer,
+            steps=steps,
+            on_step=lambda i: tick(channel, 1, i, steps),
+        )
+
+    return study, polish
+
+
+def _indices_of(indices):
+    names = []
+    for name in indices:
+        if not isinstance(name, str) or name.lower() not in INDEX_NAMES:
+            raise ValueError(f"index must be one of {', '.join(n.upper() for n in INDEX_NAMES)}; got {name!r}")
+        names.append(name.lower())
+    return names
+
+
+class Study(NamedTuple):
+    """A tuning's checked settings (see ``pidjax.tuning.settings``), as every run of a
+    batch shares them."""
+
+    loop: Loop
+    goal: Goal
+    ga: GA
+    refine: Refine | None
+    bounds: object
+    precision: str
+
+
+def _study(loop, goal, search, bounds, precision) -> Study:
+    """The settings of ``tune``, ``sweep`` and ``pareto``, checked."""
+    for name, value, kind in (("loop", loop, Loop), ("goal", goal, Goal)):
+        if not isinstance(value, kind):
+            raise ValueError(f"{name} must be a pidjax.{kind.__name__}; got {value!r}")
+    ga, refine = check_search(search)
+    check_choice("precision", precision, PRECISIONS)
+    return Study(loop, goal, ga, refine, bounds, precision)
+
+
+class _Prepared(NamedTuple):
+    """A batch ready to run: the static key of its compilation, its per-run
+    arrays (float64, numpy), and what the report needs."""
+
+    compiled: tuple
+    keys: list
+    plant: tuple
+    picks: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    initial: np.ndarray | None
+    constraints: np.ndarray
+    load_weights: np.ndarray
+    box: tuple
+    constraint_names: tuple
+    target: Target
+
+
+def _prepare(plant, names, seeds, study: Study) -> _Prepared:
+    """Every check and every host-side array of the flat batch: ``plant``
+    fields, ``names`` and ``seeds`` ``(runs,)``."""
+    loop, goal, ga = study.loop, study.goal, study.ga
+    constraint_names, constraint_bounds = check_constraints(goal.constraints, len(names))
+    target = _check_target(goal, loop.options)
+    lower, upper, box_lower, box_upper = _box(study.bounds, ga.encoding, plant, loop.delay_model)
+    _check(ga.config(), lower, upper, ga.selection_pressure, ga.non_uniform_shape)
+    runs = len(names)
+    initial = warm_members(plant, ga.encoding, ga.population, loop.delay_model) if ga.warm_start else None
+    if target.tune_setpoint_weight:
+        # The setpoint weight, a fourth gene; the classical controllers start
+        # at the weight of their own rules, 1.
+        lower = np.concatenate([lower, np.full((runs, 1), SETPOINT_WEIGHT_RANGE[0])], axis=1)
+        upper = np.concatenate([upper, np.full((runs, 1), SETPOINT_WEIGHT_RANGE[1])], axis=1)
+        box_lower = np.concatenate([box_lower, lower[:, 3:]], axis=1)
+        box_upper = np.concatenate([box_upper, upper[:, 3:]], axis=1)
+        if initial is not None:
+            initial = np.concatenate([initial, np.ones(initial.shape[:2] + (1,))], axis=2)
+    settings = (
+        ("convention", loop.convention),
+        ("delay_model", loop.delay_model),
+        ("dt", loop.dt),
+        ("horizon", loop.horizon),
+    )
+    plant_key = None
+    if isinstance(loop.delay_model, Exact) or target.options.has_limits:
+        # Their kernels size the delay line from the delays: concrete ones.
+        plant_key = (type(plant), tuple(tuple(np.asarray(v, float).tolist()) for v in plant))
+    steps = study.refine.steps if study.refine is not None else 0
+    optimizer = check_settings(study.refine.optimizer if study.refine else None, 1)[0]
+    compiled = (settings, ga.config(), ga.encoding, steps, optimizer, plant_key, constraint_names, target)
+    return _Prepared(
+        compiled,
+        list(seeds),
+        tuple(np.asarray(v, float) for v in plant),
+        np.asarray([INDEX_NAMES.index(n) for n in names]),
+        lower,
+        upper,
+        initial,
+        np.asarray(constraint_bounds, float),
+        np.full((runs,), goal.load_weight),
+        (box_lower, box_upper),
+        constraint_names,
+        target,
+    )
+
+
+def _search(prepared: _Prepared, plant_type, study: Study, reporter: Reporter, device):
+    """The GA and the refinement of a prepared batch on ``device`` (the
+    default one for None), in the precision asked for: the best genes, the
+    refined and the GA's values, and the GA's trace."""
+    with jax.enable_x64(study.precision != "float32"):
+        dtype = jnp.result_type(float)
+        runs = prepared.picks.size
+        # Seeds above 2**32 keep their own keys (a float32 context folds them).
+        with jax.enable_x64(True):
+            keys = jnp.stack([jax.random.PRNGKey(s) for s in prepared.keys])
+        params = GAParams(
+            jnp.asarray(prepared.lower, dtype),
+            jnp.asarray(prepared.upper, dtype),
+            jnp.full((runs,), study.ga.selection_pressure, dtype),
+            jnp.full((runs,), study.ga.non_uniform_shape, dtype),
+        )
+        initial = None if prepared.initial is None else jnp.asarray(prepared.initial, dtype)
+        plant = plant_type(*(jnp.asarray(v, dtype) for v in prepared.plant))
+        constraints = jnp.asarray(prepared.constraints, dtype)
+        load_weights = jnp.asarray(prepared.load_weights, dtype)
+        per_run = (keys, plant, jnp.asarray(prepared.picks), params, initial, constraints, load_weights)
+        per_run = (*per_run, reporter.token())
+        if device is not None:
+            per_run = jax.device_put(per_run, device)
+        keys, plant, picks, params, initial, constraints, load_weights, channel = per_run
+        study_fn, polish = _compiled(*prepared.compiled)
+        best, ga_value, trace = study_fn(*per_run)
+        value = ga_value
+        if study.refine is not None:
+            refined = polish(best, plant, picks, params.lower, params.upper, constraints, load_weights, channel)
+            best, value = refined.gains, refined.value
+        return best, ga_value, value, trace
+
+
+def _report(plant, names, seeds, study: Study, prepared: _Prepared, best, ga_value, value, trace) -> list[Tuning]:
+    """The float64 report of every run: of float32 gains it would be
+    float32 arithmetic."""
+    runs, encoding, target = len(names), study.ga.encoding, prepared.target
+    best = np.asarray(best, np.float64)
+    gains = np.asarray(decode(best[:, :3], encoding))
+    weights = best[:, 3] if target.tune_setpoint_weight else np.full(runs, target.options.setpoint_weight)
+    ga_value, value = np.asarray(ga_value), np.asarray(value)
+    found = ga_value < UNSTABLE_PENALTY
+    loop = dataclasses.replace(study.loop, options=target.options)
+    safe = np.where(found[:, None], gains, 0.0)
+    indices, steps, margin = measure(safe, plant, loop, setpoint_weight=weights)
+    load = measure_load(safe, plant, loop) if target.objective != "setpoint" else None
+    trace = GATrace(*(np.asarray(t, np.float64) for t in trace))
+    delays = np.broadcast_to(np.asarray(plant.delay, float), (runs,))
+    box_lower, box_upper = prepared.box
+
+    def floats(group, i, keep):
+        return {k: _scalar(v[i]) for k, v in group._asdict().items() if k in keep}
+
+    results = []
+    for i in range(runs):
+        ok = bool(found[i])
+        step = floats(steps, i, STEP_COLUMNS) if ok else None
+        margin_values = floats(margin, i, MARGIN_COLUMNS) if ok else None
+        met = _constraint_report(prepared.constraint_names, prepared.constraints[i], step, margin_values)
+        status = "ok" if ok else "no stable candidate"
+        if ok and met is not None and not all(c["met"] for c in met.values()):
+            status = "constraints not met"
+        results.append(
+            Tuning(
+                gains=tuple(float(g) for g in gains[i]) if ok else None,
+                index=names[i].upper(),
+                value=float(value[i]),
+                ga_value=float(ga_value[i]),
+                improvement=float(1 - value[i] / ga_value[i]) if ok and ga_value[i] != 0 else 0.0,
+                indices=floats(indices, i, INDEX_NAMES + ("stable",)) if ok else None,
+                step=step,
+                margins=margin_values,
+                trace=GATrace(*(t[i] for t in trace)),
+                lower=tuple(float(v) for v in box_lower[i]),
+                upper=tuple(float(v) for v in box_upper[i]),
+                delay=float(delays[i]),
+                seed=int(seeds[i]),
+                encoding=encoding,
+                status=status,
+                constraints=met,
+                objective=target.objective,
+                setpoint_weight=float(weights[i]),
+                load={k: float(load[k][i]) for k in LOAD_FIELDS} if ok and load is not None else None,
+            )
+        )
+    return results
+
+
+def _run(plant, names, seeds, study: Study, reporter: Reporter, device=None) -> list[Tuning]:
+    """Every run of the flat batch: ``plant`` fields, ``names`` and
+    ``seeds`` ``(runs,)``. The box, the warm start and the report in float64
+    whatever ``jax_enable_x64`` says; the GA and the refinement too unless
+    ``study.precision`` asks for float32, which is not safe in the paper's
+    setting (short delays, the time-weighted indices:
+    ``experiments/float32_safety.py``)."""
+    with jax.enable_x64(True):
+        prepared = _prepare(plant, names, seeds, study)
+        best, ga_value, value, trace = _search(prepared, type(plant), study, reporter, device)
+        return _report(plant, names, seeds, study, prepared, best, ga_value, value, trace)
+
+
+REPORT_BLOCK = 64
+
+
+def _padded(gains, plant):
+    """``gains (n, 3)`` and ``plant`` padded to a multiple of
+    :data:`REPORT_BLOCK` rows, so that reports of different sizes (a
+    sweep's, a study's) share compilations; and the padding of a column."""
+    n = gains.shape[0]
+    size = -(-n // REPORT_BLOCK) * REPORT_BLOCK
+    take = np.minimum(np.arange(size), n - 1)
+
+    def pad(v):
+        # Every field a full column, whatever the caller's, for one pytree shape.
+        return np.broadcast_to(np.asarray(v, float), (n,))[take]
+
+    return np.asarray(gains)[take], type(plant)(*(pad(v) for v in plant)), pad
+
+
+# The step measures and the control effort, as a report holds them.
+_StepReport = collections.namedtuple("_StepReport", StepMetrics._fields + ("peak_control",))
+
+
+def measure(gains, plant, loop: Loop, *, setpoint_weight=None):
+    """Indices, step measures (with the control effort ``peak_control``, see
+    :func:`pidjax.analysis.constraints.peak_control`) and margins of ``gains (n, 3)``
+    on ``plant`` (fields ``(n,)`` or scalar) in ``loop``, as numpy;
+    ``setpoint_weight`` ``(n,)`` in place of the options'."""
+    n = gains.shape[0]
+    options = loop.options or PIDOptions()
+    gains, plant, pad = _padded(gains, plant)
+    if setpoint_weight is not None:
+        options = options._replace(setpoint_weight=pad(setpoint_weight))
+    keywords = {**loop.keywords(), "options": options}
+    # One simulation for the indices and the step measures, as the fitness.
+    response = simulate(gains, plant, **keywords)
+    groups = (
+        response.indices,
+        _StepReport(**response_measures(response, jnp.asarray(gains), plant, options)),
+        margins(gains, plant, delay_model=loop.delay_model, options=options),
+    )
+    return tuple(type(g)(*(np.asarray(v)[:n] for v in g)) for g in groups)
+
+
+def measure_load(gains, plant, loop: Loop) -> dict:
+    """The indices of the unit load step response of ``gains (n, 3)`` in
+    ``loop`` and its ``peak`` (the largest ``|y|``), numpy ``(n,)`` each."""
+    n = gains.shape[0]
+    gains, plant, _ = _padded(gains, plant)
+    response = simulate(gains, plant, step="load", **loop.keywords())
+    indices = response.indices
+    out = {name: np.asarray(getattr(indices, name))[:n] for name in INDEX_NAMES}
+    out["peak"] = np.asarray(jnp.max(jnp.abs(response.output), axis=-1))[:n]
+    return out
+
+
+def _scalar(value):
+    value = np.asarray(value)
+    return bool(value) if value.dtype == bool else float(value)
+
+
+def seed_list(seeds) -> list[int]:
+    """A count ``N`` (seeds 0 to N - 1) or a sequence of seeds, as a list."""
+    if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
+        return list(range(check_integer("seeds", seeds, 1)))
+    seeds = [check_integer("seeds", s, 0) for s in seeds]
+    if not seeds:
+        raise ValueError("seeds must be a count >= 1 or a non-empty list of seeds")
+    return seeds
+
+
+def _single(plant):
+    _check_plant(plant)
+    values = [np.asarray(v, float) for v in plant]
+    if any(v.ndim != 0 for v in values):
+        raise ValueError("plant must be one plant (scalar fields) for tune; use sweep for batches of delays")
+    return values
+
+
+def tune(
+    plant,
+    index: str = "ITAE",
+    *,
+    loop: Loop = DEFAULT_LOOP,
+    goal: Goal = DEFAULT_GOAL,
+    search=DEFAULT_SEARCH,
+    bounds="auto",
+    seed: int = 0,
+    precision: str = "float64",
+    progress: Callable | None = None,
+) -> Tuning:
+    """Tune a PID for one plant: the GA, then (by default) the gradient refinement.
+
+    Args:
+        plant: one ``FOPDT``, ``SOPDT`` or ``IPDT`` (scalar fields).
+        index: the index to minimise, one of MSE, IAE, ISE, ITAE, ITSE.
+        loop: how the loop is simulated, :class:`pidjax.Loop` (the true
+            dead time and the integrals of the continuous error by default;
+            the paper's setting is ``pidjax.paper.LOOP``). Its options must
+            hold one controller's (scalars); with actuator limits the GA
+            tunes the saturating loop.
+        goal: what is minimised besides ``index``, :class:`pidjax.Goal`:
+            the response (setpoint, load or combined), constraints, a tuned
+            setpoint weight.
+        search: the stages, ``GA(...)`` alone or ``(GA(...), Refine(...))``
+            (default: :class:`pidjax.GA` then :class:`pidjax.Refine` at
+            their defaults); a run costs ``population * generations``
+            evaluations plus the refinement's steps.
+        bounds: ``"auto"``, a box from the plant's ultimate gain Ku and period
+            Tu (with the loop's delay model; see :data:`AUTO_LOG_TIME` and
+            :data:`AUTO_GAINS`), or a ``(2, 3)`` array ``[lower, upper]`` in
+            the GA's encoding's units.
+        seed: fixes the result bit for bit.
+        precision: ``"float64"`` (default, whatever ``jax_enable_x64``
+            says) or ``"float32"``, the GA's and the refinement's arithmetic
+            (see :data:`PRECISIONS`); ``value`` and ``ga_value`` are theirs,
+            the report (indices, step measures, margins) is float64.
+        progress: ``callable(stage, done, total)`` called as generations
+            (stage ``"GA"``) and refinement steps (``"refinement"``) finish.
+
+    Returns:
+        :class:`Tuning`. When no candidate was ever stable, its ``gains`` are
+        None and ``status`` says so.
+    """
+    study = _study(loop, goal, search, bounds, precision)
+    fields = _single(plant)
+    (name,) = _indices_of([index])
+    seed = check_integer("seed", seed, 0)
+    batch = type(plant)(*(v[None] for v in fields))
+    with Reporter(progress) as reporter:
+        return _run(batch, [name], [seed], study, reporter)[0]

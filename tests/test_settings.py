@@ -1,0 +1,126 @@
+"""The settings objects: each checks itself when it is made, in one
+readable line naming the field; tune, sweep and pareto take only them; the
+progress of a call goes to that call's callable, and a new callable
+compiles nothing."""
+
+import dataclasses
+import threading
+
+import numpy as np
+import optax
+import pytest
+
+import pidjax
+from pidjax import DFR2, GA, Exact, Goal, Loop, Pade, Refine
+from pidjax.tuning import tune as _tune
+
+PLANT = pidjax.FOPDT(1.0, 1.0, 0.2)
+TINY = GA(population=8, generations=3)
+
+BAD = [
+    (lambda: Pade(7), "Pade order must be an integer from 1 to 6"),
+    (lambda: Pade(True), "Pade order"),
+    (lambda: Loop(delay_model="exact"), "Loop.delay_model must be pidjax.Exact"),
+    (lambda: Loop(convention="trapezoid"), "Loop.convention must be one of"),
+    (lambda: Loop(dt=0.0), "dt must be a positive finite number"),
+    (lambda: Loop(dt=0.1, horizon=0.05), "horizon must be at least dt"),
+    (lambda: Loop(options={"filter_time": 0.1}), "Loop.options must be None or a pidjax.PIDOptions"),
+    (lambda: Goal(objective="disturbance"), "Goal.objective must be one of"),
+    (lambda: Goal(load_weight=0.0), r"Goal.load_weight must be a number in \(0, 1000\]"),
+    (lambda: Goal(load_weight=True), "Goal.load_weight"),
+    (lambda: Goal(constraints=[("ms", 1.4)]), "Goal.constraints must be a dict"),
+    (lambda: Goal(objective="load", tune_setpoint_weight=True), "Goal.tune_setpoint_weight=True needs objective"),
+    (lambda: Goal(tune_setpoint_weight=1), "Goal.tune_setpoint_weight must be True or False"),
+    (lambda: GA(population=1), "GA.population must be an integer >= 2"),
+    (lambda: GA(generations=0), "GA.generations must be an integer >= 1"),
+    (lambda: GA(encoding="binary"), "GA.encoding must be one of"),
+    (lambda: GA(warm_start="yes"), "GA.warm_start must be True or False"),
+    (lambda: GA(operators={"mutation": 3}), "GA.operators: unknown operator 'mutation'"),
+    (lambda: GA(selection_pressure=1.0), r"GA.selection_pressure must be in \(0, 1\)"),
+    (lambda: GA(non_uniform_shape=float("inf")), "GA.non_uniform_shape must be positive and finite"),
+    (lambda: Refine(steps=0), "Refine.steps must be an integer >= 1"),
+    (lambda: Refine(optimizer="adam"), "optimizer must be an optax.GradientTransformation"),
+]
+
+
+@pytest.mark.parametrize(("make", "message"), BAD, ids=[m.split(" ")[0] for _, m in BAD])
+def test_a_setting_checks_itself_when_made(make, message):
+    with pytest.raises(ValueError, match=message) as error:
+        make()
+    assert "\n" not in str(error.value)
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda: pidjax.tune(PLANT, loop="paper"), "loop must be a pidjax.Loop"),
+        (lambda: pidjax.tune(PLANT, goal={"objective": "load"}), "goal must be a pidjax.Goal"),
+        (lambda: pidjax.tune(PLANT, search=Refine()), r"search must be GA\(...\) or \(GA\(...\), Refine\(...\)\)"),
+        (lambda: pidjax.tune(PLANT, search=(TINY, TINY)), "search must be GA"),
+        (lambda: pidjax.tune(PLANT, search=(TINY, Refine(), Refine())), "search must be GA"),
+        (lambda: pidjax.sweep([0.1], search=[Refine(), TINY]), "search must be GA"),
+        (lambda: pidjax.pareto(PLANT, precision="float16"), "precision must be one of"),
+        (lambda: pidjax.evaluate([1.0, 1.0, 0.1], PLANT, delay_model="dfr2"), "delay_model must be pidjax.Exact()"),
+        (lambda: pidjax.margins([1.0, 1.0, 0.1], PLANT, delay_model=Pade), "delay_model must be pidjax.Exact()"),
+        (lambda: pidjax.ultimate(PLANT, delay_model=None), "delay_model must be pidjax.Exact()"),
+        (lambda: pidjax.Retuner(PLANT, search=GA(encoding="gains")), "search must be a pidjax.GA of encoding"),
+        (lambda: pidjax.Retuner(PLANT, loop=Loop(options=pidjax.PIDOptions())), "loop must be a pidjax.Loop of"),
+        (lambda: pidjax.Retuner(PLANT, search_model="pade"), "search_model must be None, pidjax.DFR2()"),
+        (lambda: pidjax.Retuner(PLANT, loop=Loop(DFR2()), search_model=Pade()), "search_model needs the loop's"),
+    ],
+)
+def test_the_drivers_take_only_settings_objects(call, message):
+    compiled = _tune._compiled.cache_info().misses
+    with pytest.raises(ValueError, match=message) as error:
+        call()
+    assert "\n" not in str(error.value)
+    assert _tune._compiled.cache_info().misses == compiled  # raised before anything compiled
+
+
+def test_settings_are_values():
+    assert Pade(4) == Pade() and hash(Pade(4)) == hash(Pade()) and Pade(3) != Pade(4)
+    assert Exact() == Exact() and DFR2() != Exact()
+    assert Loop() == Loop(delay_model=Exact()) and GA() == GA(population=100)
+    assert dataclasses.replace(TINY, generations=5) == GA(population=8, generations=5)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        Loop().dt = 0.1
+    # A checkpoint records the settings by their repr; an optimiser's names addresses.
+    assert repr(Refine(optax.sgd(0.1), steps=7)) == "Refine(steps=7)"
+    assert pidjax.paper.LOOP == Loop(DFR2(), "paper", pidjax.paper.DT, pidjax.paper.HORIZON)
+    keywords = pidjax.paper.LOOP.keywords()
+    assert keywords == {"delay_model": DFR2(), "convention": "paper", "dt": 0.01, "horizon": 15.0, "options": None}
+
+
+def test_loop_keywords_evaluate_as_the_tuner_does():
+    result = pidjax.tune(PLANT, "ISE", loop=pidjax.paper.LOOP, search=TINY)
+    again = pidjax.evaluate(np.array(result.gains), PLANT, **pidjax.paper.LOOP.keywords())
+    assert float(again.ise) == pytest.approx(result.value, rel=1e-12)
+
+
+def test_each_call_reports_to_its_own_progress_and_a_new_callable_compiles_nothing():
+    """Two tunings at once in two threads: each callable hears its own
+    call's ticks, in order, and neither compiles what a first call compiled."""
+    search, loop = (TINY, Refine(steps=4)), Loop(DFR2())
+    alone = []
+    pidjax.tune(PLANT, "IAE", loop=loop, search=search, progress=lambda *tick: alone.append(tick))
+    assert alone[0][0] == "GA" and alone[-1] == ("refinement", 4, 4)
+    assert {t for t in alone if t[0] == "GA"} == {("GA", g, 3) for g in (2, 3)}
+    misses = _tune._compiled.cache_info().misses
+    ticks = {seed: [] for seed in (0, 1)}
+    results = {}
+
+    def run(seed):
+        report = ticks[seed].append
+        results[seed] = pidjax.tune(PLANT, "IAE", loop=loop, search=search, seed=seed, progress=lambda *t: report(t))
+
+    threads = [threading.Thread(target=run, args=(seed,)) for seed in ticks]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert ticks[0] == alone and ticks[1] == alone
+    assert results[0].seed == 0 and results[1].seed == 1
+    assert _tune._compiled.cache_info().misses == misses
+    batch = pidjax.FOPDT(*(np.asarray(v, float)[None] for v in PLANT))
+    prepared = _tune._prepare(batch, ["iae"], [0], _tune._study(loop, Goal(), search, "auto", "float64"))
+    assert [f._cache_size() for f in _tune._compiled(*prepared.compiled)] == [1, 1]
