@@ -22,8 +22,8 @@ BAD = [
     (lambda: Pade(True), "Pade order"),
     (lambda: Loop(delay_model="exact"), "Loop.delay_model must be pidjax.Exact"),
     (lambda: Loop(convention="trapezoid"), "Loop.convention must be one of"),
-    (lambda: Loop(dt=0.0), "dt must be a positive finite number"),
-    (lambda: Loop(dt=0.1, horizon=0.05), "horizon must be at least dt"),
+    (lambda: Loop(dt=0.0), "Loop.dt must be a positive finite number"),
+    (lambda: Loop(dt=0.1, horizon=0.05), "Loop.horizon must be at least dt"),
     (lambda: Loop(options={"filter_time": 0.1}), "Loop.options must be None or a pidjax.PIDOptions"),
     (lambda: Goal(objective="disturbance"), "Goal.objective must be one of"),
     (lambda: Goal(load_weight=0.0), r"Goal.load_weight must be a number in \(0, 1000\]"),
@@ -39,7 +39,7 @@ BAD = [
     (lambda: GA(selection_pressure=1.0), r"GA.selection_pressure must be in \(0, 1\)"),
     (lambda: GA(non_uniform_shape=float("inf")), "GA.non_uniform_shape must be positive and finite"),
     (lambda: Refine(steps=0), "Refine.steps must be an integer >= 1"),
-    (lambda: Refine(optimizer="adam"), "optimizer must be an optax.GradientTransformation"),
+    (lambda: Refine(optimizer="adam"), "Refine.optimizer must be an optax.GradientTransformation"),
 ]
 
 

@@ -76,7 +76,10 @@ class Loop:
     def __post_init__(self):
         check_delay_model(self.delay_model, "Loop.delay_model")
         check_choice("Loop.convention", self.convention, CONVENTIONS)
-        dt, horizon, _ = check_sampling(self.dt, self.horizon)
+        try:
+            dt, horizon, _ = check_sampling(self.dt, self.horizon)
+        except ValueError as error:
+            raise ValueError(f"Loop.{error}") from None
         object.__setattr__(self, "dt", dt)
         object.__setattr__(self, "horizon", horizon)
         if self.options is not None and not isinstance(self.options, PIDOptions):
@@ -198,7 +201,10 @@ class Refine:
     steps: int = 200
 
     def __post_init__(self):
-        check_settings(self.optimizer, self.steps, "Refine.steps")
+        try:
+            check_settings(self.optimizer, self.steps, "steps")
+        except ValueError as error:
+            raise ValueError(f"Refine.{error}") from None
         object.__setattr__(self, "steps", check_integer("Refine.steps", self.steps, 1))
 
     def __repr__(self):
