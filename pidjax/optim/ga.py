@@ -298,6 +298,12 @@ def _check_config(config: GAConfig):
 
 def _check(config: GAConfig, lower, upper, selection_pressure, non_uniform_shape):
     _check_config(config)
+    check_box(lower, upper)
+    check_shapes(selection_pressure, non_uniform_shape)
+
+
+def check_box(lower, upper):
+    """ValueError unless ``lower`` and ``upper`` are one finite box."""
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
     if lower.shape != upper.shape or lower.ndim not in (1, 2) or lower.shape[-1] < 1:
         raise ValueError(
@@ -307,6 +313,10 @@ def _check(config: GAConfig, lower, upper, selection_pressure, non_uniform_shape
         raise ValueError("bounds must be finite")
     if np.any(lower > upper):
         raise ValueError("bounds must have lower <= upper in every gene")
+
+
+def check_shapes(selection_pressure, non_uniform_shape):
+    """ValueError unless q is in (0, 1) and b positive and finite."""
     q = np.asarray(selection_pressure, float)
     if not np.all((q > 0) & (q < 1)):
         raise ValueError(f"selection_pressure must be in (0, 1); got {selection_pressure!r}")

@@ -178,6 +178,7 @@ def sweep(
     described = {"plant": [type(template).__name__, *map(float, fields)], "grid": grid, "chunk": chunk}
     described.update(loop=study.loop, goal=study.goal, search=(study.ga, study.refine), precision=precision)
     described["bounds"] = bounds if isinstance(bounds, str) else np.asarray(study.bounds, float).tolist()
+    digest = fingerprint(described)
     starts = list(range(0, len(grid), chunk))
     # This process's own checks; in a distributed job every process hears
     # of any failure before the first collective, so that none waits forever.
@@ -187,13 +188,13 @@ def sweep(
         if checkpoint is not None and not isinstance(checkpoint, (str, os.PathLike)):
             raise ValueError(f"checkpoint must be None or a folder path; got {checkpoint!r}")
         if checkpoint is not None:
-            store = Checkpoint(checkpoint, fingerprint(described), len(starts), len(grid))
+            store = Checkpoint(checkpoint, digest, len(starts), len(grid))
     except ValueError as error:
         if count == 1:
             raise
         failure = error
     if count > 1:
-        check_same_sweep(fingerprint(described), failure)
+        check_same_sweep(digest, failure)
     # This process's chunks: every count-th, dealt by chunk index, so that
     # each process knows its share without asking the others.
     mine = range(index, len(starts), count)

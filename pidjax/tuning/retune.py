@@ -3,6 +3,7 @@ population on the new plant, in one compiled call of fixed shape."""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
@@ -124,7 +125,7 @@ class Retuner:
         with jax.enable_x64(True):
             # Seeds above 2**32 keep their own keys, as in tune.
             self._key = jax.random.PRNGKey(check_integer("seed", seed, 0))
-        first = GA(**{**vars(search), "generations": check_integer("first_generations", first_generations, 1)})
+        first = dataclasses.replace(search, generations=check_integer("first_generations", first_generations, 1))
         self._configs = [first.config(), search.config()]
         self._shape = (float(search.selection_pressure), float(search.non_uniform_shape))
         dt, convention = loop.dt, loop.convention

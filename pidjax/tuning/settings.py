@@ -13,11 +13,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import optax
 
-from pidjax._checks import check_choice, check_integer, check_sampling
+from pidjax._checks import check_choice, check_sampling
 from pidjax.analysis.measures import CONVENTIONS
 from pidjax.models.controller import PIDOptions
 from pidjax.models.delay import DelayModel, Exact, check_delay_model
-from pidjax.optim.ga import GAConfig, _check_config
+from pidjax.optim.ga import GAConfig, _check_config, check_shapes
 from pidjax.optim.refine import check_settings
 
 ENCODINGS = ("log-time", "gains")
@@ -179,11 +179,14 @@ class GA:
             _check_config(self.config())
         except ValueError as error:
             raise ValueError(f"GA.{error}") from None
-        q, b = self.selection_pressure, self.non_uniform_shape
-        if isinstance(q, bool) or not isinstance(q, (int, float, np.integer, np.floating)) or not 0 < q < 1:
-            raise ValueError(f"GA.selection_pressure must be in (0, 1); got {q!r}")
-        if isinstance(b, bool) or not isinstance(b, (int, float, np.integer, np.floating)) or not 0 < b < np.inf:
-            raise ValueError(f"GA.non_uniform_shape must be positive and finite; got {b!r}")
+        for name in ("selection_pressure", "non_uniform_shape"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise ValueError(f"GA.{name} must be a number; got {value!r}")
+        try:
+            check_shapes(self.selection_pressure, self.non_uniform_shape)
+        except ValueError as error:
+            raise ValueError(f"GA.{error}") from None
 
     def config(self) -> GAConfig:
         """The static configuration of :func:`pidjax.evolve`."""
@@ -202,10 +205,10 @@ class Refine:
 
     def __post_init__(self):
         try:
-            check_settings(self.optimizer, self.steps, "steps")
+            _, steps = check_settings(self.optimizer, self.steps, "steps")
         except ValueError as error:
             raise ValueError(f"Refine.{error}") from None
-        object.__setattr__(self, "steps", check_integer("Refine.steps", self.steps, 1))
+        object.__setattr__(self, "steps", steps)
 
     def __repr__(self):
         # An optimiser's repr names its functions' addresses: not recorded.

@@ -23,8 +23,8 @@ from pidjax.analysis.measures import INDEX_NAMES, UNSTABLE_PENALTY, StepMetrics
 from pidjax.models.controller import PIDOptions
 from pidjax.models.delay import DelayModel, Exact
 from pidjax.models.plants import FOPDT, SOPDT
-from pidjax.optim.ga import GAParams, GATrace, _check, _evolve
-from pidjax.optim.refine import check_settings
+from pidjax.optim.ga import GAParams, GATrace, _evolve, check_box
+from pidjax.optim.refine import DEFAULT_OPTIMIZER
 from pidjax.optim.refine import refine as _refine
 from pidjax.tuning.progress import Reporter, tick
 from pidjax.tuning.results import (
@@ -312,7 +312,7 @@ class _Prepared(NamedTuple):
     arrays (float64, numpy), and what the report needs."""
 
     compiled: tuple
-    keys: list
+    seeds: list
     plant: tuple
     picks: np.ndarray
     lower: np.ndarray
@@ -332,7 +332,8 @@ def _prepare(plant, names, seeds, study: Study) -> _Prepared:
     constraint_names, constraint_bounds = check_constraints(goal.constraints, len(names))
     target = _check_target(goal, loop.options)
     lower, upper, box_lower, box_upper = _box(study.bounds, ga.encoding, plant, loop.delay_model)
-    _check(ga.config(), lower, upper, ga.selection_pressure, ga.non_uniform_shape)
+    # The GA checked its own configuration when it was made.
+    check_box(lower, upper)
     runs = len(names)
     initial = warm_members(plant, ga.encoding, ga.population, loop.delay_model) if ga.warm_start else None
     if target.tune_setpoint_weight:
@@ -355,7 +356,8 @@ def _prepare(plant, names, seeds, study: Study) -> _Prepared:
         # Their kernels size the delay line from the delays: concrete ones.
         plant_key = (type(plant), tuple(tuple(np.asarray(v, float).tolist()) for v in plant))
     steps = study.refine.steps if study.refine is not None else 0
-    optimizer = check_settings(study.refine.optimizer if study.refine else None, 1)[0]
+    optimizer = study.refine.optimizer if study.refine is not None else None
+    optimizer = DEFAULT_OPTIMIZER if optimizer is None else optimizer
     compiled = (settings, ga.config(), ga.encoding, steps, optimizer, plant_key, constraint_names, target)
     return _Prepared(
         compiled,
@@ -382,7 +384,7 @@ def _search(prepared: _Prepared, plant_type, study: Study, reporter: Reporter, d
         runs = prepared.picks.size
         # Seeds above 2**32 keep their own keys (a float32 context folds them).
         with jax.enable_x64(True):
-            keys = jnp.stack([jax.random.PRNGKey(s) for s in prepared.keys])
+            keys = jnp.stack([jax.random.PRNGKey(s) for s in prepared.seeds])
         params = GAParams(
             jnp.asarray(prepared.lower, dtype),
             jnp.asarray(prepared.upper, dtype),
