@@ -38,6 +38,7 @@ nav:
       - Tuning: reference/tuning.md
       - The GA and the refinement: reference/ga.md
       - Rules and the paper's numbers: reference/modules.md
+      - "Semi-public: pidjax.internal": reference/internal.md
 
 validation:
   omitted_files: warn

@@ -15,6 +15,7 @@ Reports median times and the ratio two-calls / one-response.
 """
 
 import argparse
+import dataclasses
 import statistics
 
 import jax
@@ -26,7 +27,7 @@ jax.config.update("jax_enable_x64", True)
 from _bench import alternated  # noqa: E402
 
 import pidjax  # noqa: E402
-from pidjax.models.delay import delay_model_of  # noqa: E402
+from pidjax.internal import delay_model_of  # noqa: E402
 
 
 def main():
@@ -36,25 +37,25 @@ def main():
     parser.add_argument("--rounds", type=int, default=15)
     args = parser.parse_args()
     plant = pidjax.FOPDT(1.0, 1.0, 0.25)
-    model = {"delay_model": delay_model_of(args.delay_model)}
+    loop = pidjax.Loop(delay_model_of(args.delay_model))
     zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant))
     gains = jnp.asarray(zn * np.random.default_rng(0).uniform(0.3, 1.0, (args.population, 3)))
 
     # The one response's IAE is the trapezoid of its samples: the sampled
     # convention, so that both ways compute the same numbers.
-    sampled = {**model, "convention": "sampled"}
+    sampled = dataclasses.replace(loop, convention="sampled")
 
     @jax.jit
     def index_only(g):
-        return pidjax.evaluate(g, plant, **sampled).iae
+        return pidjax.evaluate(g, plant, loop=sampled).iae
 
     @jax.jit
     def two_calls(g):
-        return pidjax.evaluate(g, plant, **sampled).iae, pidjax.step_metrics(g, plant, **model).overshoot_percent
+        return pidjax.evaluate(g, plant, loop=sampled).iae, pidjax.step_metrics(g, plant, loop=loop).overshoot_percent
 
     @jax.jit
     def one_response(g):
-        response = pidjax.simulate(g, plant, **model)
+        response = pidjax.simulate(g, plant, loop=loop)
         error, time = response.error, response.time
         absolute = jnp.abs(error)
         iae = 0.01 * (absolute.sum(-1) - 0.5 * (absolute[..., 0] + absolute[..., -1]))

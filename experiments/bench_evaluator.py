@@ -207,7 +207,7 @@ def numpy_exact_indices(g, delay, nodes):
 
 def evaluator(g, p, model, threads=None, convention="integral"):
     def run():
-        result = pidjax.evaluate(g, p, delay_model=DELAY_MODELS[model], threads=threads, convention=convention)
+        result = pidjax.evaluate(g, p, loop=pidjax.Loop(DELAY_MODELS[model], convention=convention), threads=threads)
         result.ise.block_until_ready()
         return result
 

@@ -24,7 +24,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 import numpy as np
 import pidjax
-from pidjax.models.delay import delay_model_of
+from pidjax.internal import delay_model_of
 
 delays, seeds, chunk, population, generations, model = json.loads(sys.argv[1])
 start = time.perf_counter()

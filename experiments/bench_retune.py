@@ -34,7 +34,7 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 import pidjax  # noqa: E402
-from pidjax.models.delay import delay_model_of  # noqa: E402
+from pidjax.internal import delay_model_of  # noqa: E402
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 

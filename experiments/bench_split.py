@@ -28,9 +28,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import pidjax
+from pidjax import internal
 from pidjax.analysis import evaluation as _api
-from pidjax.sim import loop as _loop
-from pidjax.sim import quadrature as _quadrature
+from pidjax.sim import rational as _loop
 
 jax.config.update("jax_enable_x64", True)
 
@@ -44,15 +44,13 @@ def variants():
     plant = pidjax.FOPDT(1.0, 1.0, DELAY)
     zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant, delay_model=pidjax.DFR2()), float)
     gains = jnp.asarray(zn * np.random.default_rng(0).uniform(0.5, 1.2, size=(MEMBERS, 3)))
-    args = _api._prepare(gains, plant, pidjax.PIDOptions())[:3]
-    default_fast, split = _api.RESOLVED_FAST_DELAYS, _quadrature.absolute_integrals
+    args = internal.flat_batch(gains, plant, pidjax.PIDOptions())[:3]
+    default_fast, split = _api.RESOLVED_FAST_DELAYS, internal.absolute_integrals
     compiled = {}
     try:
         for grid, fast in (("grid of 25 delays", default_fast), ("grid of 100 delays", _api.FAST_DELAYS)):
             _api.RESOLVED_FAST_DELAYS = fast
-            cfg = _api._loop_config(
-                plant, pidjax.PIDOptions(), "dfr2", 4, 0.01, 1501, None, None, False, integrals=True
-            )[0]
+            cfg = internal.loop_config(plant, pidjax.Loop(pidjax.DFR2()), pidjax.PIDOptions(), False, integrals=True)[0]
             for lobes in (True, False):
                 _loop.absolute_integrals = partial(split, lobes=lobes)
                 fn = jax.jit(lambda g, p, o, cfg=cfg: _loop.simulate_rational(g, p, o, cfg).sums)

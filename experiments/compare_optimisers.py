@@ -31,11 +31,10 @@ from evosax.algorithms import CMA_ES
 jax.config.update("jax_enable_x64", True)
 
 import pidjax  # noqa: E402
-from pidjax import paper  # noqa: E402
-from pidjax.tuning import tune as _tune  # noqa: E402
+from pidjax import internal, paper  # noqa: E402
 
 # The fitness's settings: paper mode's loop (the ideal PID, no options).
-SETTINGS = {k: v for k, v in paper.LOOP.keywords().items() if k != "options"}
+LOOP = paper.LOOP
 
 
 def cells(quick):
@@ -58,13 +57,13 @@ def cma_values(grid, seeds, generations, warm):
     runs = [(d, n, s) for d, n in grid for s in range(seeds)]
     delays = np.array([r[0] for r in runs])
     plant = pidjax.FOPDT(np.ones_like(delays), np.ones_like(delays), delays)
-    lower, upper, _, _ = _tune._box("auto", "log-time", plant, paper.LOOP.delay_model)
+    lower, upper, _, _ = internal.search_box("auto", "log-time", plant, paper.LOOP.delay_model)
     width = upper - lower
     picks = jnp.asarray([pidjax.INDEX_NAMES.index(r[1]) for r in runs])
-    target = _tune.SETPOINT_TARGET
-    fitness = _tune._fitness_fn(plant, picks, SETTINGS, "log-time", (), None, target, None)
+    target = internal.SETPOINT_TARGET
+    fitness = internal.fitness_function(plant, picks, LOOP, "log-time", (), None, target, None)
     if warm:
-        starts = _tune._encode(np.asarray(pidjax.warm_start(plant, paper.LOOP.delay_model)), "log-time")
+        starts = internal.encode(np.asarray(pidjax.warm_start(plant, paper.LOOP.delay_model)), "log-time")
         values = np.asarray(fitness(jnp.asarray(starts)))
         best = starts[np.arange(len(runs)), np.argmin(values, axis=1)]
         mean = np.clip((best - lower) / width, 0.0, 1.0)

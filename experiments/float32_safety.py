@@ -43,7 +43,7 @@ import numpy as np  # noqa: E402
 from _bench import RESULTS, load_average, timed  # noqa: E402
 
 import pidjax  # noqa: E402
-from pidjax.models.delay import delay_model_of  # noqa: E402
+from pidjax.internal import delay_model_of  # noqa: E402
 
 SEED = 0
 FACTORS = (0.3, 1.2)
@@ -136,11 +136,12 @@ def compared(errors, at, flips, what, setting, speedup):
     return row(what, setting, errors.size, f"{worst:.2g}", median, at, flips, speedup, verdict(worst, flips))
 
 
-def index_row(what, setting, plant, model, rng, args, **common):
+def index_row(what, setting, plant, model, rng, args, response="setpoint", **sampling):
     gains = controllers(plant, model, args.controllers, rng)
 
     def run(g, p):
-        return pidjax.evaluate(g, p, delay_model=delay_model_of(model, PADE_ORDER), **common)
+        loop = pidjax.Loop(delay_model_of(model, PADE_ORDER), **sampling)
+        return pidjax.evaluate(g, p, loop=loop, response=response)
 
     r64, r32, speedup = both(run, gains, plant, args.repeats)
     stable64, stable32 = np.asarray(r64.stable), np.asarray(r32.stable)
@@ -164,7 +165,7 @@ def index_rows(rng, args):
             setting = f"{model}, {type(plant).__name__} {tuple(float(v) for v in plant)}, dt 0.01, 15 s"
             rows.append(index_row("evaluate", setting, plant, model, rng, args))
     setting = f"exact, FOPDT L = {LOAD_PLANT.delay:g}, dt 0.01, 15 s"
-    rows.append(index_row("evaluate, load step", setting, LOAD_PLANT, "exact", rng, args, step="load"))
+    rows.append(index_row("evaluate, load step", setting, LOAD_PLANT, "exact", rng, args, response="load"))
     return rows
 
 
@@ -177,7 +178,9 @@ def step_and_margin_rows(rng, args):
     setting = f"{plants}, dt {dt:g}, 15 s"
     rows = []
 
-    s64, s32, speedup = both(lambda g, p: pidjax.step_metrics(g, p, dt=dt), gains, plant, args.repeats)
+    s64, s32, speedup = both(
+        lambda g, p: pidjax.step_metrics(g, p, loop=pidjax.Loop(dt=dt)), gains, plant, args.repeats
+    )
     stable64 = np.asarray(s64.stable)
     flips = int(np.sum(stable64 != np.asarray(s32.stable)))
     stable = stable64 & np.asarray(s32.stable)

@@ -53,7 +53,7 @@ def tuned_errors(delay):
         search = (pidjax.GA(population=40, generations=60), pidjax.Refine())
         tuned = pidjax.tune(plant, index.upper(), loop=pidjax.Loop(delay_model=DFR2), search=search)
         gains = np.asarray(tuned.gains, float)
-        got = pidjax.evaluate(gains, plant, delay_model=DFR2, horizon=HORIZON)
+        got = pidjax.evaluate(gains, plant, loop=pidjax.Loop(DFR2, horizon=HORIZON))
         errors = reference_errors(gains, delay, {name: float(getattr(got, name)) for name in NAMES})
         rows.append((index, gains, max(errors.values()), max(errors, key=errors.get)))
     return rows
@@ -63,9 +63,9 @@ def worst_errors(delay):
     plant = pidjax.FOPDT(1.0, 1.0, delay)
     zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant, delay_model=DFR2), float)
     gains = zn * np.random.default_rng(1).uniform(*FACTORS, size=(DETUNINGS, 3))
-    ms = np.asarray(pidjax.margins(gains, plant, delay_model=DFR2).ms)
-    stable = np.asarray(pidjax.is_stable(gains, plant, delay_model=DFR2))
-    got = pidjax.evaluate(gains, plant, delay_model=DFR2, horizon=HORIZON)
+    ms = np.asarray(pidjax.margins(gains, plant, loop=pidjax.Loop(DFR2)).ms)
+    stable = np.asarray(pidjax.is_stable(gains, plant, loop=pidjax.Loop(DFR2)))
+    got = pidjax.evaluate(gains, plant, loop=pidjax.Loop(DFR2, horizon=HORIZON))
     rows = []
     for bound in BOUNDS:
         members = np.flatnonzero(stable & (ms <= bound))

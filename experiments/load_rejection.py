@@ -38,7 +38,7 @@ CRITERIA = {"ISE": "ISE", "ISTE": "ITSE"}
 
 def _value(gains, plant, index, objective, options=None):
     step = "load" if objective == "load" else "setpoint"
-    values = pidjax.evaluate(np.asarray(gains), plant, step=step, options=options)
+    values = pidjax.evaluate(np.asarray(gains), plant, loop=pidjax.Loop(options=options), response=step)
     return np.asarray(getattr(values, index.lower()))
 
 

@@ -64,7 +64,9 @@ def main():
             @jax.jit
             def evaluate(d, substeps=substeps, gains=gains, horizon=horizon):
                 plant = pidjax.FOPDT(1.0, 1.0, d)
-                return pidjax.evaluate(gains, plant, horizon=horizon, substeps=substeps, max_delay=2.0)
+                return pidjax.evaluate(
+                    gains, plant, loop=pidjax.Loop(horizon=horizon, substeps=substeps, max_delay=2.0)
+                )
 
             got = evaluate(jnp.asarray(delay))
             worst = max(float(np.max(np.abs(np.asarray(getattr(got, k)) / reference[k] - 1.0))) for k in NAMES)

@@ -3,7 +3,6 @@
 from pidjax import paper, rules
 from pidjax.analysis.constraints import CONSTRAINT_PENALTY, CONSTRAINTS
 from pidjax.analysis.evaluation import (
-    STEP_INPUTS,
     Trajectory,
     available_cores,
     evaluate,
@@ -22,6 +21,7 @@ from pidjax.analysis.measures import (
     StepMetrics,
     step_metrics_from_response,
 )
+from pidjax.analysis.settings import RESPONSES, Loop
 from pidjax.models.controller import PIDOptions
 from pidjax.models.delay import DFR2, Exact, Pade
 from pidjax.models.plants import FOPDT, IPDT, SOPDT
@@ -32,7 +32,7 @@ from pidjax.sim.loop import DIVERGENCE_BOUND
 from pidjax.tuning.pareto import ParetoFront, pareto
 from pidjax.tuning.results import SweepTable, Tuning
 from pidjax.tuning.retune import RETUNE_GA, Retuner
-from pidjax.tuning.settings import ENCODINGS, GA, OBJECTIVES, Goal, Loop, Refine
+from pidjax.tuning.settings import ENCODINGS, GA, OBJECTIVES, Goal, Refine
 from pidjax.tuning.tune import PRECISIONS, SETPOINT_WEIGHT_RANGE, tune, warm_start
 
 __version__ = "0.1.0"
@@ -64,11 +64,11 @@ __all__ = [
     "ParetoFront",
     "RETUNE_GA",
     "Refine",
+    "RESPONSES",
     "Refinement",
     "Retuner",
     "SETPOINT_WEIGHT_RANGE",
     "SOPDT",
-    "STEP_INPUTS",
     "SWEEP_CHUNK",
     "StepMetrics",
     "SweepTable",

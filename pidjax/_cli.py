@@ -21,8 +21,8 @@ def _finite_or_none(value):
 
 def _loop(args, dt=None, horizon=None, options=None):
     """The loop the arguments name (``dt`` and ``horizon`` where they fix them)."""
+    from pidjax.analysis.settings import Loop
     from pidjax.models.delay import delay_model_of
-    from pidjax.tuning.settings import Loop
 
     dt = args.dt if dt is None else dt
     horizon = args.horizon if horizon is None else horizon
@@ -63,7 +63,7 @@ _COLUMNS = (
     ("gain_margin", "GM", "{:.3g}"),
     ("phase_margin", "PM deg", "{:.1f}"),
     ("ms", "Ms", "{:.3f}"),
-    ("stability_margin", "SM", "{:.3g}"),
+    ("critical_kp", "Kp x GM", "{:.3g}"),
     ("stable", "stable", "{}"),
 )
 
@@ -120,7 +120,7 @@ def _evaluate(args):
         print(_table(rows))
 
 
-class _ProgressBar:
+class ProgressBar:
     """A one-line bar on stderr: the GA's generations, then the refinement's steps."""
 
     def __init__(self, stream=None, width=30):
@@ -143,7 +143,7 @@ class _ProgressBar:
 
 def _progress(args):
     wanted = args.progress if args.progress is not None else sys.stderr.isatty()
-    return _ProgressBar() if wanted else None
+    return ProgressBar() if wanted else None
 
 
 def _options(args):
@@ -325,102 +325,57 @@ def _sweep(args):
         print(f"wrote sweep.csv, sweep.md and sweep.json to {args.out}", file=sys.stderr)
 
 
-def _parser():
-    parser = argparse.ArgumentParser(prog="pidjax", description="PID evaluation for plants with dead time.")
-    sub = parser.add_subparsers(dest="command", required=True)
+def _loop_flags(p, delay_model, convention):
+    """The loop's flags and --json, on every command that simulates."""
+    p.add_argument("--delay-model", default=delay_model, choices=["exact", "dfr2", "pade"])
+    p.add_argument("--convention", default=convention, choices=list(CONVENTIONS))
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
-    def common(p, delay_model, convention):
-        p.add_argument("--delay-model", default=delay_model, choices=["exact", "dfr2", "pade"])
-        p.add_argument("--convention", default=convention, choices=list(CONVENTIONS))
-        p.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
-    demo = sub.add_parser("demo", help="the paper's Ziegler-Nichols controllers at its nine delays")
-    common(demo, "dfr2", "paper")
-    demo.set_defaults(run=_demo)
-
-    ev = sub.add_parser("evaluate", help="indices, step measures and margins of one PID")
-    ev.add_argument("--delay", type=float, required=True, help="dead time L (s)")
-    ev.add_argument("--gains", required=True, help="Kp,Ki,Kd")
-    ev.add_argument("--gain", type=float, default=1.0, help="plant gain K")
-    ev.add_argument("--time-constant", type=float, default=1.0, help="plant time constant T (s)")
-    ev.add_argument("--dt", type=float, default=0.01)
-    ev.add_argument("--horizon", type=float, default=15.0)
-    common(ev, "exact", "integral")
-    ev.set_defaults(run=_evaluate)
-
-    def ga(p):
-        p.add_argument("--gain", type=float, default=1.0, help="plant gain K")
-        p.add_argument("--time-constant", type=float, default=1.0, help="plant time constant T (s)")
-        p.add_argument("--population", type=int, default=100)
-        p.add_argument("--generations", type=int, default=300, help="evaluated populations, the first included")
-        p.add_argument("--encoding", default="log-time", choices=["log-time", "gains"])
-        p.add_argument(
-            "--bounds",
-            type=float,
-            nargs=6,
-            metavar="X",
-            help="lower then upper box in the encoding's units (default: auto, from Ku and Tu)",
-        )
-        p.add_argument(
-            "--constraint",
-            type=_constraint,
-            action="append",
-            metavar="NAME=BOUND",
-            help="ms=1.4, gain_margin=2, phase_margin=45, overshoot=5 or control=3 (max |u|); repeatable",
-        )
-        p.add_argument(
-            "--objective",
-            default="setpoint",
-            choices=["setpoint", "load", "combined"],
-            help="the response whose index is minimised: the setpoint step, a unit load step at the plant input, "
-            "or the setpoint index plus --load-weight times the load index",
-        )
-        p.add_argument("--load-weight", type=float, default=1.0, help="the load index's weight in 'combined'")
-        p.add_argument(
-            "--tune-setpoint-weight", action="store_true", help="tune the setpoint weight b in [0, 1] jointly"
-        )
-        p.add_argument("--filter-time", type=float, help="derivative filter time constant (default: ideal)")
-        p.add_argument("--output-limits", type=float, nargs=2, metavar=("U_MIN", "U_MAX"), help="actuator limits")
-        p.add_argument("--no-warm-start", action="store_true", help="uniform initial population only")
-        p.add_argument("--no-refine", action="store_true", help="skip the gradient refinement")
-        p.add_argument("--refine-steps", type=int, default=200)
-        p.add_argument("--dt", type=float, default=0.01)
-        p.add_argument("--horizon", type=float, default=15.0)
-        p.add_argument(
-            "--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bar (default: on a tty)"
-        )
-
-    tn = sub.add_parser("tune", help="tune a PID for one FOPDT plant with the GA and refinement")
-    tn.add_argument("--delay", type=float, required=True, help="dead time L (s)")
-    tn.add_argument("--index", default="ITAE", type=str.upper, choices=["MSE", "IAE", "ISE", "ITAE", "ITSE"])
-    tn.add_argument("--seed", type=int, default=0)
-    ga(tn)
-    common(tn, "exact", "integral")
-    tn.set_defaults(run=_tune)
-
-    sw = sub.add_parser("sweep", help="tune every delay x index x seed in one compiled GA")
-    sw.add_argument("--delays", type=float, nargs="+", help="dead times (s); default the paper's nine")
-    sw.add_argument(
-        "--indices", nargs="+", type=str.upper, default=["MSE", "IAE", "ISE", "ITAE", "ITSE"], metavar="INDEX"
+def _tuning_flags(p):
+    """The plant's, the search's, the goal's and the loop's flags of tune, sweep and rules."""
+    p.add_argument("--gain", type=float, default=1.0, help="plant gain K")
+    p.add_argument("--time-constant", type=float, default=1.0, help="plant time constant T (s)")
+    p.add_argument("--population", type=int, default=100)
+    p.add_argument("--generations", type=int, default=300, help="evaluated populations, the first included")
+    p.add_argument("--encoding", default="log-time", choices=["log-time", "gains"])
+    p.add_argument(
+        "--bounds",
+        type=float,
+        nargs=6,
+        metavar="X",
+        help="lower then upper box in the encoding's units (default: auto, from Ku and Tu)",
     )
-    sw.add_argument("--seeds", type=int, default=1, help="seeds 0 to N - 1 for every cell")
-    sw.add_argument("--out", help="folder for sweep.csv, sweep.md and sweep.json")
-    sw.add_argument("--chunk", type=int, help="runs per compiled call, at most (default 1024: bounds the memory)")
-    sw.add_argument(
-        "--checkpoint", metavar="DIR", help="write each finished chunk to DIR; run again to resume after a kill"
+    p.add_argument(
+        "--constraint",
+        type=_constraint,
+        action="append",
+        metavar="NAME=BOUND",
+        help="ms=1.4, gain_margin=2, phase_margin=45, overshoot=5 or control=3 (max |u|); repeatable",
     )
-    ga(sw)
-    common(sw, "exact", "integral")
-    sw.set_defaults(run=_sweep)
+    p.add_argument(
+        "--objective",
+        default="setpoint",
+        choices=["setpoint", "load", "combined"],
+        help="the response whose index is minimised: the setpoint step, a unit load step at the plant input, "
+        "or the setpoint index plus --load-weight times the load index",
+    )
+    p.add_argument("--load-weight", type=float, default=1.0, help="the load index's weight in 'combined'")
+    p.add_argument("--tune-setpoint-weight", action="store_true", help="tune the setpoint weight b in [0, 1] jointly")
+    p.add_argument("--filter-time", type=float, help="derivative filter time constant (default: ideal)")
+    p.add_argument("--output-limits", type=float, nargs=2, metavar=("U_MIN", "U_MAX"), help="actuator limits")
+    p.add_argument("--no-warm-start", action="store_true", help="uniform initial population only")
+    p.add_argument("--no-refine", action="store_true", help="skip the gradient refinement")
+    p.add_argument("--refine-steps", type=int, default=200)
+    p.add_argument("--dt", type=float, default=0.01)
+    p.add_argument("--horizon", type=float, default=15.0)
+    p.add_argument(
+        "--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bar (default: on a tty)"
+    )
 
-    ru = sub.add_parser("rules", help="every classical rule's controller, indices, step measures and margins")
-    ru.add_argument("--delay", type=float, required=True, help="dead time L (s)")
-    ru.add_argument("--with-ga", action="store_true", help="add the GA's controller (pidjax.tune) as the last row")
-    ru.add_argument("--index", default="ITAE", type=str.upper, choices=["MSE", "IAE", "ISE", "ITAE", "ITSE"])
-    ga(ru)
-    common(ru, "exact", "integral")
-    ru.set_defaults(run=_rules)
 
+def _paper_command(sub):
+    """``pidjax paper``."""
     pa = sub.add_parser("paper", help="the paper's study: Tables 1-2 and Figures 3-4 beside the published numbers")
     pa.add_argument("--out", default="paper-results", help="output folder (default ./paper-results)")
     pa.add_argument("--seeds", type=int, default=1, help="GA runs per cell; the best is reported")
@@ -441,6 +396,58 @@ def _parser():
         "--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bar (default: on a tty)"
     )
     pa.set_defaults(run=_paper)
+
+
+def _parser():
+    parser = argparse.ArgumentParser(prog="pidjax", description="PID evaluation for plants with dead time.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    demo = sub.add_parser("demo", help="the paper's Ziegler-Nichols controllers at its nine delays")
+    _loop_flags(demo, "dfr2", "paper")
+    demo.set_defaults(run=_demo)
+
+    ev = sub.add_parser("evaluate", help="indices, step measures and margins of one PID")
+    ev.add_argument("--delay", type=float, required=True, help="dead time L (s)")
+    ev.add_argument("--gains", required=True, help="Kp,Ki,Kd")
+    ev.add_argument("--gain", type=float, default=1.0, help="plant gain K")
+    ev.add_argument("--time-constant", type=float, default=1.0, help="plant time constant T (s)")
+    ev.add_argument("--dt", type=float, default=0.01)
+    ev.add_argument("--horizon", type=float, default=15.0)
+    _loop_flags(ev, "exact", "integral")
+    ev.set_defaults(run=_evaluate)
+
+    tn = sub.add_parser("tune", help="tune a PID for one FOPDT plant with the GA and refinement")
+    tn.add_argument("--delay", type=float, required=True, help="dead time L (s)")
+    tn.add_argument("--index", default="ITAE", type=str.upper, choices=["MSE", "IAE", "ISE", "ITAE", "ITSE"])
+    tn.add_argument("--seed", type=int, default=0)
+    _tuning_flags(tn)
+    _loop_flags(tn, "exact", "integral")
+    tn.set_defaults(run=_tune)
+
+    sw = sub.add_parser("sweep", help="tune every delay x index x seed in one compiled GA")
+    sw.add_argument("--delays", type=float, nargs="+", help="dead times (s); default the paper's nine")
+    sw.add_argument(
+        "--indices", nargs="+", type=str.upper, default=["MSE", "IAE", "ISE", "ITAE", "ITSE"], metavar="INDEX"
+    )
+    sw.add_argument("--seeds", type=int, default=1, help="seeds 0 to N - 1 for every cell")
+    sw.add_argument("--out", help="folder for sweep.csv, sweep.md and sweep.json")
+    sw.add_argument("--chunk", type=int, help="runs per compiled call, at most (default 1024: bounds the memory)")
+    sw.add_argument(
+        "--checkpoint", metavar="DIR", help="write each finished chunk to DIR; run again to resume after a kill"
+    )
+    _tuning_flags(sw)
+    _loop_flags(sw, "exact", "integral")
+    sw.set_defaults(run=_sweep)
+
+    ru = sub.add_parser("rules", help="every classical rule's controller, indices, step measures and margins")
+    ru.add_argument("--delay", type=float, required=True, help="dead time L (s)")
+    ru.add_argument("--with-ga", action="store_true", help="add the GA's controller (pidjax.tune) as the last row")
+    ru.add_argument("--index", default="ITAE", type=str.upper, choices=["MSE", "IAE", "ISE", "ITAE", "ITSE"])
+    _tuning_flags(ru)
+    _loop_flags(ru, "exact", "integral")
+    ru.set_defaults(run=_rules)
+
+    _paper_command(sub)
     return parser
 
 

@@ -13,8 +13,9 @@ from __future__ import annotations
 import csv
 from importlib import resources
 
+from pidjax.analysis.settings import Loop
 from pidjax.models.delay import DFR2
-from pidjax.tuning.settings import GA, Loop
+from pidjax.tuning.settings import GA
 
 DELAYS = (0.01, 0.025, 0.05, 0.075, 0.1, 0.25, 0.5, 0.75, 1.0)
 DT = 0.01

@@ -1,5 +1,6 @@
 """Tests run in float64; float32 paths are compared against it explicitly."""
 
+import contextlib
 import gc
 import os
 import pathlib
@@ -44,6 +45,29 @@ def _fresh_compilation_caches():
     yield
     jax.clear_caches()
     gc.collect()
+
+
+# What JAX records for every program it compiles (or loads from the on-disk
+# cache); a call served by a compiled executable records nothing.
+BACKEND_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
+
+
+@contextlib.contextmanager
+def compilations():
+    """``with compilations() as count:`` counts the programs compiled (or
+    loaded from the on-disk cache) inside the block, ``count[0]``, from every
+    thread: a second call with the same shapes must compile none."""
+    count = [0]
+
+    def listener(event, duration, **kwargs):
+        if event == BACKEND_COMPILE_EVENT:
+            count[0] += 1
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        yield count
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
 
 
 def pytest_unconfigure(config):

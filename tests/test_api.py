@@ -4,8 +4,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import compilations
 
 import pidjax
+from pidjax import internal
 from pidjax.analysis import evaluation as _api
 
 PLANT = pidjax.FOPDT(1.0, 1.0, 0.1)
@@ -15,18 +17,18 @@ GAINS = np.array([[9.0, 40.0, 0.4], [5.0, 10.0, 0.2], [2.0, 3.0, 0.1], [7.0, 20.
 def test_broadcasting_gains_against_plants():
     delays = np.array([0.05, 0.1, 0.5])
     plant = pidjax.FOPDT(1.0, 1.0, delays)
-    result = pidjax.evaluate(GAINS[:, None, :], plant, delay_model=pidjax.DFR2())
+    result = pidjax.evaluate(GAINS[:, None, :], plant, loop=pidjax.Loop(pidjax.DFR2()))
     assert result.ise.shape == (4, 3)
     for i in range(4):
         for j, delay in enumerate(delays):
-            single = pidjax.evaluate(GAINS[i], pidjax.FOPDT(1.0, 1.0, delay), delay_model=pidjax.DFR2())
+            single = pidjax.evaluate(GAINS[i], pidjax.FOPDT(1.0, 1.0, delay), loop=pidjax.Loop(pidjax.DFR2()))
             np.testing.assert_allclose(float(result.ise[i, j]), float(single.ise), rtol=1e-12)
 
 
 @pytest.mark.parametrize("model", [pidjax.Exact(), pidjax.DFR2()], ids=["exact", "dfr2"])
 def test_vmap_equals_loop(model):
-    batched = jax.vmap(lambda g: pidjax.evaluate(g, PLANT, delay_model=model).itae)(jnp.asarray(GAINS))
-    looped = [float(pidjax.evaluate(g, PLANT, delay_model=model).itae) for g in GAINS]
+    batched = jax.vmap(lambda g: pidjax.evaluate(g, PLANT, loop=pidjax.Loop(model)).itae)(jnp.asarray(GAINS))
+    looped = [float(pidjax.evaluate(g, PLANT, loop=pidjax.Loop(model)).itae) for g in GAINS]
     np.testing.assert_allclose(np.asarray(batched), looped, rtol=1e-12)
 
 
@@ -37,20 +39,20 @@ def test_jit_with_traced_gains_and_delay():
     @jax.jit
     def itae(gains, delay):
         plant = pidjax.FOPDT(1.0, 1.0, delay)
-        return pidjax.evaluate(gains, plant, substeps=1, max_delay=0.2, convention="sampled").itae
+        return pidjax.evaluate(gains, plant, loop=pidjax.Loop(convention="sampled", substeps=1, max_delay=0.2)).itae
 
-    concrete = pidjax.evaluate(GAINS, PLANT, substeps=1, convention="sampled").itae
+    concrete = pidjax.evaluate(GAINS, PLANT, loop=pidjax.Loop(convention="sampled", substeps=1)).itae
     np.testing.assert_allclose(np.asarray(itae(GAINS, 0.1)), np.asarray(concrete), rtol=1e-12)
 
 
 def test_second_call_does_not_recompile():
-    pidjax.evaluate(GAINS, PLANT, delay_model=pidjax.DFR2())
-    before = _api._evaluate_flat._cache_size()
-    pidjax.evaluate(GAINS * 1.01, PLANT, delay_model=pidjax.DFR2())
-    # Another plant on the same integration grid: the delay within the same
-    # unit of the fast stretch (see _api._rational_phases), a slower lag.
-    pidjax.evaluate(GAINS * 0.9, pidjax.FOPDT(1.5, 2.0, 0.101), delay_model=pidjax.DFR2())
-    assert _api._evaluate_flat._cache_size() == before
+    pidjax.evaluate(GAINS, PLANT, loop=pidjax.Loop(pidjax.DFR2()))
+    with compilations() as count:
+        pidjax.evaluate(GAINS * 1.01, PLANT, loop=pidjax.Loop(pidjax.DFR2()))
+        # Another plant on the same integration grid: the delay within the same
+        # unit of the fast stretch (see internal.rational_phases), a slower lag.
+        pidjax.evaluate(GAINS * 0.9, pidjax.FOPDT(1.5, 2.0, 0.101), loop=pidjax.Loop(pidjax.DFR2()))
+    assert count[0] == 0
 
 
 def test_bitwise_reproducible():
@@ -69,8 +71,8 @@ def test_float32_against_float64(model, rtol):
     zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(PLANT))
     gains = zn * rng.uniform(0.4, 1.0, size=(50, 3))
     plant32 = pidjax.FOPDT(np.float32(1), np.float32(1), np.float32(0.1))
-    f32 = pidjax.evaluate(gains.astype(np.float32), plant32, delay_model=model)
-    f64 = pidjax.evaluate(gains, PLANT, delay_model=model)
+    f32 = pidjax.evaluate(gains.astype(np.float32), plant32, loop=pidjax.Loop(model))
+    f64 = pidjax.evaluate(gains, PLANT, loop=pidjax.Loop(model))
     assert f32.ise.dtype == jnp.float32
     for name in pidjax.INDEX_NAMES:
         np.testing.assert_allclose(np.asarray(getattr(f32, name)), np.asarray(getattr(f64, name)), rtol=rtol)
@@ -97,7 +99,7 @@ def test_gradient_matches_finite_differences(model, index, rtol, step):
     tolerance; at 1e-4 the central difference's truncation error is ~1e-8."""
 
     def value(gains):
-        return getattr(pidjax.evaluate(gains, PLANT, delay_model=model), index)
+        return getattr(pidjax.evaluate(gains, PLANT, loop=pidjax.Loop(model)), index)
 
     g = jnp.asarray([5.0, 10.0, 0.2])
     grad = np.asarray(jax.grad(value)(g))
@@ -113,7 +115,7 @@ def test_delay_groups_match_single_delay_calls():
     plant = pidjax.FOPDT(1.0, 1.0, delays[:, None])
     assert (
         len(
-            _api._delay_groups(
+            internal.delay_groups(
                 pidjax.FOPDT(1.0, 1.0, np.repeat(delays, 3)), pidjax.PIDOptions(), 0.01, "dead_time", None
             )
         )
@@ -128,9 +130,9 @@ def test_delay_groups_match_single_delay_calls():
         np.testing.assert_allclose(
             response[i], pidjax.simulate(gains, pidjax.FOPDT(1.0, 1.0, delay)).output, rtol=1e-12
         )
-    size = _api._grouped._cache_size()
-    pidjax.evaluate(gains, plant)
-    assert _api._grouped._cache_size() == size
+    with compilations() as count:
+        pidjax.evaluate(gains, plant)
+    assert count[0] == 0
 
 
 def test_threads_match_one_thread(monkeypatch):
@@ -144,21 +146,21 @@ def test_threads_match_one_thread(monkeypatch):
         (pidjax.FOPDT(1.0, 1.0, 0.1), pidjax.Exact()),
         (pidjax.FOPDT(1.0, 1.0, np.array([0.05, 0.2])), pidjax.DFR2()),
     ]:
-        one = pidjax.evaluate(gains, plant, delay_model=model, threads=1)
-        three = pidjax.evaluate(gains, plant, delay_model=model, threads=3)
+        one = pidjax.evaluate(gains, plant, loop=pidjax.Loop(model), threads=1)
+        three = pidjax.evaluate(gains, plant, loop=pidjax.Loop(model), threads=3)
         for name in pidjax.INDEX_NAMES:
             np.testing.assert_allclose(getattr(three, name), getattr(one, name), rtol=1e-12)
         np.testing.assert_array_equal(three.stable, one.stable)
         np.testing.assert_allclose(
-            pidjax.simulate(gains, plant, delay_model=model, threads=3).output,
-            pidjax.simulate(gains, plant, delay_model=model, threads=1).output,
+            pidjax.simulate(gains, plant, loop=pidjax.Loop(model), threads=3).output,
+            pidjax.simulate(gains, plant, loop=pidjax.Loop(model), threads=1).output,
             rtol=1e-12,
             atol=1e-14,
         )
-    sizes = _api._evaluate_flat._cache_size(), _api._grouped._cache_size()
-    pidjax.evaluate(gains * 1.1, plant, delay_model=model, threads=3)
-    pidjax.evaluate(gains * 0.9, pidjax.FOPDT(1.0, 1.0, np.array([0.02, 0.1, 0.3])), threads=3)
-    assert (_api._evaluate_flat._cache_size(), _api._grouped._cache_size()) == sizes
+    with compilations() as count:
+        pidjax.evaluate(gains * 1.1, plant, loop=pidjax.Loop(model), threads=3)
+        pidjax.evaluate(gains * 0.9, pidjax.FOPDT(1.0, 1.0, np.array([0.02, 0.1, 0.3])), threads=3)
+    assert count[0] == 0
 
 
 def _same_responses_when_patched(monkeypatch, plant, options, name, value):
@@ -167,9 +169,15 @@ def _same_responses_when_patched(monkeypatch, plant, options, name, value):
     gains = np.array([[1.2, 1.5, 0.1], [2.0, 3.0, 0.2], [0.8, 0.6, 0.0]])[:, None, :]
     if isinstance(plant, pidjax.IPDT):
         gains = gains * 0.2
-    before = pidjax.simulate(gains, plant, options=options), pidjax.evaluate(gains, plant, options=options)
+    before = (
+        pidjax.simulate(gains, plant, loop=pidjax.Loop(options=options)),
+        pidjax.evaluate(gains, plant, loop=pidjax.Loop(options=options)),
+    )
     monkeypatch.setattr(_api, name, value)
-    after = pidjax.simulate(gains, plant, options=options), pidjax.evaluate(gains, plant, options=options)
+    after = (
+        pidjax.simulate(gains, plant, loop=pidjax.Loop(options=options)),
+        pidjax.evaluate(gains, plant, loop=pidjax.Loop(options=options)),
+    )
     np.testing.assert_allclose(before[0].output, after[0].output, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(before[0].control, after[0].control, rtol=1e-10, atol=1e-10)
     for index in pidjax.INDEX_NAMES:
@@ -219,8 +227,8 @@ def test_delay_line_of_blocks_matches_per_member_rows(monkeypatch, plant, option
     rows of a ring of internal steps gives the same responses, to round-off."""
     gains = _same_responses_when_patched(monkeypatch, plant, options, "delay_line_block", lambda *args: 0)
     monkeypatch.undo()
-    *_, p, o, _ = _api._common(gains, plant, pidjax.Exact(), options)
-    cfg, _ = _api._loop_config(p, options or pidjax.PIDOptions(), "exact", 4, 0.01, 1501, None, None, False)
+    *_, p, o, _ = internal.checked_batch(gains, plant, pidjax.Loop(options=options))
+    cfg, _ = internal.loop_config(p, pidjax.Loop(), options or pidjax.PIDOptions(), False)
     assert cfg.slots >= 1
 
 
@@ -240,29 +248,29 @@ def test_float32_delays_count_as_whole_steps():
     takes the aligned one-substep scheme that the float64 delay takes."""
     for dtype in (np.float32, np.float64):
         plant = pidjax.FOPDT(dtype(1.0), dtype(1.0), dtype(0.1))
-        *_, p, o, _ = _api._common(GAINS.astype(dtype), plant, pidjax.Exact(), None)
-        cfg, _ = _api._loop_config(p, pidjax.PIDOptions(), "exact", 4, 0.01, 1501, None, None, False)
+        *_, p, o, _ = internal.checked_batch(GAINS.astype(dtype), plant, pidjax.Loop())
+        cfg, _ = internal.loop_config(p, pidjax.Loop(), pidjax.PIDOptions(), False)
         assert (cfg.substeps, cfg.aligned, cfg.common_steps) == (1, True, 10)
 
 
 @pytest.mark.parametrize(
-    "settings",
+    ("loop", "response"),
     [
-        {"delay_model": pidjax.Exact()},
-        {"delay_model": pidjax.Exact(), "options": pidjax.PIDOptions(filter_time=0.02), "step": "load"},
-        {"delay_model": pidjax.Exact(), "options": pidjax.PIDOptions(output_limits=(-20.0, 20.0))},
-        {"delay_model": pidjax.DFR2()},
-        {"delay_model": pidjax.Pade(), "step": "load"},
+        (pidjax.Loop(horizon=2.0), "setpoint"),
+        (pidjax.Loop(horizon=2.0, options=pidjax.PIDOptions(filter_time=0.02)), "load"),
+        (pidjax.Loop(horizon=2.0, options=pidjax.PIDOptions(output_limits=(-20.0, 20.0))), "setpoint"),
+        (pidjax.Loop(pidjax.DFR2(), horizon=2.0), "setpoint"),
+        (pidjax.Loop(pidjax.Pade(), horizon=2.0), "load"),
     ],
     ids=["exact", "exact-filter-load", "exact-limits", "dfr2", "pade-load"],
 )
-def test_kernels_and_their_gradients_call_no_lapack(settings):
+def test_kernels_and_their_gradients_call_no_lapack(loop, response):
     # jaxlib's batched LAPACK LU (behind jnp.linalg.solve and jax.scipy's
     # expm) waits for the CPU pool's workers from inside one of them: two at
     # once on a 2-core machine waited for each other for ever in a GA sweep
     # of the true dead time. The kernels use pidjax's own solve and exponential.
     def ise(gains):
-        return jnp.sum(pidjax.evaluate(gains, PLANT, horizon=2.0, **settings).ise)
+        return jnp.sum(pidjax.evaluate(gains, PLANT, loop=loop, response=response).ise)
 
     def primitives(jaxpr):
         for equation in jaxpr.eqns:

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from pidjax._cli import main
+from pidjax.internal import cli as main
 
 
 def test_evaluate_json(capsys):
@@ -73,9 +73,9 @@ def test_sweep_writes_tables(tmp_path, capsys):
 
 
 def test_progress_bar_reaches_the_end(capsys):
-    from pidjax._cli import _ProgressBar
+    from pidjax.internal import ProgressBar
 
-    bar = _ProgressBar(width=10)
+    bar = ProgressBar(width=10)
     for done in range(1, 4):
         bar("GA", done, 3)
     err = capsys.readouterr().err

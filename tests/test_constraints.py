@@ -5,23 +5,23 @@ import control
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import compilations
 
 import pidjax
-from pidjax.analysis import constraints as _constraints
-from pidjax.tuning import tune as _tune
+from pidjax import internal
 
 PLANT = pidjax.FOPDT(1.0, 1.0, 0.25)
 # The rational Pade model, so that python-control builds the very same loop.
-MODEL = {"delay_model": pidjax.Pade(6)}
+LOOP = pidjax.Loop(pidjax.Pade(6))
 GA = pidjax.GA(population=20, generations=10)
-SMALL = {"loop": pidjax.Loop(**MODEL), "search": (GA, pidjax.Refine(steps=10))}
+SMALL = {"loop": LOOP, "search": (GA, pidjax.Refine(steps=10))}
 BOUNDS = {"ms": 1.5, "gain_margin": 2.5, "phase_margin": 50.0, "overshoot": 5.0}
 
 
 def _loop(gains):
     kp, ki, kd = gains
     controller = control.tf([kd, kp, ki], [1.0, 0.0])
-    num, den = control.pade(PLANT.delay, MODEL["delay_model"].order)
+    num, den = control.pade(PLANT.delay, LOOP.delay_model.order)
     return controller * control.tf([1.0], [1.0, 1.0]) * control.tf(num, den)
 
 
@@ -63,11 +63,10 @@ def test_feasibility_ranking():
     keeps the unstable penalty."""
     gains = jnp.array([[3.352, 3.012, 0.3459], [1.0, 1.0, 0.1], [2.8, 2.6, 0.2], [50.0, 1.0, 0.0]])
     objective = jnp.array([0.3, 5.0, 0.4, pidjax.UNSTABLE_PENALTY])
-    settings = {"options": pidjax.PIDOptions(), **MODEL}
-    ranked = np.asarray(_constraints.penalised(objective, gains, PLANT, ("ms",), [1.5], **settings))
-    ms = np.asarray(pidjax.margins(gains, PLANT, **MODEL).ms)
+    ranked = np.asarray(internal.penalised(objective, gains, PLANT, ("ms",), [1.5], loop=LOOP))
+    ms = np.asarray(pidjax.margins(gains, PLANT, loop=LOOP).ms)
     assert ms[0] > 1.5 and ms[1] < 1.5 and ms[2] > 1.5
-    np.testing.assert_allclose(ranked[0], _constraints.CONSTRAINT_PENALTY * ms[0] / 1.5, rtol=1e-12)
+    np.testing.assert_allclose(ranked[0], pidjax.CONSTRAINT_PENALTY * ms[0] / 1.5, rtol=1e-12)
     assert ranked[1] == 5.0 and ranked[1] < ranked[2] < ranked[0] < ranked[3] == pidjax.UNSTABLE_PENALTY
 
 
@@ -89,10 +88,9 @@ IDS = [m for _, m in BAD[:-1]] + ["dict"]
 
 @pytest.mark.parametrize(("constraints", "message"), BAD, ids=IDS)
 def test_bad_constraints_raise_before_compiling(constraints, message):
-    size = _tune._compiled.cache_info().currsize
-    with pytest.raises(ValueError, match=message):
+    with compilations() as count, pytest.raises(ValueError, match=message):
         pidjax.tune(PLANT, "IAE", goal=pidjax.Goal(constraints=constraints), **SMALL)
-    assert _tune._compiled.cache_info().currsize == size
+    assert count[0] == 0
 
 
 def test_pareto_front_under_every_constraint():
@@ -112,7 +110,7 @@ def test_pareto_front_under_every_constraint():
         _meets_bounds(result, {**BOUNDS, "ms": bound})
     values = [r["value"] for r in front.rows]
     assert values[0] >= values[1] and front.rows[1]["on_front"]
-    assert float(pidjax.margins([3.352, 3.012, 0.3459], PLANT, **MODEL).ms) > 1.85
+    assert float(pidjax.margins([3.352, 3.012, 0.3459], PLANT, loop=LOOP).ms) > 1.85
     assert front.to_csv().count("\n") == 3 and "ms_bound" in front.to_markdown()
     import matplotlib
 

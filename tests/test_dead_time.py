@@ -36,7 +36,7 @@ def test_indices_agree_with_reference(delay):
     gains = np.concatenate([zn[None], zn * rng.uniform(0.4, 1.0, size=(3, 3))])
     # The trapezoid of the samples (the reference's samples); the integrals
     # of the continuous error are tested in test_integrals.py.
-    ours = pidjax.evaluate(gains, plant, convention="sampled")
+    ours = pidjax.evaluate(gains, plant, loop=pidjax.Loop(convention="sampled"))
     assert bool(np.all(ours.stable))
     y = dead_time_reference(gains, 1.0, 1.0, delay, DT, N, reference_nodes(delay))
     expected = integral_indices(1.0 - y, DT)
@@ -55,7 +55,7 @@ def test_second_order_convergence(delay):
     base = max(1, math.ceil(10 * DT / delay))
     errors = []
     for factor in (1, 2, 4):
-        y = np.asarray(pidjax.simulate(gains, plant, substeps=base * factor).output)
+        y = np.asarray(pidjax.simulate(gains, plant, loop=pidjax.Loop(substeps=base * factor)).output)
         errors.append(np.max(np.abs(y - reference)))
     ratios = np.array(errors[:-1]) / np.array(errors[1:])
     assert np.all(ratios > 3.0), ratios
@@ -68,8 +68,8 @@ def test_fractional_delay_converges(delay):
     is within the 0.5 % requirement of the converged value."""
     plant = pidjax.FOPDT(1.0, 1.0, delay)
     gains = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant))
-    default = pidjax.evaluate(gains, plant, convention="sampled")
-    converged = pidjax.evaluate(gains, plant, substeps=128, convention="sampled")
+    default = pidjax.evaluate(gains, plant, loop=pidjax.Loop(convention="sampled"))
+    converged = pidjax.evaluate(gains, plant, loop=pidjax.Loop(convention="sampled", substeps=128))
     for name in pidjax.INDEX_NAMES:
         np.testing.assert_allclose(float(getattr(default, name)), float(getattr(converged, name)), rtol=INDEX_RTOL)
 
@@ -79,7 +79,7 @@ def test_exact_and_rational_differ_at_the_start():
     plant = pidjax.FOPDT(1.0, 1.0, 0.1)
     gains = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant))
     exact = np.asarray(pidjax.simulate(gains, plant).output)
-    dfr = np.asarray(pidjax.simulate(gains, plant, delay_model=pidjax.DFR2()).output)
+    dfr = np.asarray(pidjax.simulate(gains, plant, loop=pidjax.Loop(pidjax.DFR2())).output)
     assert np.all(exact[:10] == 0.0)
     assert dfr[0] > 0.3
 

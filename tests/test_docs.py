@@ -120,8 +120,9 @@ def test_example_not_run_matches_the_api(path, number, source):
 
 
 def test_reference_documents_every_public_name():
+    """Every name of ``pidjax.__all__``, and the semi-public namespace."""
     import pidjax
 
     pages = "\n".join(page.read_text() for page in sorted((ROOT / "docs" / "reference").glob("*.md")))
     documented = re.findall(r"^::: pidjax\.(\w+)[ \t]*$", pages, re.M)
-    assert sorted(documented) == sorted(pidjax.__all__)
+    assert sorted(documented) == sorted([*pidjax.__all__, "internal"])

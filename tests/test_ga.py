@@ -4,27 +4,27 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import compilations
 
 import pidjax
-from pidjax import paper
-from pidjax.optim import ga as _ga
+from pidjax import internal, paper
 
 LOWER = jnp.array([0.0, -1.0, 2.0])
 UPPER = jnp.array([10.0, 1.0, 3.0])
-PARAMS = _ga.GAParams(LOWER, UPPER, jnp.asarray(0.08), jnp.asarray(3.0))
+PARAMS = pidjax.GAParams(LOWER, UPPER, jnp.asarray(0.08), jnp.asarray(3.0))
 
 
 def _parents(n=500, seed=0):
     key = jax.random.PRNGKey(seed)
-    first = _ga.initial_population(jax.random.fold_in(key, 1), PARAMS, n)
-    second = _ga.initial_population(jax.random.fold_in(key, 2), PARAMS, n)
+    first = internal.initial_population(jax.random.fold_in(key, 1), PARAMS, n)
+    second = internal.initial_population(jax.random.fold_in(key, 2), PARAMS, n)
     return first, second
 
 
 def test_initial_population_is_uniform_within_bounds():
     """Every gene within its bounds, with the mean and spread of a uniform
     distribution (5 standard errors over 20 000 draws)."""
-    population = np.asarray(_ga.initial_population(jax.random.PRNGKey(3), PARAMS, 20_000))
+    population = np.asarray(internal.initial_population(jax.random.PRNGKey(3), PARAMS, 20_000))
     lower, width = np.asarray(LOWER), np.asarray(UPPER - LOWER)
     assert np.all((population >= lower) & (population <= lower + width))
     unit = (population - lower) / width
@@ -39,7 +39,7 @@ def test_selection_follows_normalised_geometric_ranking():
     size, q = 20, 0.08
     fitness = jax.random.permutation(jax.random.PRNGKey(0), jnp.arange(size, dtype=float))
     keys = jax.random.split(jax.random.PRNGKey(1), 2000)
-    chosen = jax.vmap(lambda k: _ga.geometric_selection(k, fitness, q))(keys)
+    chosen = jax.vmap(lambda k: internal.geometric_selection(k, fitness, q))(keys)
     ranks = np.asarray(fitness)[np.asarray(chosen)].astype(int)  # fitness value = rank - 1
     frequency = np.bincount(ranks.ravel(), minlength=size) / ranks.size
     expected = q / (1 - (1 - q) ** size) * (1 - q) ** np.arange(size)
@@ -48,13 +48,15 @@ def test_selection_follows_normalised_geometric_ranking():
 
 def test_selection_ranks_nan_last():
     fitness = jnp.array([jnp.nan, 1.0, 2.0])
-    chosen = jax.vmap(lambda k: _ga.geometric_selection(k, fitness, 0.9))(jax.random.split(jax.random.PRNGKey(0), 500))
+    chosen = jax.vmap(lambda k: internal.geometric_selection(k, fitness, 0.9))(
+        jax.random.split(jax.random.PRNGKey(0), 500)
+    )
     assert np.mean(np.asarray(chosen) == 0) < 0.05
 
 
 def test_arithmetic_crossover_gives_complementary_convex_combinations():
     first, second = _parents()
-    one, two = _ga.arithmetic_crossover(jax.random.PRNGKey(5), first, second)
+    one, two = internal.arithmetic_crossover(jax.random.PRNGKey(5), first, second)
     np.testing.assert_allclose(one + two, first + second, rtol=1e-12)
     # one = a first + (1 - a) second with one a per pair, in [0, 1].
     a = (one - second) / (first - second)
@@ -64,7 +66,7 @@ def test_arithmetic_crossover_gives_complementary_convex_combinations():
 
 def test_simple_crossover_swaps_tails_after_one_cut():
     first, second = _parents()
-    one, two = _ga.simple_crossover(jax.random.PRNGKey(6), first, second)
+    one, two = internal.simple_crossover(jax.random.PRNGKey(6), first, second)
     from_first = np.asarray(one == first)
     # Heads from the first parent, tails from the second, the cut after gene 1 or 2.
     cuts = from_first.sum(axis=1)
@@ -80,7 +82,9 @@ def test_heuristic_crossover_extrapolates_from_the_better_parent():
     first, second = _parents()
     first_fitness = jnp.sum(first, axis=1)
     second_fitness = jnp.sum(second, axis=1)
-    one, two = _ga.heuristic_crossover(jax.random.PRNGKey(7), first, second, first_fitness, second_fitness, PARAMS, 3)
+    one, two = internal.heuristic_crossover(
+        jax.random.PRNGKey(7), first, second, first_fitness, second_fitness, PARAMS, 3
+    )
     better = (first_fitness <= second_fitness)[:, None]
     best, worst = np.where(better, first, second), np.where(better, second, first)
     np.testing.assert_array_equal(np.asarray(two), best)
@@ -103,8 +107,8 @@ def test_single_gene_mutations_change_one_gene_as_gaot_picks_it():
     half the time (GAOT's round(u (n - 1))); boundary mutation sets it to a
     bound, uniform mutation redraws it within the bounds."""
     members, _ = _parents(4000)
-    uniform = _ga.uniform_mutation(jax.random.PRNGKey(8), members, PARAMS)
-    boundary = _ga.boundary_mutation(jax.random.PRNGKey(9), members, PARAMS)
+    uniform = internal.uniform_mutation(jax.random.PRNGKey(8), members, PARAMS)
+    boundary = internal.boundary_mutation(jax.random.PRNGKey(9), members, PARAMS)
     for mutated in (uniform, boundary):
         changed = _changed(members, mutated)
         assert np.all(changed.sum(axis=1) <= 1)
@@ -120,8 +124,8 @@ def test_non_uniform_mutations_move_toward_a_bound_by_the_schedule(progress):
     toward the bound it chose: a fraction in [0, (1 - g/G)^3]; the one-gene
     form moves one gene, the multi form every gene."""
     members, _ = _parents(4000)
-    single = np.asarray(_ga.non_uniform_mutation(jax.random.PRNGKey(10), members, PARAMS, progress))
-    multi = np.asarray(_ga.multi_non_uniform_mutation(jax.random.PRNGKey(11), members, PARAMS, progress))
+    single = np.asarray(internal.non_uniform_mutation(jax.random.PRNGKey(10), members, PARAMS, progress))
+    multi = np.asarray(internal.multi_non_uniform_mutation(jax.random.PRNGKey(11), members, PARAMS, progress))
     members = np.asarray(members)
     assert np.all(_changed(members, single).sum(axis=1) <= 1)
     for mutated in (single, multi):
@@ -134,9 +138,9 @@ def test_non_uniform_mutations_move_toward_a_bound_by_the_schedule(progress):
 
 
 def test_operators_take_distinct_members_and_small_populations_fewer():
-    rows = _ga.operator_rows(_ga.GAConfig())
-    assert sum(2 * rows[n] for n in _ga._CROSSOVERS) + sum(rows[n] for n in _ga._MUTATIONS) == 30
-    small = _ga.operator_rows(_ga.GAConfig(population=5))
+    rows = internal.operator_rows(pidjax.GAConfig())
+    assert sum(2 * rows[n] for n in internal.CROSSOVERS) + sum(rows[n] for n in internal.MUTATIONS) == 30
+    small = internal.operator_rows(pidjax.GAConfig(population=5))
     assert small["arithmetic_crossovers"] == 2 and small["heuristic_crossovers"] == 0
     assert small["boundary_mutations"] == 1 and sum(small.values()) == 3
 
@@ -149,7 +153,7 @@ def test_evolve_minimises_and_a_seed_fixes_the_run():
     """Each run finds the minimum of a quadratic to 1e-6; the best value never
     rises (elitism); the same keys repeat the runs bit for bit, other keys differ;
     a second call of the same shapes does not compile again."""
-    config = _ga.GAConfig(population=60, generations=120)
+    config = pidjax.GAConfig(population=60, generations=120)
     run = jax.jit(lambda keys: pidjax.evolve(keys, _quadratic, LOWER, UPPER, config=config))
     keys = jax.random.split(jax.random.PRNGKey(0), 3)
     state, trace = run(keys)
@@ -158,9 +162,9 @@ def test_evolve_minimises_and_a_seed_fixes_the_run():
     assert trace.best.shape == (3, 120)
     again, _ = run(keys)
     np.testing.assert_array_equal(np.asarray(state.best), np.asarray(again.best))
-    cache = run._cache_size()
-    other, _ = run(jax.random.split(jax.random.PRNGKey(1), 3))
-    assert run._cache_size() == cache
+    with compilations() as count:
+        other, _ = run(jax.random.split(jax.random.PRNGKey(1), 3))
+    assert count[0] == 0
     assert not np.any(np.asarray(other.best) == np.asarray(state.best))
 
 
@@ -168,7 +172,7 @@ def test_initial_members_replace_the_first_uniform_draws():
     """With one generation the initial population is the whole run: a member
     given at the optimum is the best, exactly; members outside the box are
     clipped to it; the other members are the uniform draws they would be."""
-    config = _ga.GAConfig(population=10, generations=1)
+    config = pidjax.GAConfig(population=10, generations=1)
     keys = jax.random.split(jax.random.PRNGKey(2), 2)
     initial = jnp.array([[2.0, -0.5, 2.5], [20.0, -5.0, 0.0]])
     state, _ = pidjax.evolve(keys, _quadratic, LOWER, UPPER, config=config, initial=initial)
@@ -186,9 +190,9 @@ def test_initial_members_replace_the_first_uniform_draws():
     [
         {"lower": [0.0, 2.0, 0.0]},
         {"upper": [1.0, np.inf, 1.0]},
-        {"config": _ga.GAConfig(population=1)},
-        {"config": _ga.GAConfig(generations=0)},
-        {"config": _ga.GAConfig(uniform_mutations=-1)},
+        {"config": pidjax.GAConfig(population=1)},
+        {"config": pidjax.GAConfig(generations=0)},
+        {"config": pidjax.GAConfig(uniform_mutations=-1)},
         {"selection_pressure": 1.0},
         {"non_uniform_shape": 0.0},
     ],
@@ -210,7 +214,7 @@ def test_paper_mode_runs_reach_the_papers_ga_values():
     pick = jnp.array([pidjax.INDEX_NAMES.index(name.lower()) for _, name in cells])
 
     def fitness(gains):
-        indices = pidjax.evaluate(gains, plant, **paper.LOOP.keywords())
+        indices = pidjax.evaluate(gains, plant, loop=paper.LOOP)
         values = jnp.stack([getattr(indices, name) for name in pidjax.INDEX_NAMES])
         return jnp.take_along_axis(values, pick[None, :, None], axis=0)[0]
 

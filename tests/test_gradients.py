@@ -15,18 +15,18 @@ UNALIGNED = pidjax.FOPDT(1.0, 1.0, np.array([0.0997, 0.9973]))
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    "settings",
+    ("loop", "plant_of_test"),
     [
-        paper.LOOP.keywords(),
-        {"delay_model": pidjax.Exact(), "convention": "integral"},
+        (paper.LOOP, PLANT),
+        (pidjax.Loop(), PLANT),
         # Delays that no substeps near the default align: each integrated on
         # its own grid, the horizon's last step cut short (see _delay_grid).
-        {"delay_model": pidjax.Exact(), "convention": "integral", "plant": UNALIGNED},
+        (pidjax.Loop(), UNALIGNED),
     ],
     ids=["paper", "exact", "exact-own-grid"],
 )
 @pytest.mark.parametrize("index", pidjax.INDEX_NAMES)
-def test_index_gradients_match_central_differences(settings, index):
+def test_index_gradients_match_central_differences(loop, plant_of_test, index):
     """d index / d gains through the simulator against central differences
     (step 1e-6 of each gain's size), within 1e-4 of the largest component
     (the absolute-error indices have kinks where a sample's error changes
@@ -34,11 +34,8 @@ def test_index_gradients_match_central_differences(settings, index):
     the paper's ITAE (a plain sum, 100 times the integral) once overflowed
     the exponential's derivative."""
 
-    settings = dict(settings)
-    plant_of_test = settings.pop("plant", PLANT)
-
     def value(gains):
-        return getattr(pidjax.evaluate(gains, plant_of_test, **settings), index)
+        return getattr(pidjax.evaluate(gains, plant_of_test, loop=loop), index)
 
     gradient = np.asarray(jax.grad(lambda g: jnp.sum(value(g)))(jnp.asarray(GAINS)))
     assert np.all(np.isfinite(gradient))
@@ -52,5 +49,5 @@ def test_index_gradients_match_central_differences(settings, index):
     np.testing.assert_allclose(gradient / scale, numeric / scale, atol=1e-4)
     high = jnp.array([[116.9, 4759.9, 0.437]])
     plant = pidjax.FOPDT(1.0, 1.0, 0.01)
-    steep = jax.grad(lambda g: jnp.sum(getattr(pidjax.evaluate(g, plant, **settings), index)))(high)
+    steep = jax.grad(lambda g: jnp.sum(getattr(pidjax.evaluate(g, plant, loop=loop), index)))(high)
     assert np.all(np.isfinite(np.asarray(steep)))

@@ -42,6 +42,6 @@ def test_many_random_controllers_against_dead_time_reference(delay):
 def test_every_pade_order_at_every_delay(order, delay):
     plant = pidjax.FOPDT(1.0, 1.0, delay)
     gains = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant, delay_model=pidjax.Pade(order)))
-    y = np.asarray(pidjax.simulate(gains, plant, delay_model=pidjax.Pade(order)).output)
+    y = np.asarray(pidjax.simulate(gains, plant, loop=pidjax.Loop(pidjax.Pade(order))).output)
     reference = scipy_step(*closed_loop(gains, plant_polynomials("fopdt"), delay_polynomials("pade", delay, order)))
     np.testing.assert_allclose(y, reference, rtol=RTOL, atol=ATOL)

@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import pidjax
-from pidjax.tuning import tune as _tune
+from pidjax import internal
 
 BATCH = 16
 PROFILE = settings(deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -58,18 +58,18 @@ def test_no_nan_from_any_plant_or_gains(plant, gains, sampling, model):
     """Every index is finite, non-negative and at most the penalty; the
     trajectory is finite; a loop the verdict calls unstable has the penalty."""
     dt, horizon = sampling
-    common = {"delay_model": model, "dt": dt, "horizon": horizon}
-    for step in pidjax.STEP_INPUTS:
-        indices = pidjax.evaluate(gains, plant, step=step, **common)
+    loop = pidjax.Loop(model, dt=dt, horizon=horizon)
+    for response in pidjax.RESPONSES:
+        indices = pidjax.evaluate(gains, plant, loop=loop, response=response)
         for name in pidjax.INDEX_NAMES:
             values = np.asarray(getattr(indices, name))
             assert np.all(np.isfinite(values)) and np.all(values >= 0) and np.all(values <= pidjax.UNSTABLE_PENALTY)
             assert np.all(values[~np.asarray(indices.stable)] == pidjax.UNSTABLE_PENALTY)
-    response = pidjax.simulate(gains, plant, **common)
-    for signal in (response.output, response.control, response.error):
+    trajectory = pidjax.simulate(gains, plant, loop=loop)
+    for signal in (trajectory.output, trajectory.control, trajectory.error):
         assert np.all(np.isfinite(np.asarray(signal)))
-    margins = pidjax.margins(gains, plant, delay_model=model)
-    for name in ("gain_margin", "phase_margin", "delay_margin", "ms", "stability_margin"):
+    margins = pidjax.margins(gains, plant, loop=pidjax.Loop(model))
+    for name in ("gain_margin", "phase_margin", "delay_margin", "ms", "critical_kp"):
         assert not np.any(np.isnan(np.asarray(getattr(margins, name)))), name
 
 
@@ -78,11 +78,11 @@ def test_no_nan_from_any_plant_or_gains(plant, gains, sampling, model):
 def test_no_nan_on_the_true_dead_time(plant, gains):
     """The exact delay model, a few delays (each its own internal step):
     finite indices and trajectories for any plant and gains."""
-    indices = pidjax.evaluate(gains, plant, horizon=5.0)
+    indices = pidjax.evaluate(gains, plant, loop=pidjax.Loop(horizon=5.0))
     for name in pidjax.INDEX_NAMES:
         values = np.asarray(getattr(indices, name))
         assert np.all(np.isfinite(values)) and np.all((values >= 0) & (values <= pidjax.UNSTABLE_PENALTY))
-    assert np.all(np.isfinite(np.asarray(pidjax.simulate(gains, plant, horizon=5.0).output)))
+    assert np.all(np.isfinite(np.asarray(pidjax.simulate(gains, plant, loop=pidjax.Loop(horizon=5.0)).output)))
 
 
 @PROFILE
@@ -92,14 +92,13 @@ def test_stability_verdicts_agree_with_the_margins(plant, seed, model):
     around the ultimate gain (half stable, half not), except within 2 % of
     the edge: the gain margin then says how far it is."""
     assume(plant.gain > 0)
-    common = {"delay_model": model}
-    ku, tu = (float(v) for v in pidjax.ultimate(plant, **common))
+    ku, tu = (float(v) for v in pidjax.ultimate(plant, delay_model=model))
     assume(math.isfinite(ku) and math.isfinite(tu) and ku < 1e6)
     rng = np.random.default_rng(seed)
     kp = ku * rng.uniform(0.05, 2.0, BATCH)
     gains = np.stack([kp, kp / (tu * rng.uniform(0.5, 5.0, BATCH)), kp * tu * rng.uniform(0.0, 0.2, BATCH)], -1)
-    simulated = np.asarray(pidjax.evaluate(gains, plant, horizon=5.0, **common).stable)
-    margins = pidjax.margins(gains, plant, **common)
+    simulated = np.asarray(pidjax.evaluate(gains, plant, loop=pidjax.Loop(model, horizon=5.0)).stable)
+    margins = pidjax.margins(gains, plant, loop=pidjax.Loop(model))
     frequency = np.asarray(margins.stable)
     gm = np.asarray(margins.gain_margin)
     clear = ~frequency | (gm > 1.02)
@@ -116,8 +115,14 @@ INVALID = [
     (lambda: pidjax.evaluate([[np.nan, 1.0, 0.1]], pidjax.FOPDT(1.0, 1.0, 0.1)), "gains must be finite"),
     (lambda: pidjax.evaluate([[1.0, 1.0]], pidjax.FOPDT(1.0, 1.0, 0.1)), "gains must have shape"),
     (lambda: pidjax.evaluate(np.float16([[1.0, 1.0, 0.1]]), pidjax.FOPDT(1.0, 1.0, 0.1)), "gains must be float32"),
-    (lambda: pidjax.evaluate([[1.0, 1.0, 0.1]], pidjax.FOPDT(1.0, 1.0, 0.1), dt=0.0), "dt must be a positive"),
-    (lambda: pidjax.evaluate([[1.0, 1.0, 0.1]], pidjax.FOPDT(1.0, 1.0, 0.1), horizon=0.001), "horizon must be at"),
+    (
+        lambda: pidjax.evaluate([[1.0, 1.0, 0.1]], pidjax.FOPDT(1.0, 1.0, 0.1), loop=pidjax.Loop(dt=0.0)),
+        "dt must be a positive",
+    ),
+    (
+        lambda: pidjax.evaluate([[1.0, 1.0, 0.1]], pidjax.FOPDT(1.0, 1.0, 0.1), loop=pidjax.Loop(horizon=0.001)),
+        "horizon must be at",
+    ),
     (lambda: pidjax.evaluate([[1.0, 1.0, 0.1]], pidjax.FOPDT(1.0, np.inf, 0.1)), "must be finite"),
 ]
 
@@ -138,7 +143,7 @@ def test_invalid_input_raises_value_error(case, junk):
 )
 def test_any_bad_sampling_raises_value_error(dt, horizon):
     with pytest.raises(ValueError, match="dt must be a positive finite number"):
-        pidjax.evaluate([[1.0, 1.0, 0.1]], pidjax.FOPDT(1.0, 1.0, 0.1), dt=dt, horizon=horizon)
+        pidjax.evaluate([[1.0, 1.0, 0.1]], pidjax.FOPDT(1.0, 1.0, 0.1), loop=pidjax.Loop(dt=dt, horizon=horizon))
 
 
 @PROFILE
@@ -155,7 +160,7 @@ def test_any_box_is_accepted_or_refused_clearly(lower, width):
     for encoding in pidjax.ENCODINGS:
         valid = np.all(box[0] <= box[1]) and (encoding == "gains" or np.all(box[0] > 0))
         if valid:
-            _tune._box(box, encoding, plant, pidjax.Exact())
+            internal.search_box(box, encoding, plant, pidjax.Exact())
         else:
             with pytest.raises(ValueError, match="bounds"):
-                _tune._box(box, encoding, plant, pidjax.Exact())
+                internal.search_box(box, encoding, plant, pidjax.Exact())

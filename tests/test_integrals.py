@@ -10,20 +10,21 @@ output form on a much finer grid, Richardson-extrapolated over two steps
 
 from __future__ import annotations
 
+import dataclasses
 from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import PAPER_DELAYS
+from conftest import PAPER_DELAYS, compilations
 from loops import closed_loop, delay_polynomials, load_loop, plant_polynomials
 from reference import dead_time_integrals, extrapolated, rational_integrals
 
 import pidjax
+from pidjax import UNSTABLE_PENALTY, internal
 from pidjax.analysis import evaluation as _api
-from pidjax.analysis.measures import UNSTABLE_PENALTY, indices_from_response
-from pidjax.models.delay import delay_model_of
+from pidjax.internal import delay_model_of, indices_from_response
 
 NAMES = ("ise", "iae", "itae", "itse")
 # The rational models' integrals are exact up to the split of |e| at its sign
@@ -54,7 +55,7 @@ def controllers(delay, options=None):
     strong = np.array([0.6 / delay**0.9, 1.0 / delay**0.8, min(0.68, 0.3 + delay)])
     gains = np.vstack([zn, random, strong])
     plant = pidjax.FOPDT(1.0, 1.0, delay)
-    return gains, np.asarray(pidjax.is_stable(gains, plant, delay_model=pidjax.DFR2(), options=options))
+    return gains, np.asarray(pidjax.is_stable(gains, plant, loop=pidjax.Loop(pidjax.DFR2(), options=options)))
 
 
 def rational_reference(gains, delay, model, step, filter_time=None, horizon=15.0):
@@ -80,7 +81,7 @@ def test_split_of_a_sign_change_against_quadrature():
     measured 3.3e-4 (omega h)^3 at 0.05 and 0.2, 4.1e-4 at 1."""
     from scipy import integrate, optimize
 
-    from pidjax.sim.quadrature import absolute_integrals
+    from pidjax.internal import absolute_integrals
 
     h = 0.01
     rng = np.random.default_rng(0)
@@ -129,7 +130,7 @@ def test_split_of_a_lobe_against_quadrature():
     to 0.3 of ``h max |e|``."""
     from scipy import integrate, optimize
 
-    from pidjax.sim.quadrature import absolute_integrals
+    from pidjax.internal import absolute_integrals
 
     h = 0.01
     rng = np.random.default_rng(0)
@@ -177,7 +178,7 @@ def test_dfr2_integrals_where_the_error_dips_through_zero_inside_a_step():
     # off, 4e-9.
     gains = np.array([11.585111389591498, 49.45984874466437, 0.45103714163009])
     plant = pidjax.FOPDT(1.0, 1.0, 0.1)
-    got = pidjax.evaluate(gains, plant, delay_model=pidjax.DFR2(), convention="integral")
+    got = pidjax.evaluate(gains, plant, loop=pidjax.Loop(pidjax.DFR2(), convention="integral"))
     num, den = closed_loop(gains, plant_polynomials("fopdt"), delay_polynomials("dfr2", 0.1))
     reference = rational_integrals(num, den, 15.0)
     for name in NAMES:
@@ -191,7 +192,7 @@ def test_split_gradient_through_a_lobe_matches_central_differences():
     import jax
     import jax.numpy as jnp
 
-    from pidjax.sim.quadrature import absolute_integrals
+    from pidjax.internal import absolute_integrals
 
     h = 0.01
     # p(x) = -0.2 + 2.4 x - 2.4 x^2: both ends -0.2, its crest 0.4 at x = 1/2.
@@ -223,7 +224,7 @@ def test_split_gradient_is_finite_where_the_discriminant_rounds_to_zero():
     import jax
     import jax.numpy as jnp
 
-    from pidjax.sim.quadrature import absolute_integrals
+    from pidjax.internal import absolute_integrals
 
     h = 0.01
     with jax.enable_x64(True):
@@ -255,7 +256,7 @@ def test_rational_integrals_are_the_integrals_of_the_continuous_error(step, filt
     }
     for dt in (0.01, 0.001):
         got = pidjax.evaluate(
-            gains, plant, delay_model=pidjax.DFR2(), dt=dt, options=options, step=step, convention="integral"
+            gains, plant, loop=pidjax.Loop(pidjax.DFR2(), convention="integral", dt=dt, options=options), response=step
         )
         for (i, k), reference in references.items():
             assert bool(got.stable[i, k])
@@ -275,9 +276,9 @@ def test_integrals_at_a_delay_of_ten_time_constants(model):
     delay_model = delay_model_of(model)
     zn = ziegler_nichols(delay, delay_model)
     gains = zn * np.array([[0.6, 0.6, 0.3], [0.4, 0.5, 0.1]])
-    assert np.all(np.asarray(pidjax.is_stable(gains, plant, delay_model=delay_model)))
+    assert np.all(np.asarray(pidjax.is_stable(gains, plant, loop=pidjax.Loop(delay_model))))
     for step in ("setpoint", "load"):
-        got = pidjax.evaluate(gains, plant, delay_model=delay_model, horizon=horizon, step=step)
+        got = pidjax.evaluate(gains, plant, loop=pidjax.Loop(delay_model, horizon=horizon), response=step)
         if model == "exact":
             # 400 and 800 nodes per delay: 40 and 80 per time constant.
             references = dead_time_reference(gains, delay, horizon, step, nodes=400)
@@ -303,7 +304,7 @@ def test_rational_load_integrals_at_the_smallest_delay():
     delay = 0.001
     gains = ziegler_nichols(delay)
     got = pidjax.evaluate(
-        gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model=pidjax.DFR2(), step="load", convention="integral"
+        gains, pidjax.FOPDT(1.0, 1.0, delay), loop=pidjax.Loop(pidjax.DFR2(), convention="integral"), response="load"
     )
     reference = rational_reference(gains, delay, "dfr2", "load")
     for name in NAMES:
@@ -314,7 +315,7 @@ def test_pade_integrals_and_mse():
     delay = 0.05
     gains, _ = controllers(delay)
     gains = gains[:3]
-    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model=pidjax.Pade(4), convention="integral")
+    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), loop=pidjax.Loop(pidjax.Pade(4), convention="integral"))
     for k, g in enumerate(gains):
         reference = rational_reference(g, delay, "pade", "setpoint")
         for name in NAMES:
@@ -331,7 +332,7 @@ def test_pade_load_integrals_resolve_the_approximant(delay):
     gains, stable = controllers(delay)
     gains = gains[:3][stable[:3]]
     plant = pidjax.FOPDT(1.0, 1.0, delay)
-    got = pidjax.evaluate(gains, plant, delay_model=pidjax.Pade(4), step="load", convention="integral")
+    got = pidjax.evaluate(gains, plant, loop=pidjax.Loop(pidjax.Pade(4), convention="integral"), response="load")
     for k, g in enumerate(gains):
         reference = rational_reference(g, delay, "pade", "load")
         for name in NAMES:
@@ -345,21 +346,21 @@ def test_rational_delay_groups_match_single_delay_calls():
     delays = np.array([0.01, 0.05, 0.5, 2.0])
     gains = np.array([[3.0, 2.0, 0.1], [1.2, 0.5, 0.05]])
     plant = pidjax.FOPDT(1.0, 1.0, delays[:, None])
-    together = pidjax.evaluate(gains, plant, delay_model=pidjax.DFR2())
+    together = pidjax.evaluate(gains, plant, loop=pidjax.Loop(pidjax.DFR2()))
     for i, delay in enumerate(delays):
-        alone = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model=pidjax.DFR2())
+        alone = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), loop=pidjax.Loop(pidjax.DFR2()))
         for name in ("mse", *NAMES):
             np.testing.assert_allclose(getattr(together, name)[i], getattr(alone, name), rtol=RATIONAL_TOLERANCE)
-    size = _api._grouped._cache_size()
-    pidjax.evaluate(gains, plant, delay_model=pidjax.DFR2())
-    assert _api._grouped._cache_size() == size
+    with compilations() as count:
+        pidjax.evaluate(gains, plant, loop=pidjax.Loop(pidjax.DFR2()))
+    assert count[0] == 0
 
 
 def test_sampled_convention_is_the_trapezoid_of_the_samples():
     gains = ziegler_nichols(0.1)
     plant = pidjax.FOPDT(1.0, 1.0, 0.1)
-    response = pidjax.simulate(gains, plant, delay_model=pidjax.DFR2())
-    got = pidjax.evaluate(gains, plant, delay_model=pidjax.DFR2(), convention="sampled")
+    response = pidjax.simulate(gains, plant, loop=pidjax.Loop(pidjax.DFR2()))
+    got = pidjax.evaluate(gains, plant, loop=pidjax.Loop(pidjax.DFR2(), convention="sampled"))
     error = np.asarray(response.error)
     assert float(got.ise) == pytest.approx(np.trapezoid(error**2, dx=0.01), rel=1e-12)
     assert float(got.itae) == pytest.approx(np.trapezoid(response.time * np.abs(error), dx=0.01), rel=1e-12)
@@ -383,7 +384,7 @@ def test_dead_time_integrals(delay):
     reference = dead_time_reference(gains, delay, horizon)
     plant = pidjax.FOPDT(1.0, 1.0, delay)
     for dt in (0.01, 0.001):
-        got = pidjax.evaluate(gains, plant, dt=dt, horizon=horizon, convention="integral")
+        got = pidjax.evaluate(gains, plant, loop=pidjax.Loop(convention="integral", dt=dt, horizon=horizon))
         for name in NAMES:
             errors = np.abs(np.asarray(getattr(got, name)) / reference[name] - 1.0)
             assert np.all(errors < HERMITE_TOLERANCE), (delay, dt, name, errors)
@@ -397,12 +398,14 @@ def test_dead_time_integrals_at_an_itae_optimum():
     delay, horizon = 0.01, 15.0
     gains = np.array([[74.58911510771786, 74.29890203521276, 0.29682497312595923]])
     reference = dead_time_reference(gains, delay, horizon, nodes=20)
-    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), convention="integral")
+    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), loop=pidjax.Loop(convention="integral"))
     for name in NAMES:
         assert relative(getattr(got, name)[0], reference[name][0]) < HERMITE_TOLERANCE, name
     # The delay traced, on a grid of its own of 5 steps per delay (ITAE
     # 3.5e-5 off; 2.7e-4 at 3 steps, 1.4e-3 at 2).
-    traced = jax.jit(lambda d: pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, d), substeps=5, max_delay=0.02))
+    traced = jax.jit(
+        lambda d: pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, d), loop=pidjax.Loop(substeps=5, max_delay=0.02))
+    )
     got = traced(jnp.asarray(delay))
     for name in NAMES:
         assert relative(getattr(got, name)[0], reference[name][0]) < HERMITE_TOLERANCE, name
@@ -415,7 +418,7 @@ def test_a_delay_between_samples_is_aligned_by_the_default():
     plant = pidjax.FOPDT(1.0, 1.0, delay)
     gains = ziegler_nichols(delay, pidjax.Exact())
     reference = dead_time_reference(gains, delay, horizon, nodes=337)
-    got = pidjax.evaluate(gains, plant, horizon=horizon, convention="integral")
+    got = pidjax.evaluate(gains, plant, loop=pidjax.Loop(convention="integral", horizon=horizon))
     for name in NAMES:
         assert relative(getattr(got, name), reference[name][0]) < 1e-5, name
 
@@ -438,7 +441,9 @@ def test_a_delay_no_substeps_align_takes_its_own_grid(delay):
     for dt, substeps in ((0.01, None), (0.001, None), (0.01, 4)):
         if abs(horizon / dt - round(horizon / dt)) > 1e-9:
             continue
-        got = pidjax.evaluate(gains, plant, dt=dt, horizon=horizon, substeps=substeps, convention="integral")
+        got = pidjax.evaluate(
+            gains, plant, loop=pidjax.Loop(convention="integral", dt=dt, horizon=horizon, substeps=substeps)
+        )
         for name in NAMES:
             errors = np.abs(np.asarray(getattr(got, name)) / reference[name] - 1.0)
             assert np.all(errors < HERMITE_TOLERANCE), (delay, dt, substeps, name, errors)
@@ -451,9 +456,11 @@ def test_the_delay_grid_ends_at_the_horizon():
     delay, horizon, filter_time = 0.0997, 0.5, 0.05
     options = pidjax.PIDOptions(filter_time=filter_time)
     gains = ziegler_nichols(delay, pidjax.Exact()) * np.array([[1.0, 1.0, 1.0], [0.6, 0.8, 0.5]])
-    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), horizon=horizon, options=options, convention="integral")
-    cfg, _ = _api._loop_config(
-        pidjax.FOPDT(1.0, 1.0, delay), options, "exact", 4, 0.01, 51, None, None, False, integrals=True
+    got = pidjax.evaluate(
+        gains, pidjax.FOPDT(1.0, 1.0, delay), loop=pidjax.Loop(convention="integral", horizon=horizon, options=options)
+    )
+    cfg, _ = internal.loop_config(
+        pidjax.FOPDT(1.0, 1.0, delay), pidjax.Loop(horizon=0.5), options, False, integrals=True
     )
     assert cfg.tail == pytest.approx(0.1505, abs=1e-3) and cfg.dt == pytest.approx(delay / 10)
     for k, g in enumerate(gains):
@@ -483,7 +490,7 @@ def test_the_delay_grid_ends_at_the_horizon_with_an_ideal_derivative(horizon):
     assert np.all(np.asarray(pidjax.is_stable(gains, plant)))
     coarse = dead_time_integrals(gains, 1.0, 1.0, delay, horizon, 997)
     reference = extrapolated(coarse, dead_time_integrals(gains, 1.0, 1.0, delay, horizon, 1994))
-    got = pidjax.evaluate(gains, plant, horizon=horizon, convention="integral")
+    got = pidjax.evaluate(gains, plant, loop=pidjax.Loop(convention="integral", horizon=horizon))
     for name in NAMES:
         errors = np.abs(np.asarray(getattr(got, name)) / reference[name] - 1.0)
         assert np.all(errors < HERMITE_TOLERANCE), (name, errors)
@@ -495,11 +502,13 @@ def test_delays_no_substeps_align_in_one_batch():
     delays = np.array([0.0997, 0.1, 0.0997])
     plant = pidjax.FOPDT(1.0, 1.0, delays)
     gains = np.stack([ziegler_nichols(float(v), pidjax.Exact()) for v in delays]) * np.array([[1.0], [1.0], [0.7]])
-    together = pidjax.evaluate(gains, plant, horizon=3.0, convention="integral")
-    trajectory = pidjax.simulate(gains, plant, horizon=3.0, convention="integral")
+    together = pidjax.evaluate(gains, plant, loop=pidjax.Loop(convention="integral", horizon=3.0))
+    trajectory = pidjax.simulate(gains, plant, loop=pidjax.Loop(convention="integral", horizon=3.0), indices=True)
     assert trajectory.output.shape == (3, 301)
     for k, delay in enumerate(delays):
-        alone = pidjax.evaluate(gains[k], pidjax.FOPDT(1.0, 1.0, float(delay)), horizon=3.0, convention="integral")
+        alone = pidjax.evaluate(
+            gains[k], pidjax.FOPDT(1.0, 1.0, float(delay)), loop=pidjax.Loop(convention="integral", horizon=3.0)
+        )
         for name in NAMES:
             assert relative(getattr(together, name)[k], float(getattr(alone, name))) < 1e-12, (k, name)
             assert relative(getattr(trajectory.indices, name)[k], float(getattr(alone, name))) < 1e-12, (k, name)
@@ -523,7 +532,9 @@ def test_a_traced_delay_takes_a_grid_of_its_own(dt, substeps):
     @partial(jax.jit, static_argnums=1)
     def evaluate(d, step):
         plant = pidjax.FOPDT(1.0, 1.0, d)
-        return pidjax.evaluate(gains, plant, dt=dt, horizon=horizon, substeps=substeps, max_delay=0.3, step=step)
+        return pidjax.evaluate(
+            gains, plant, loop=pidjax.Loop(dt=dt, horizon=horizon, substeps=substeps, max_delay=0.3), response=step
+        )
 
     for step in ("setpoint", "load") if dt == 0.01 and substeps == 3 else ("setpoint",):
         reference = dead_time_reference(gains, delay, horizon, nodes=40, step=step)
@@ -540,7 +551,7 @@ def test_gradient_on_a_grid_of_its_own_matches_central_differences():
     gains = ziegler_nichols(delay, pidjax.Exact())
 
     def itae(g, d):
-        return pidjax.evaluate(g, pidjax.FOPDT(1.0, 1.0, d), substeps=3, max_delay=0.3).itae
+        return pidjax.evaluate(g, pidjax.FOPDT(1.0, 1.0, d), loop=pidjax.Loop(substeps=3, max_delay=0.3)).itae
 
     grad = np.asarray(jax.jit(jax.grad(itae))(jnp.asarray(gains), jnp.asarray(delay)))
     value = jax.jit(itae)
@@ -557,7 +568,9 @@ def test_a_traced_delay_shorter_than_the_least_step_takes_the_penalty():
     # than the kernel runs, so the index is not computed but penalised.
     # So does one beyond max_delay (the delay line would not hold it), or NaN.
     gains = ziegler_nichols(0.1, pidjax.Exact())
-    evaluate = jax.jit(lambda d: pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, d), substeps=2, max_delay=0.3))
+    evaluate = jax.jit(
+        lambda d: pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, d), loop=pidjax.Loop(substeps=2, max_delay=0.3))
+    )
     for delay in (0.004, 0.0, 0.31, np.nan):
         outside = evaluate(jnp.asarray(delay))
         assert float(outside.itae) == UNSTABLE_PENALTY and not bool(outside.stable), delay
@@ -575,17 +588,18 @@ def test_unaligned_delays_beyond_the_kernels_of_one_call(monkeypatch):
     delays = np.array([0.0997, 0.3331, 0.0])
     plant = pidjax.FOPDT(1.0, 1.0, delays)
     gains = np.stack([ziegler_nichols(max(float(v), 0.01), pidjax.Exact()) for v in delays])
-    together = pidjax.evaluate(gains, plant, horizon=3.0)
-    settings = {"delay_model": "exact", "pade_order": 4, "dt": 0.01, "n_samples": 301, "substeps": None}
-    settings.update(max_delay=None, with_trajectory=False, integrals=True)
-    cfg, mixed = _api._loop_config(plant, pidjax.PIDOptions(), **settings)
+    together = pidjax.evaluate(gains, plant, loop=pidjax.Loop(horizon=3.0))
+    loop = pidjax.Loop(horizon=3.0)
+    cfg, mixed = internal.loop_config(plant, loop, pidjax.PIDOptions(), with_trajectory=False, integrals=True)
     assert cfg.grid == (pytest.approx(0.0997 / 5), 0.01, 301) and mixed
     # simulate: the samples on the sample grid, the indices evaluate's.
-    trajectory = pidjax.simulate(gains, plant, horizon=3.0, substeps=4, convention="integral")
+    trajectory = pidjax.simulate(
+        gains, plant, loop=pidjax.Loop(convention="integral", horizon=3.0, substeps=4), indices=True
+    )
     assert trajectory.output.shape == (3, 301) and np.all(np.asarray(trajectory.stable))
-    with_substeps = pidjax.evaluate(gains, plant, horizon=3.0, substeps=4)
+    with_substeps = pidjax.evaluate(gains, plant, loop=pidjax.Loop(horizon=3.0, substeps=4))
     for k, delay in enumerate(delays):
-        alone = pidjax.evaluate(gains[k], pidjax.FOPDT(1.0, 1.0, float(delay)), horizon=3.0)
+        alone = pidjax.evaluate(gains[k], pidjax.FOPDT(1.0, 1.0, float(delay)), loop=pidjax.Loop(horizon=3.0))
         for name in NAMES:
             value = float(getattr(alone, name))
             assert relative(getattr(together, name)[k], value) < HERMITE_TOLERANCE, (k, name)
@@ -598,7 +612,9 @@ def test_dead_time_load_integrals():
     delay, horizon = 0.1, 8.0
     gains = controllers(delay)[0][:2]
     reference = dead_time_reference(gains, delay, horizon, step="load")
-    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), horizon=horizon, step="load", convention="integral")
+    got = pidjax.evaluate(
+        gains, pidjax.FOPDT(1.0, 1.0, delay), loop=pidjax.Loop(convention="integral", horizon=horizon), response="load"
+    )
     for name in NAMES:
         assert np.all(np.abs(np.asarray(getattr(got, name)) / reference[name] - 1.0) < DEAD_TIME_TOLERANCE)
 
@@ -610,7 +626,9 @@ def test_dead_time_with_filter_against_a_high_order_pade_loop():
     delay, filter_time = 0.1, 0.01
     gains = controllers(delay)[0][:3]
     options = pidjax.PIDOptions(filter_time=filter_time)
-    got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), options=options, convention="integral")
+    got = pidjax.evaluate(
+        gains, pidjax.FOPDT(1.0, 1.0, delay), loop=pidjax.Loop(convention="integral", options=options)
+    )
     for k, g in enumerate(gains):
         num, den = closed_loop(g, plant_polynomials("fopdt"), delay_polynomials("pade", delay, order=10), filter_time)
         reference = rational_integrals(num, den, 15.0)
@@ -624,15 +642,14 @@ def test_indices_do_not_depend_on_the_sample_time():
     plant = pidjax.FOPDT(1.0, 1.0, 0.1)
     gains = ziegler_nichols(0.1)
     limits = pidjax.PIDOptions(output_limits=(-5.0, 5.0))
-    for kwargs, tolerance in (
-        ({"delay_model": pidjax.DFR2()}, RATIONAL_TOLERANCE),
-        ({"delay_model": pidjax.Exact()}, DEAD_TIME_TOLERANCE),
-        ({"delay_model": pidjax.Exact(), "options": limits, "substeps": 10}, DEAD_TIME_TOLERANCE),
+    for loop, tolerance in (
+        (pidjax.Loop(pidjax.DFR2()), RATIONAL_TOLERANCE),
+        (pidjax.Loop(), DEAD_TIME_TOLERANCE),
+        (pidjax.Loop(options=limits, substeps=10), DEAD_TIME_TOLERANCE),
     ):
-        coarse = pidjax.evaluate(gains, plant, dt=0.01, **kwargs, convention="integral")
-        fine_kwargs = dict(kwargs)
-        if "substeps" in fine_kwargs:
-            fine_kwargs["substeps"] = 5  # the same internal step
-        fine = pidjax.evaluate(gains, plant, dt=0.005, **fine_kwargs, convention="integral")
+        coarse = pidjax.evaluate(gains, plant, loop=loop)
+        # Half the sample time; with given substeps the same internal step.
+        fine_loop = dataclasses.replace(loop, dt=0.005, substeps=None if loop.substeps is None else 5)
+        fine = pidjax.evaluate(gains, plant, loop=fine_loop)
         for name in NAMES:
-            assert relative(getattr(coarse, name), float(getattr(fine, name))) < tolerance, (kwargs, name)
+            assert relative(getattr(coarse, name), float(getattr(fine, name))) < tolerance, (loop, name)

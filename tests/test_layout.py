@@ -20,7 +20,7 @@ LAYERS = (
     ("tuning", "paper"),
     ("scale",),
     ("studies",),
-    ("_cli",),
+    ("_cli", "internal"),
 )
 RANK = {unit: rank for rank, units in enumerate(LAYERS) for unit in units}
 

@@ -9,19 +9,17 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.signal
+from conftest import compilations
 from loops import controller_polynomials, delay_polynomials, load_loop, plant_of, plant_polynomials
 from reference import dead_time_reference, rational_integrals
 
 import pidjax
-from pidjax.analysis import evaluation as _api
-from pidjax.tuning import tune as _tune
 
 DT, HORIZON = 0.01, 15.0
 TIME = np.arange(int(round(HORIZON / DT)) + 1) * DT
 GAINS = np.array([[1.2, 0.9, 0.3], [0.8, 0.6, 0.0], [2.0, 1.5, 0.5]])
 PLANT = pidjax.FOPDT(1.0, 1.0, 0.25)
-MODEL = {"delay_model": pidjax.Pade(6)}
-LOOP = pidjax.Loop(**MODEL)
+LOOP = pidjax.Loop(pidjax.Pade(6))
 GA = pidjax.GA(population=20, generations=10)
 SMALL = {"loop": LOOP, "search": (GA, pidjax.Refine(steps=10))}
 
@@ -44,7 +42,7 @@ def test_rational_load_step_matches_scipy(kind, model, filter_time):
     plant = plant_of(kind, 0.3)
     options = pidjax.PIDOptions(filter_time=filter_time, setpoint_weight=0.3, derivative_setpoint_weight=0.0)
     gains = GAINS[:2] if kind == "ipdt" else GAINS
-    ours = pidjax.simulate(gains, plant, delay_model=model, step="load", options=options)
+    ours = pidjax.simulate(gains, plant, loop=pidjax.Loop(model, options=options), response="load")
     assert np.all(np.asarray(ours.stable))
     for g, y in zip(gains, np.asarray(ours.output), strict=True):
         delay = delay_polynomials(model.name, 0.3, model.order)
@@ -58,10 +56,10 @@ def test_exact_load_step_matches_dead_time_reference(delay):
     """True dead time: the load response matches the independent
     output-form integration (tests/reference.py) to 1e-6, and its indices
     the reference's integrals to 1e-5 relative."""
-    ours = pidjax.simulate(GAINS, PLANT._replace(delay=delay), step="load", substeps=10)
+    ours = pidjax.simulate(GAINS, PLANT._replace(delay=delay), loop=pidjax.Loop(substeps=10), response="load")
     reference = dead_time_reference(GAINS, 1.0, 1.0, delay, DT, TIME.size, 40, load=True)
     np.testing.assert_allclose(np.asarray(ours.output), reference, atol=1e-6)
-    indices = pidjax.evaluate(GAINS, PLANT._replace(delay=delay), step="load", substeps=10)
+    indices = pidjax.evaluate(GAINS, PLANT._replace(delay=delay), loop=pidjax.Loop(substeps=10), response="load")
     expected = np.trapezoid(np.abs(reference), TIME, axis=1)
     np.testing.assert_allclose(np.asarray(indices.iae), expected, rtol=1e-5)
 
@@ -84,7 +82,7 @@ def test_load_integral_is_one_over_ki(model, options, rtol):
     """Closed form: with integral action the integrator must cancel the
     load, so the integral of the load response is ``1 / Ki`` exactly (the
     final value theorem on ``P / (s (1 + C P))``), whatever the delay model."""
-    response = pidjax.simulate(GAINS, PLANT, delay_model=model, step="load", options=options, horizon=40.0)
+    response = pidjax.simulate(GAINS, PLANT, loop=pidjax.Loop(model, horizon=40.0, options=options), response="load")
     integral = np.trapezoid(np.asarray(response.output), np.asarray(response.time), axis=1)
     np.testing.assert_allclose(integral, 1.0 / GAINS[:, 1], rtol=rtol)
 
@@ -96,7 +94,7 @@ def test_saturating_actuator_under_a_load():
     from winding up), while limits of +-1.2 let it return to 0."""
     for limit, final in ((0.9, 0.1), (1.2, 0.0)):
         options = pidjax.PIDOptions(output_limits=(-limit, limit))
-        response = pidjax.simulate(GAINS, PLANT, step="load", options=options, horizon=30.0)
+        response = pidjax.simulate(GAINS, PLANT, loop=pidjax.Loop(horizon=30.0, options=options), response="load")
         control = np.asarray(response.control)
         assert np.all(np.abs(control) <= limit + 1e-12)
         np.testing.assert_allclose(np.asarray(response.output)[:, -1], final, atol=1e-3)
@@ -106,8 +104,8 @@ def test_saturating_actuator_under_a_load():
 def test_load_float32_against_float64():
     """float32 load responses follow float64 to 2 % in every index (the bias
     of float32 round-off, as for the setpoint step)."""
-    f32 = pidjax.evaluate(GAINS.astype(np.float32), pidjax.FOPDT(*(np.float32(v) for v in PLANT)), step="load")
-    f64 = pidjax.evaluate(GAINS, PLANT, step="load")
+    f32 = pidjax.evaluate(GAINS.astype(np.float32), pidjax.FOPDT(*(np.float32(v) for v in PLANT)), response="load")
+    f64 = pidjax.evaluate(GAINS, PLANT, response="load")
     assert f32.iae.dtype == jnp.float32
     for name in pidjax.INDEX_NAMES:
         np.testing.assert_allclose(np.asarray(getattr(f32, name)), np.asarray(getattr(f64, name)), rtol=2e-2)
@@ -120,10 +118,10 @@ def _with_options(options, **changes):
 
 def test_bad_step_and_goal_arguments():
     """Misuse raises ValueError naming the argument, before any compilation."""
-    with pytest.raises(ValueError, match="step must be one of 'setpoint', 'load'"):
-        pidjax.evaluate(GAINS, PLANT, step="disturbance")
-    with pytest.raises(ValueError, match="step must be one of"):
-        pidjax.simulate(GAINS, PLANT, step=None)
+    with pytest.raises(ValueError, match="response must be one of 'setpoint', 'load'"):
+        pidjax.evaluate(GAINS, PLANT, response="disturbance")
+    with pytest.raises(ValueError, match="response must be one of"):
+        pidjax.simulate(GAINS, PLANT, response=None)
     with pytest.raises(ValueError, match="Goal.objective must be one of"):
         pidjax.tune(PLANT, goal=pidjax.Goal(objective="regulation"), **SMALL)
     for weight in (0.0, -1.0, float("inf"), 1e4, True, "1", np.array([1.0])):
@@ -168,12 +166,10 @@ def test_combined_objective_with_the_setpoint_weight_tuned():
     np.testing.assert_allclose(result.load["peak"], np.max(np.abs(_scipy_step(*load_polynomials))), rtol=1e-6)
     row = result.row()
     assert row["setpoint_weight"] == b and row["load_iae"] == result.load["iae"] and row["objective"] == "combined"
-    cached = _tune._compiled.cache_info().currsize
-    sizes = _api._evaluate_flat._cache_size(), _api._simulate_flat._cache_size()
-    again = pidjax.tune(PLANT, "IAE", **settings)
+    with compilations() as count:
+        again = pidjax.tune(PLANT, "IAE", **settings)
     assert again.gains == result.gains and again.setpoint_weight == b
-    assert _tune._compiled.cache_info().currsize == cached
-    assert (_api._evaluate_flat._cache_size(), _api._simulate_flat._cache_size()) == sizes
+    assert count[0] == 0
 
 
 @pytest.mark.slow
@@ -184,7 +180,7 @@ def test_load_objective_rejects_loads_better():
     settings = {**SMALL, "search": (dataclasses.replace(GA, generations=30), pidjax.Refine(steps=50))}
     for_load = pidjax.tune(PLANT, "IAE", goal=pidjax.Goal(objective="load"), **settings)
     for_setpoint = pidjax.tune(PLANT, "IAE", **settings)
-    load_of_setpoint = float(pidjax.evaluate(for_setpoint.gains, PLANT, step="load", **MODEL).iae)
+    load_of_setpoint = float(pidjax.evaluate(for_setpoint.gains, PLANT, loop=LOOP, response="load").iae)
     assert for_load.value < 0.9 * load_of_setpoint
     np.testing.assert_allclose(for_load.value, for_load.load["iae"], rtol=1e-9)
     assert for_setpoint.value < for_load.indices["iae"]
@@ -235,8 +231,8 @@ def test_tuning_through_a_saturating_actuator():
     limited simulation gives the tuned gains."""
     options = pidjax.PIDOptions(output_limits=(-2.0, 2.0))
     result = pidjax.tune(PLANT, "IAE", **_with_options(options))
-    assert result.status == "ok" and result.step["peak_control"] <= 2.0 + 1e-12
-    check = pidjax.evaluate(result.gains, PLANT, options=options, **MODEL)
+    assert result.status == "ok" and result.step_metrics["peak_control"] <= 2.0 + 1e-12
+    check = pidjax.evaluate(result.gains, PLANT, loop=dataclasses.replace(LOOP, options=options))
     np.testing.assert_allclose(result.value, float(check.iae), rtol=1e-9)
 
 
@@ -248,7 +244,7 @@ def test_load_ise_optimum_matches_zhuang_atherton():
     optimal) with every gain within 10 % of theirs."""
     plant = PLANT._replace(delay=0.5)
     rule = np.asarray(pidjax.rules.zhuang_atherton(plant, criterion="ISE", target="disturbance"))
-    published = float(pidjax.evaluate(rule, plant, step="load").ise)
+    published = float(pidjax.evaluate(rule, plant, response="load").ise)
     search = (pidjax.GA(population=30, generations=40), pidjax.Refine(steps=50))
     result = pidjax.tune(plant, "ISE", goal=pidjax.Goal(objective="load"), search=search)
     assert result.value <= 1.005 * published

@@ -9,7 +9,7 @@ import scipy.optimize
 from loops import delay_polynomials, exact_loop, open_loop, plant_polynomials
 
 import pidjax
-from pidjax.models.delay import delay_model_of
+from pidjax.internal import delay_model_of
 
 RTOL = 1e-5
 
@@ -22,7 +22,7 @@ def test_rational_margins_match_python_control(model, order):
     delay_model = delay_model_of(model, order)
     zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant, delay_model=delay_model))
     gains = zn * rng.uniform(0.3, 1.0, size=(5, 3))
-    ours = pidjax.margins(gains, plant, delay_model=delay_model)
+    ours = pidjax.margins(gains, plant, loop=pidjax.Loop(delay_model))
     assert bool(np.all(ours.stable))
     for i, g in enumerate(gains):
         loop = open_loop(g, plant_polynomials("fopdt"), delay_polynomials(model, delay, order))
@@ -36,7 +36,7 @@ def test_rational_margins_match_python_control(model, order):
         assert float(ours.ms[i]) == pytest.approx(max(1.0 / sm, 1.0 / abs(1.0 + limit)), rel=RTOL)
         assert float(ours.phase_crossover_frequency[i]) == pytest.approx(wpc, rel=RTOL)
         assert float(ours.gain_crossover_frequency[i]) == pytest.approx(wgc, rel=RTOL)
-        assert float(ours.stability_margin[i]) == pytest.approx(g[0] * gm, rel=RTOL)
+        assert float(ours.critical_kp[i]) == pytest.approx(g[0] * gm, rel=RTOL)
 
 
 @pytest.mark.parametrize("delay", [0.05, 0.4, 1.0])
@@ -72,7 +72,7 @@ def test_exact_margins_are_the_stability_boundary(delay):
     longer = pidjax.FOPDT(1.0, 1.0, np.array([delay + 0.99 * dm, delay + 1.01 * dm]))
     assert list(np.asarray(pidjax.is_stable(g, longer))) == [True, False]
     # The simulation agrees: the marginally unstable loop grows, the other decays.
-    indices = pidjax.evaluate(scaled, plant, horizon=60.0)
+    indices = pidjax.evaluate(scaled, plant, loop=pidjax.Loop(horizon=60.0))
     assert list(np.asarray(indices.stable)) == [True, False]
 
 

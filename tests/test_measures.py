@@ -13,9 +13,9 @@ def test_step_info_agrees(model):
     plant = pidjax.FOPDT(1.0, 1.0, 0.25)
     zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant, delay_model=pidjax.DFR2()))
     gains = zn * rng.uniform(0.3, 1.0, size=(6, 3))
-    trajectory = pidjax.simulate(gains, plant, delay_model=model)
-    ours = pidjax.step_metrics(gains, plant, delay_model=model)
-    ours_10_90 = pidjax.step_metrics(gains, plant, delay_model=model, rise_limits=(0.1, 0.9), settling_band=0.02)
+    trajectory = pidjax.simulate(gains, plant, loop=pidjax.Loop(model))
+    ours = pidjax.step_metrics(gains, plant, loop=pidjax.Loop(model))
+    ours_10_90 = pidjax.step_metrics(gains, plant, loop=pidjax.Loop(model), rise_limits=(0.1, 0.9), settling_band=0.02)
     t = np.asarray(trajectory.time)
     for i, y in enumerate(np.asarray(trajectory.output)):
         info = control.step_info(y, t, yfinal=1.0, SettlingTimeThreshold=0.05, RiseTimeLimits=(0.0, 0.95))
@@ -35,10 +35,10 @@ def test_final_value_without_integral_action():
     """P control of K/(Ts+1): y_final = K Kp / (1 + K Kp), checked against the response."""
     plant = pidjax.FOPDT(2.0, 1.0, 0.1)
     gains = np.array([0.8, 0.0, 0.0])
-    metrics = pidjax.step_metrics(gains, plant, horizon=30.0)
+    metrics = pidjax.step_metrics(gains, plant, loop=pidjax.Loop(horizon=30.0))
     expected = 2.0 * 0.8 / (1 + 2.0 * 0.8)
     assert float(metrics.final_value) == pytest.approx(expected, rel=1e-12)
-    y = pidjax.simulate(gains, plant, horizon=30.0).output
+    y = pidjax.simulate(gains, plant, loop=pidjax.Loop(horizon=30.0)).output
     assert float(y[-1]) == pytest.approx(expected, rel=1e-9)
     assert float(metrics.steady_state_error) == pytest.approx(1 - expected, rel=1e-12)
 

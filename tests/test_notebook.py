@@ -55,4 +55,4 @@ def test_robust_notebook_runs():
     assert robust.status == "ok" and robust.constraints["ms"]["value"] <= 1.4
     assert len(namespace["front"].rows) == 6 and len(namespace["history"]) == 4
     assert namespace["two_dof"].objective == "combined" and 0 <= namespace["two_dof"].setpoint_weight <= 1
-    assert len(namespace["effort"].rows) == 5 and namespace["saturated"].step["peak_control"] <= 2.0 + 1e-12
+    assert len(namespace["effort"].rows) == 5 and namespace["saturated"].step_metrics["peak_control"] <= 2.0 + 1e-12

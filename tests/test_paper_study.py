@@ -8,11 +8,9 @@ import pytest
 import scipy.stats
 
 import pidjax
-from pidjax import paper
-from pidjax._cli import main
-from pidjax.analysis.measures import INDEX_NAMES
-from pidjax.studies import paper_beyond as _paper_beyond
-from pidjax.studies.paper_study import reconstruct_iterative_method
+from pidjax import INDEX_NAMES, internal, paper
+from pidjax.internal import cli as main
+from pidjax.internal import reconstruct_iterative_method
 
 
 def test_iterative_method_is_reconstructed_from_its_table2_row():
@@ -23,13 +21,13 @@ def test_iterative_method_is_reconstructed_from_its_table2_row():
     gains, residual = reconstruct_iterative_method()
     assert gains.shape == (9, 3) and np.all(residual < 0.01)
     plant = pidjax.FOPDT(1.0, 1.0, np.asarray(paper.DELAYS))
-    values = pidjax.evaluate(gains, plant, **paper.LOOP.keywords())
+    values = pidjax.evaluate(gains, plant, loop=paper.LOOP)
     assert np.all(np.asarray(values.stable))
     published = paper.table2("iterative_method")
     for j, delay in enumerate(paper.DELAYS):
         ratio = float(values.ise[j]) / published[delay]["ISE"]
         assert abs(np.log(ratio)) < 0.03
-    sm = np.mean(np.asarray(pidjax.margins(gains, plant, delay_model=pidjax.DFR2()).stability_margin))
+    sm = np.mean(np.asarray(pidjax.margins(gains, plant, loop=pidjax.Loop(pidjax.DFR2())).critical_kp))
     np.testing.assert_allclose(sm, paper.table1()["stability_margin"]["iterative_method"], rtol=0.02)
 
 
@@ -83,7 +81,7 @@ def _check_true_delay_tables(folder):
         ]
     )
     plant = pidjax.FOPDT(1.0, 1.0, np.array([float(r["delay"]) for r in picked]))
-    values = pidjax.evaluate(gains, plant, **_paper_beyond.TRUE_LOOP.keywords())
+    values = pidjax.evaluate(gains, plant, loop=internal.TRUE_LOOP)
     for k, row in enumerate(picked):
         np.testing.assert_allclose(float(row["true"]), float(getattr(values, row["index"].lower())[k]), rtol=1e-9)
     value = {(r["method"], r["delay"], r["index"], m): r[m] for r in indices for m in ("dfr", "true")}
@@ -107,14 +105,14 @@ def test_bounds_study_counts_runs_against_the_best_any_arm_found():
     the totals add the cells up."""
     delays = np.asarray(paper.DELAYS)
     zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(pidjax.FOPDT(1.0, 1.0, delays), delay_model=pidjax.DFR2()))
-    box = _paper_beyond.paper_style_bounds(zn, zn * [0.8, 0.5, 0.7])
+    box = internal.paper_style_bounds(zn, zn * [0.8, 0.5, 0.7])
     np.testing.assert_allclose(box[:, 0], zn * [0.4, 0.25, 0.35])
     np.testing.assert_allclose(box[:, 1], zn * 2)
     default = pidjax.sweep(paper.DELAYS, INDEX_NAMES, 2, loop=paper.LOOP, search=SMALL_GA)
     cells = {}
     for result in default.results:
         cells.setdefault((result.delay, result.index), []).append(result)
-    study = _paper_beyond.bounds_study(cells, box, 2, SMALL_GA.generations, population=SMALL_GA.population)
+    study = internal.bounds_study(cells, box, 2, SMALL_GA.generations, population=SMALL_GA.population)
     rows = study["rows"]
     assert len(rows) == 45 * 3
     for j, delay in enumerate(paper.DELAYS):
@@ -139,13 +137,13 @@ def test_true_delay_reoptimised_is_the_true_optimum_of_its_cells():
     zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(pidjax.FOPDT(1.0, 1.0, delays), delay_model=pidjax.DFR2()))
     gains = {f"ga_{n.upper()}": zn * 0.6 for n in INDEX_NAMES}
     labels = {m: m.replace("ga_", "GA ") for m in gains}
-    check = _paper_beyond.true_delay_check(gains, labels)
-    result = _paper_beyond.true_delay_reoptimised(check, 1, SMALL_GA.generations, population=SMALL_GA.population)
+    check = internal.true_delay_check(gains, labels)
+    result = internal.true_delay_reoptimised(check, 1, SMALL_GA.generations, population=SMALL_GA.population)
     rows = result["rows"]
     assert len(rows) == 45
     found = np.array([[r["kp_true"], r["ki_true"], r["kd_true"]] for r in rows])
     plant = pidjax.FOPDT(1.0, 1.0, np.array([r["delay"] for r in rows]))
-    values = pidjax.evaluate(found, plant, **_paper_beyond.TRUE_LOOP.keywords())
+    values = pidjax.evaluate(found, plant, loop=internal.TRUE_LOOP)
     for k, row in enumerate(rows):
         np.testing.assert_allclose(row["true_optimum"], float(getattr(values, row["index"].lower())[k]), rtol=1e-9)
         excess = 100 * (row["dfr_optimum_on_true"] / row["true_optimum"] - 1)

@@ -27,20 +27,20 @@ def absurd_gains(rng, count):
 def test_thousands_of_absurd_gains_stay_finite(model, plant):
     rng = np.random.default_rng(11)
     gains = absurd_gains(rng, 3000)
-    indices = pidjax.evaluate(gains, plant, delay_model=model)
+    indices = pidjax.evaluate(gains, plant, loop=pidjax.Loop(model))
     for name in pidjax.INDEX_NAMES:
         values = np.asarray(getattr(indices, name))
         assert np.all(np.isfinite(values)), name
         assert np.all(values >= 0) and np.all(values <= pidjax.UNSTABLE_PENALTY)
         assert np.all(values[~np.asarray(indices.stable)] == pidjax.UNSTABLE_PENALTY)
     assert 0 < np.mean(indices.stable) < 1
-    trajectory = pidjax.simulate(gains[:500], plant, delay_model=model)
+    trajectory = pidjax.simulate(gains[:500], plant, loop=pidjax.Loop(model))
     for field in ("output", "control", "error"):
         assert np.all(np.isfinite(np.asarray(getattr(trajectory, field)))), field
-    metrics = pidjax.step_metrics(gains[:500], plant, delay_model=model)
+    metrics = pidjax.step_metrics(gains[:500], plant, loop=pidjax.Loop(model))
     for field, values in metrics._asdict().items():
         assert not np.any(np.isnan(np.asarray(values, float))), field
-    margins = pidjax.margins(gains[:500], plant, delay_model=model)
+    margins = pidjax.margins(gains[:500], plant, loop=pidjax.Loop(model))
     for field, values in margins._asdict().items():
         assert not np.any(np.isnan(np.asarray(values, float))), field
 
@@ -48,7 +48,7 @@ def test_thousands_of_absurd_gains_stay_finite(model, plant):
 def test_limited_actuator_with_absurd_gains():
     rng = np.random.default_rng(5)
     options = pidjax.PIDOptions(output_limits=(-2.0, 2.0))
-    indices = pidjax.evaluate(absurd_gains(rng, 1000), pidjax.FOPDT(1.0, 1.0, 0.1), options=options)
+    indices = pidjax.evaluate(absurd_gains(rng, 1000), pidjax.FOPDT(1.0, 1.0, 0.1), loop=pidjax.Loop(options=options))
     assert np.all(np.isfinite(np.asarray(indices.ise)))
 
 
@@ -67,7 +67,7 @@ def test_indices_never_below_zero(convention):
     -1e-13 (found by the heavy hypothesis profile); every index is >= 0."""
     gains = np.array([[5.40845585e07, 2.14659123e07, 3.55372709e07], [1.34587542e08, 7.81311401e07, 2.64455630e07]])
     indices = pidjax.evaluate(
-        gains, pidjax.IPDT(1.0, 0.0), delay_model=pidjax.DFR2(), dt=0.01, horizon=5.0, convention=convention
+        gains, pidjax.IPDT(1.0, 0.0), loop=pidjax.Loop(pidjax.DFR2(), convention=convention, dt=0.01, horizon=5.0)
     )
     assert np.all(np.asarray(indices.stable))
     for name in pidjax.INDEX_NAMES:

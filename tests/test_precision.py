@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import compilations
 
 import pidjax
 
@@ -29,33 +30,33 @@ def test_evaluate_without_x64_is_float64_arithmetic():
     float32 arithmetic, whose ITAE here is more than 1e-5 off (rounding
     the float64 result to float32 would be 1e-7 off). A second call
     does not recompile."""
-    reference = pidjax.evaluate(GAINS, PLANT, delay_model=pidjax.DFR2())
+    reference = pidjax.evaluate(GAINS, PLANT, loop=pidjax.Loop(pidjax.DFR2()))
     with jax.enable_x64(False):
-        default = pidjax.evaluate(GAINS, PLANT, delay_model=pidjax.DFR2())
-        asked = pidjax.evaluate(GAINS.astype(np.float32), PLANT, delay_model=pidjax.DFR2())
-        trajectory = pidjax.simulate(GAINS, PLANT, delay_model=pidjax.DFR2())
-        margin = pidjax.margins(GAINS, PLANT, delay_model=pidjax.DFR2())
-        step = pidjax.step_metrics(GAINS, PLANT, delay_model=pidjax.DFR2())
-        size = pidjax.analysis.evaluation._evaluate_flat._cache_size()
-        pidjax.evaluate(GAINS * 1.1, PLANT, delay_model=pidjax.DFR2())
-        assert pidjax.analysis.evaluation._evaluate_flat._cache_size() == size
+        default = pidjax.evaluate(GAINS, PLANT, loop=pidjax.Loop(pidjax.DFR2()))
+        asked = pidjax.evaluate(GAINS.astype(np.float32), PLANT, loop=pidjax.Loop(pidjax.DFR2()))
+        trajectory = pidjax.simulate(GAINS, PLANT, loop=pidjax.Loop(pidjax.DFR2()))
+        margin = pidjax.margins(GAINS, PLANT, loop=pidjax.Loop(pidjax.DFR2()))
+        step = pidjax.step_metrics(GAINS, PLANT, loop=pidjax.Loop(pidjax.DFR2()))
+        with compilations() as count:
+            pidjax.evaluate(GAINS * 1.1, PLANT, loop=pidjax.Loop(pidjax.DFR2()))
+        assert count[0] == 0
     assert default.itae.dtype == asked.itae.dtype == trajectory.output.dtype == margin.ms.dtype == jnp.float32
     for name in pidjax.INDEX_NAMES:
         np.testing.assert_allclose(getattr(default, name), getattr(reference, name), rtol=1e-6)
     assert np.max(np.abs(np.asarray(asked.itae) / np.asarray(reference.itae) - 1)) > 1e-5
-    np.testing.assert_allclose(margin.ms, pidjax.margins(GAINS, PLANT, delay_model=pidjax.DFR2()).ms, rtol=1e-6)
-    full = pidjax.step_metrics(GAINS, PLANT, delay_model=pidjax.DFR2())
+    np.testing.assert_allclose(margin.ms, pidjax.margins(GAINS, PLANT, loop=pidjax.Loop(pidjax.DFR2())).ms, rtol=1e-6)
+    full = pidjax.step_metrics(GAINS, PLANT, loop=pidjax.Loop(pidjax.DFR2()))
     np.testing.assert_allclose(step.overshoot_percent, full.overshoot_percent, rtol=1e-6)
     np.testing.assert_allclose(
-        trajectory.output, pidjax.simulate(GAINS, PLANT, delay_model=pidjax.DFR2()).output, atol=1e-6
+        trajectory.output, pidjax.simulate(GAINS, PLANT, loop=pidjax.Loop(pidjax.DFR2())).output, atol=1e-6
     )
 
 
 def test_traced_float32_stays_float32():
     """Inside a caller's float32 trace the arithmetic is the tracer's."""
     with jax.enable_x64(False):
-        traced = jax.jit(lambda g: pidjax.evaluate(g, PLANT, delay_model=pidjax.DFR2()).itae)(jnp.asarray(GAINS))
-        direct = pidjax.evaluate(GAINS.astype(np.float32), PLANT, delay_model=pidjax.DFR2()).itae
+        traced = jax.jit(lambda g: pidjax.evaluate(g, PLANT, loop=pidjax.Loop(pidjax.DFR2())).itae)(jnp.asarray(GAINS))
+        direct = pidjax.evaluate(GAINS.astype(np.float32), PLANT, loop=pidjax.Loop(pidjax.DFR2())).itae
     assert traced.dtype == jnp.float32
     np.testing.assert_allclose(traced, direct, rtol=1e-5)
 
@@ -78,7 +79,7 @@ def test_tuning_is_float64_whatever_the_flag():
     assert retuned_off == retuned_on
     single = pidjax.tune(PLANT, "ITAE", precision="float32", **SMALL)
     assert single.status == "ok"
-    itae = float(pidjax.evaluate(np.asarray(single.gains), PLANT, delay_model=pidjax.DFR2()).itae)
+    itae = float(pidjax.evaluate(np.asarray(single.gains), PLANT, loop=pidjax.Loop(pidjax.DFR2())).itae)
     np.testing.assert_allclose(single.indices["itae"], itae, rtol=1e-9)
     assert single.value != pytest.approx(itae, rel=1e-6)
 

@@ -13,7 +13,7 @@ PLANT = pidjax.FOPDT(1.0, 1.0, np.array([0.1, 1.0]))
 
 
 def _ise(gains):
-    return pidjax.evaluate(gains, PLANT, **paper.LOOP.keywords()).ise
+    return pidjax.evaluate(gains, PLANT, loop=paper.LOOP).ise
 
 
 def test_refine_descends_inside_the_box_and_never_worsens():

@@ -34,7 +34,7 @@ def test_retuner_follows_a_drifting_delay_without_recompiling():
     first = run()
     assert not COMPILES
     for delay, result in zip(delays, first, strict=True):
-        value = pidjax.evaluate(result["gains"], pidjax.FOPDT(1.0, 1.0, delay), delay_model=pidjax.Pade()).itae
+        value = pidjax.evaluate(result["gains"], pidjax.FOPDT(1.0, 1.0, delay), loop=pidjax.Loop(pidjax.Pade())).itae
         np.testing.assert_allclose(result["value"], float(value), rtol=1e-9)
     assert [r["value"] for r in run()] == [r["value"] for r in first]
 
@@ -48,7 +48,7 @@ def test_retuner_rejects_bad_plants():
         exact.update(pidjax.FOPDT(1.0, 1.0, 0.5))
     # Its least internal step is 0.01 s (5 per half the first delay, 0.02 s,
     # rounded up to a whole substep).
-    with pytest.raises(ValueError, match=r"plant.delay must be in \[dt / substeps = 0.01"):
+    with pytest.raises(ValueError, match=r"plant.delay must be in \[Loop.dt / Loop.substeps = 0.01"):
         exact.update(pidjax.FOPDT(1.0, 1.0, 0.005))
     with pytest.raises(ValueError, match="index"):
         pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, 0.2), "XYZ")

@@ -150,8 +150,8 @@ def test_optimum_rules_are_near_the_optimum_of_their_criterion(rule, index):
     center = np.asarray(rules.RULES[rule](plant))
     axes = [c * np.linspace(0.75, 1.25, 11) for c in center]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    values = np.asarray(getattr(pidjax.evaluate(grid, plant, horizon=30.0), index))
-    own = float(getattr(pidjax.evaluate(center, plant, horizon=30.0), index))
+    values = np.asarray(getattr(pidjax.evaluate(grid, plant, loop=pidjax.Loop(horizon=30.0)), index))
+    own = float(getattr(pidjax.evaluate(center, plant, loop=pidjax.Loop(horizon=30.0)), index))
     assert own <= values.min() * 1.03
 
 
@@ -232,7 +232,7 @@ def test_ist2e_rule_is_near_the_optimum_of_its_criterion():
     center = np.asarray(rules.zhuang_atherton(plant, criterion="IST2E"))
     axes = [c * np.linspace(0.75, 1.25, 9) for c in center]
     grid = np.concatenate([center[None], np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)])
-    trajectory = pidjax.simulate(grid, plant, horizon=30.0)
+    trajectory = pidjax.simulate(grid, plant, loop=pidjax.Loop(horizon=30.0))
     t, e = np.asarray(trajectory.time), np.asarray(trajectory.error)
     values = np.trapezoid(t**2 * e**2, t, axis=-1)
     assert values[0] <= values[1:].min() * 1.10

@@ -95,7 +95,7 @@ import pidjax
 assert len(jax.devices()) == 4, jax.devices()
 small = {small}
 # Delays of one integration grid for the rational model (see
-# _api._rational_phases): every chunk of 3 runs one compiled program, where
+# internal.rational_phases): every chunk of 3 runs one compiled program, where
 # delays from 0.1 to 1 s had compiled one program per chunk.
 delays = [0.7, 0.8, 0.9, 1.0, 1.1]
 for model in {models}:

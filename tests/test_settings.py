@@ -9,10 +9,10 @@ import threading
 import numpy as np
 import optax
 import pytest
+from conftest import compilations
 
 import pidjax
 from pidjax import DFR2, GA, Exact, Goal, Loop, Pade, Refine
-from pidjax.tuning import tune as _tune
 
 PLANT = pidjax.FOPDT(1.0, 1.0, 0.2)
 TINY = GA(population=8, generations=3)
@@ -60,8 +60,11 @@ def test_a_setting_checks_itself_when_made(make, message):
         (lambda: pidjax.tune(PLANT, search=(TINY, Refine(), Refine())), "search must be GA"),
         (lambda: pidjax.sweep([0.1], search=[Refine(), TINY]), "search must be GA"),
         (lambda: pidjax.pareto(PLANT, precision="float16"), "precision must be one of"),
-        (lambda: pidjax.evaluate([1.0, 1.0, 0.1], PLANT, delay_model="dfr2"), "delay_model must be pidjax.Exact()"),
-        (lambda: pidjax.margins([1.0, 1.0, 0.1], PLANT, delay_model=Pade), "delay_model must be pidjax.Exact()"),
+        (
+            lambda: pidjax.evaluate([1.0, 1.0, 0.1], PLANT, loop=pidjax.Loop("dfr2")),
+            "delay_model must be pidjax.Exact()",
+        ),
+        (lambda: pidjax.margins([1.0, 1.0, 0.1], PLANT, loop=pidjax.Loop(Pade)), "delay_model must be pidjax.Exact()"),
         (lambda: pidjax.ultimate(PLANT, delay_model=None), "delay_model must be pidjax.Exact()"),
         (lambda: pidjax.Retuner(PLANT, search=GA(encoding="gains")), "search must be a pidjax.GA of encoding"),
         (lambda: pidjax.Retuner(PLANT, loop=Loop(options=pidjax.PIDOptions())), "loop must be a pidjax.Loop of"),
@@ -70,11 +73,10 @@ def test_a_setting_checks_itself_when_made(make, message):
     ],
 )
 def test_the_drivers_take_only_settings_objects(call, message):
-    compiled = _tune._compiled.cache_info().misses
-    with pytest.raises(ValueError, match=message) as error:
+    with compilations() as count, pytest.raises(ValueError, match=message) as error:
         call()
     assert "\n" not in str(error.value)
-    assert _tune._compiled.cache_info().misses == compiled  # raised before anything compiled
+    assert count[0] == 0  # raised before anything compiled
 
 
 def test_settings_are_values():
@@ -87,13 +89,12 @@ def test_settings_are_values():
     # A checkpoint records the settings by their repr; an optimiser's names addresses.
     assert repr(Refine(optax.sgd(0.1), steps=7)) == "Refine(steps=7)"
     assert pidjax.paper.LOOP == Loop(DFR2(), "paper", pidjax.paper.DT, pidjax.paper.HORIZON)
-    keywords = pidjax.paper.LOOP.keywords()
-    assert keywords == {"delay_model": DFR2(), "convention": "paper", "dt": 0.01, "horizon": 15.0, "options": None}
+    assert (Loop().substeps, Loop().max_delay, Loop(horizon=1.0).samples) == (None, None, 101)
 
 
-def test_loop_keywords_evaluate_as_the_tuner_does():
+def test_the_loop_evaluates_as_the_tuner_does():
     result = pidjax.tune(PLANT, "ISE", loop=pidjax.paper.LOOP, search=TINY)
-    again = pidjax.evaluate(np.array(result.gains), PLANT, **pidjax.paper.LOOP.keywords())
+    again = pidjax.evaluate(np.array(result.gains), PLANT, loop=pidjax.paper.LOOP)
     assert float(again.ise) == pytest.approx(result.value, rel=1e-12)
 
 
@@ -105,7 +106,6 @@ def test_each_call_reports_to_its_own_progress_and_a_new_callable_compiles_nothi
     pidjax.tune(PLANT, "IAE", loop=loop, search=search, progress=lambda *tick: alone.append(tick))
     assert alone[0][0] == "GA" and alone[-1] == ("refinement", 4, 4)
     assert {t for t in alone if t[0] == "GA"} == {("GA", g, 3) for g in (2, 3)}
-    misses = _tune._compiled.cache_info().misses
     ticks = {seed: [] for seed in (0, 1)}
     results = {}
 
@@ -114,13 +114,11 @@ def test_each_call_reports_to_its_own_progress_and_a_new_callable_compiles_nothi
         results[seed] = pidjax.tune(PLANT, "IAE", loop=loop, search=search, seed=seed, progress=lambda *t: report(t))
 
     threads = [threading.Thread(target=run, args=(seed,)) for seed in ticks]
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join()
+    with compilations() as count:
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
     assert ticks[0] == alone and ticks[1] == alone
     assert results[0].seed == 0 and results[1].seed == 1
-    assert _tune._compiled.cache_info().misses == misses
-    batch = pidjax.FOPDT(*(np.asarray(v, float)[None] for v in PLANT))
-    prepared = _tune._prepare(batch, ["iae"], [0], _tune._study(loop, Goal(), search, "auto", "float64"))
-    assert [f._cache_size() for f in _tune._compiled(*prepared.compiled)] == [1, 1]
+    assert count[0] == 0

@@ -13,7 +13,7 @@ TOLERANCE = 0.02
 def zn_indices():
     plant = pidjax.FOPDT(1.0, 1.0, np.asarray(pidjax.paper.DELAYS))
     gains = pidjax.rules.ziegler_nichols_closed_loop(plant, delay_model=pidjax.DFR2())
-    return pidjax.evaluate(gains, plant, **pidjax.paper.LOOP.keywords())
+    return pidjax.evaluate(gains, plant, loop=pidjax.paper.LOOP)
 
 
 def test_every_cell_within_two_percent(zn_indices):
@@ -29,16 +29,16 @@ def test_paper_stability_margin_average():
     """NOTES.md: SM = Kp x GM of the ZN controllers averages 36.4 (paper: 36.25)."""
     plant = pidjax.FOPDT(1.0, 1.0, np.asarray(pidjax.paper.DELAYS))
     gains = pidjax.rules.ziegler_nichols_closed_loop(plant, delay_model=pidjax.DFR2())
-    sm = np.asarray(pidjax.margins(gains, plant, delay_model=pidjax.DFR2()).stability_margin)
+    sm = np.asarray(pidjax.margins(gains, plant, loop=pidjax.Loop(pidjax.DFR2())).critical_kp)
     assert abs(sm.mean() - pidjax.paper.table1()["stability_margin"]["ziegler_nichols"]) / 36.25 < 0.02
 
 
 def test_conventions_relate_by_dt():
     plant = pidjax.FOPDT(1.0, 1.0, 0.1)
     gains = np.array([9.0, 45.0, 0.45])
-    paper = pidjax.evaluate(gains, plant, delay_model=pidjax.DFR2(), convention="paper")
-    sampled = pidjax.evaluate(gains, plant, delay_model=pidjax.DFR2(), convention="sampled")
-    y = np.asarray(pidjax.simulate(gains, plant, delay_model=pidjax.DFR2()).output)
+    paper = pidjax.evaluate(gains, plant, loop=pidjax.Loop(pidjax.DFR2(), convention="paper"))
+    sampled = pidjax.evaluate(gains, plant, loop=pidjax.Loop(pidjax.DFR2(), convention="sampled"))
+    y = np.asarray(pidjax.simulate(gains, plant, loop=pidjax.Loop(pidjax.DFR2())).output)
     e = 1 - y
     t = np.arange(e.size) * 0.01
     np.testing.assert_allclose(float(paper.ise), np.sum(e**2), rtol=1e-12)

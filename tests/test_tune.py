@@ -10,29 +10,18 @@ import dataclasses
 import io
 import json
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import compilations
 
 import pidjax
-from pidjax.tuning import tune as _tune
 
 LOOP = pidjax.Loop(delay_model=pidjax.DFR2(), convention="paper")
 GA = pidjax.GA(population=12, generations=6)
 REFINE = pidjax.Refine(steps=4)
 SMALL = {"loop": LOOP, "search": (GA, REFINE)}
 PLANT = pidjax.FOPDT(1.0, 1.0, 0.25)
-
-
-def _study_cache():
-    return _tune._compiled.cache_info().currsize
-
-
-COMPILES = []
-jax.monitoring.register_event_duration_secs_listener(
-    lambda name, *_, **__: COMPILES.append(name) if name.endswith("backend_compile_duration") else None
-)
 
 
 def test_tune_result_is_the_evaluators_value_inside_the_box():
@@ -45,16 +34,15 @@ def test_tune_result_is_the_evaluators_value_inside_the_box():
     result = pidjax.tune(PLANT, "ITAE", **SMALL)
     assert result.status == "ok" and result.index == "ITAE"
     gains = np.array(result.gains)
-    mode = {"delay_model": LOOP.delay_model, "convention": LOOP.convention}
-    indices = pidjax.evaluate(gains, PLANT, **mode)
+    indices = pidjax.evaluate(gains, PLANT, loop=LOOP)
     np.testing.assert_allclose(result.value, float(indices.itae), rtol=1e-9)
     for name in pidjax.INDEX_NAMES:
         np.testing.assert_allclose(result.indices[name], float(getattr(indices, name)), rtol=1e-9)
     assert result.value <= result.ga_value
     np.testing.assert_allclose(result.improvement, 1 - result.value / result.ga_value, rtol=1e-12)
-    step = pidjax.step_metrics(gains, PLANT, delay_model=pidjax.DFR2())
-    np.testing.assert_allclose(result.step["overshoot_percent"], float(step.overshoot_percent), rtol=1e-9)
-    margin = pidjax.margins(gains, PLANT, delay_model=pidjax.DFR2())
+    step = pidjax.step_metrics(gains, PLANT, loop=pidjax.Loop(pidjax.DFR2()))
+    np.testing.assert_allclose(result.step_metrics["overshoot_percent"], float(step.overshoot_percent), rtol=1e-9)
+    margin = pidjax.margins(gains, PLANT, loop=pidjax.Loop(pidjax.DFR2()))
     np.testing.assert_allclose(result.margins["ms"], float(margin.ms), rtol=1e-9)
     kp, ti, td = gains[0], gains[0] / gains[1], gains[2] / gains[0]
     assert np.all(np.array([kp, ti, td]) >= np.array(result.lower) * (1 - 1e-12))
@@ -77,12 +65,12 @@ def test_same_seed_same_result_other_seed_differs_and_no_recompile():
     """Bit for bit with one seed; another seed differs; neither a repeat nor
     a new delay of the same shapes (a rational delay model) compiles anything."""
     first = pidjax.tune(PLANT, "ISE", seed=3, **SMALL)
-    compiled = len(COMPILES)
-    again = pidjax.tune(PLANT, "ISE", seed=3, **SMALL)
-    assert first.gains == again.gains and first.value == again.value
-    assert pidjax.tune(PLANT, "ISE", seed=4, **SMALL).gains != first.gains
-    pidjax.tune(PLANT._replace(delay=0.6), "ISE", seed=3, **SMALL)
-    assert len(COMPILES) == compiled
+    with compilations() as count:
+        again = pidjax.tune(PLANT, "ISE", seed=3, **SMALL)
+        assert first.gains == again.gains and first.value == again.value
+        assert pidjax.tune(PLANT, "ISE", seed=4, **SMALL).gains != first.gains
+        pidjax.tune(PLANT._replace(delay=0.6), "ISE", seed=3, **SMALL)
+    assert count[0] == 0
 
 
 def test_warm_start_members_enter_the_initial_population():
@@ -92,7 +80,7 @@ def test_warm_start_members_enter_the_initial_population():
     settings = dict(SMALL, search=dataclasses.replace(GA, generations=1))
     result = pidjax.tune(PLANT, "IAE", **settings)
     starts = np.asarray(pidjax.warm_start(pidjax.FOPDT(1.0, 1.0, np.array([0.25])), pidjax.DFR2()))[0]
-    values = np.asarray(pidjax.evaluate(starts, PLANT, delay_model=pidjax.DFR2(), convention="paper").iae)
+    values = np.asarray(pidjax.evaluate(starts, PLANT, loop=pidjax.Loop(pidjax.DFR2(), convention="paper")).iae)
     assert result.ga_value <= values.min() * (1 + 1e-9)
     zn = pidjax.rules.ziegler_nichols_closed_loop(PLANT, delay_model=pidjax.DFR2())
     np.testing.assert_allclose(starts[0], np.asarray(zn), rtol=1e-12)
@@ -171,12 +159,11 @@ BAD = [
 
 @pytest.mark.parametrize(("build", "message"), [b[1:] for b in BAD], ids=[b[0] for b in BAD])
 def test_bad_input_raises_before_compiling(build, message):
-    size = _study_cache()
-    with pytest.raises(ValueError, match=message):
+    with compilations() as count, pytest.raises(ValueError, match=message):
         kwargs = build()
         settings = dict(SMALL, **{k: v for k, v in kwargs.items() if k != "index"})
         pidjax.tune(PLANT, kwargs.get("index", "ISE"), **settings)
-    assert _study_cache() == size
+    assert count[0] == 0
 
 
 def test_bad_plants_and_sweep_arguments():
@@ -203,6 +190,6 @@ def test_tune_with_the_exact_dead_time():
     result = pidjax.tune(plant, "ISE", **settings)
     np.testing.assert_allclose(result.value, float(pidjax.evaluate(np.array(result.gains), plant).ise), rtol=1e-9)
     assert result.value <= result.ga_value
-    compiled = len(COMPILES)
-    assert pidjax.tune(plant, "ISE", **settings).gains == result.gains
-    assert len(COMPILES) == compiled
+    with compilations() as count:
+        assert pidjax.tune(plant, "ISE", **settings).gains == result.gains
+    assert count[0] == 0

@@ -1,5 +1,7 @@
 """Misuse raises ValueError naming the argument, before anything is compiled."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -8,6 +10,7 @@ from pidjax.analysis import evaluation as _api
 
 PLANT = pidjax.FOPDT(1.0, 1.0, 0.1)
 GAINS = np.array([1.0, 1.0, 0.1])
+LOOP_FIELDS = tuple(field.name for field in dataclasses.fields(pidjax.Loop))
 
 
 @pytest.fixture(autouse=True)
@@ -53,7 +56,8 @@ def no_compilation(monkeypatch):
 def test_evaluate_rejects(kwargs, argument):
     with pytest.raises(ValueError, match=argument.replace(".", r"\.")):
         call = {"gains": GAINS, "plant": PLANT, **(kwargs() if callable(kwargs) else kwargs)}
-        pidjax.evaluate(call.pop("gains"), call.pop("plant"), **call)
+        loop = {name: call.pop(name) for name in LOOP_FIELDS if name in call}
+        pidjax.evaluate(call.pop("gains"), call.pop("plant"), loop=pidjax.Loop(**loop), **call)
 
 
 def test_other_entry_points_check_too():
@@ -61,6 +65,14 @@ def test_other_entry_points_check_too():
     for fn in (pidjax.simulate, pidjax.step_metrics, pidjax.margins):
         with pytest.raises(ValueError, match="plant.time_constant"):
             fn(GAINS, bad)
+    for fn in (pidjax.evaluate, pidjax.simulate, pidjax.step_metrics, pidjax.margins, pidjax.is_stable):
+        with pytest.raises(ValueError, match=r"loop must be a pidjax\.Loop"):
+            fn(GAINS, PLANT, loop="exact")
+    for fn in (pidjax.evaluate, pidjax.simulate):
+        with pytest.raises(ValueError, match="response must be one of 'setpoint', 'load'"):
+            fn(GAINS, PLANT, response="step")
+    with pytest.raises(ValueError, match="indices must be True or False"):
+        pidjax.simulate(GAINS, PLANT, indices="integral")
     with pytest.raises(ValueError, match="rise_limits"):
         pidjax.step_metrics(GAINS, PLANT, rise_limits=(0.9, 0.1))
     with pytest.raises(ValueError, match="settling_band"):

@@ -7,8 +7,7 @@ from loops import closed_loop, delay_polynomials, exact_loop, plant_of, plant_po
 from test_rational import scipy_step
 
 import pidjax
-from pidjax.analysis.frequency import sincos
-from pidjax.models.delay import delay_model_of
+from pidjax.internal import delay_model_of, sincos
 
 # Loops whose rightmost root lies this close to the imaginary axis are left
 # out: there the verdict's documented resolution, not its correctness, decides.
@@ -42,8 +41,8 @@ def test_verdict_matches_polynomial_roots(model, order, kind, delay):
     clear = np.abs(rightmost) > CLEAR
     expected = rightmost < 0
     delay_model = delay_model_of(model, order)
-    verdict = np.asarray(pidjax.is_stable(gains, plant, delay_model=delay_model))
-    indices = pidjax.evaluate(gains, plant, delay_model=delay_model)
+    verdict = np.asarray(pidjax.is_stable(gains, plant, loop=pidjax.Loop(delay_model)))
+    indices = pidjax.evaluate(gains, plant, loop=pidjax.Loop(delay_model))
     assert clear.mean() > 0.95
     assert 0.1 < expected[clear].mean() < 0.9
     np.testing.assert_array_equal(verdict[clear], expected[clear])
@@ -54,10 +53,10 @@ def test_verdict_matches_polynomial_roots(model, order, kind, delay):
 def test_p_and_pd_controllers_are_simulated_not_penalised(gains):
     delay = 0.1
     expected = scipy_step(*closed_loop(gains, plant_polynomials("fopdt"), delay_polynomials("dfr2", delay)))
-    output = np.asarray(pidjax.simulate(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model=pidjax.DFR2()).output)
+    output = np.asarray(pidjax.simulate(gains, pidjax.FOPDT(1.0, 1.0, delay), loop=pidjax.Loop(pidjax.DFR2())).output)
     # The same 1e-6 relative agreement as every other rational loop.
     np.testing.assert_allclose(output, expected, rtol=1e-6, atol=1e-9)
-    assert bool(pidjax.is_stable(gains, pidjax.FOPDT(1.0, 1.0, delay), delay_model=pidjax.DFR2()))
+    assert bool(pidjax.is_stable(gains, pidjax.FOPDT(1.0, 1.0, delay), loop=pidjax.Loop(pidjax.DFR2())))
 
 
 # The dense grid of the independent winding count: fine enough that the delay

@@ -8,6 +8,7 @@ import numpy as np
 
 from pidjax.analysis.evaluation import _final_value, margins
 from pidjax.analysis.measures import UNSTABLE_PENALTY, step_metrics_from_response
+from pidjax.models.controller import PIDOptions
 
 # name: (the measure it bounds, "max" for measure <= bound or "min" for
 # measure >= bound, where the measure comes from, the bound it must exceed,
@@ -108,7 +109,7 @@ def response_measures(response, gains, plant, options) -> dict:
     return {**steps._asdict(), "peak_control": peak_control(response)}
 
 
-def penalised(objective, gains, plant, names, bounds, *, delay_model, options, response=None):
+def penalised(objective, gains, plant, names, bounds, *, loop, response=None):
     """``objective`` where every constraint of ``names`` holds at its
     ``bounds`` (broadcast against ``objective``, one per name), the
     feasibility-ranked penalty (see :data:`CONSTRAINT_PENALTY`) where one
@@ -116,8 +117,9 @@ def penalised(objective, gains, plant, names, bounds, *, delay_model, options, r
     response the step constraints are measured on (see :func:`needs_response`)."""
     measured = {}
     if any(CONSTRAINTS[name][2] == "margins" for name in names):
-        measured.update(margins(gains, plant, delay_model=delay_model, options=options)._asdict())
+        measured.update(margins(gains, plant, loop=loop)._asdict())
     if needs_response(names):
+        options = PIDOptions() if loop.options is None else loop.options
         measured.update(response_measures(response, gains, plant, options))
     violation = jnp.minimum(sum(_violations(measured, names, bounds)), MAX_VIOLATION)
     infeasible = CONSTRAINT_PENALTY * (1.0 + violation)

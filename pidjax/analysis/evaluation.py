@@ -14,25 +14,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pidjax._checks import check_choice, check_integer, check_positive_float, check_sampling, concrete
+from pidjax._checks import check_choice, check_integer, check_positive_float, concrete
 from pidjax.analysis.frequency import Margins, nyquist_stable
 from pidjax.analysis.frequency import margins as _margins_one
 from pidjax.analysis.frequency import ultimate as _ultimate_one
-from pidjax.analysis.measures import CONVENTIONS, Indices, StepMetrics, indices_from_sums, step_metrics_from_response
+from pidjax.analysis.measures import Indices, StepMetrics, indices_from_sums, step_metrics_from_response
+from pidjax.analysis.settings import DEFAULT_LOOP, RESPONSES, Loop, check_loop
 from pidjax.models.controller import ANTIWINDUP_MODES, PIDOptions
 from pidjax.models.delay import DelayModel, Exact, check_delay_model
 from pidjax.models.plants import PLANT_TYPES
+from pidjax.sim.dead_time import dead_time_block, delay_line_block
+from pidjax.sim.kernels import SIMULATORS
 from pidjax.sim.linalg import expm
-from pidjax.sim.loop import (
-    SIMULATORS,
-    LoopConfig,
-    batch_axes,
-    dead_time_block,
-    delay_line_block,
-    loop_verdict,
-    rational_closed_loop,
-    whole_steps_tolerance,
-)
+from pidjax.sim.loop import LoopConfig, batch_axes, rational_closed_loop, whole_steps_tolerance
+from pidjax.sim.rational import loop_verdict
 
 # Internal nodes per dead time for the exact model: the default accuracy. The
 # integrals of a loop whose delays are whole numbers of steps take the cubic
@@ -68,7 +63,7 @@ DIGITAL_POINTS = 20
 MAX_SUBSTEPS = 2000
 # The rational kernel's integration steps: at least this many per smallest
 # delay (over the first FAST_DELAYS largest delays) and per smallest time
-# constant; see _rational_phases.
+# constant; see rational_phases.
 INTEGRAL_POINTS = 4
 # The true dead time's integrals: internal steps per smallest time constant
 # or filter time, which its second-order in-step model must resolve (at 4 per
@@ -84,7 +79,7 @@ FAST_DELAYS = 100
 RESOLVED_FAST_DELAYS = 25
 SLOW_DELAYS = 5
 # Steps per smallest delay after the fast stretch, at least, where a step
-# spans several samples (see _rational_phases).
+# spans several samples (see rational_phases).
 COARSE_POINTS_PER_DELAY = 2
 COARSE_UNITS = 8
 # At most this many steps per sample: a delay or time constant below
@@ -101,9 +96,6 @@ VERDICT_POINTS = 128
 # indices at a third of the throughput at 128).
 CHUNK = {"rational": 128, "dead_time": 256, "digital": 1024}
 MARGIN_POINTS = 4096
-STEP_INPUTS = ("setpoint", "load")
-"""What the simulated loop responds to: a unit setpoint step, or a unit
-step load disturbance at the plant input with the setpoint at 0."""
 # A batch of concrete delays in the exact model runs as one kernel per
 # internal step size, up to this many kernels (each compiles separately).
 MAX_DELAY_GROUPS = 8
@@ -239,7 +231,7 @@ def _field(value, dtype):
     return jnp.asarray(value, dtype) if known is None else np.asarray(known, dtype)
 
 
-def _prepare(gains, plant, options):
+def flat_batch(gains, plant, options):
     """Broadcast everything to one flat batch; returns the pieces and the shape."""
     gains = _check_gains(gains)
     dtype = gains.dtype
@@ -359,7 +351,7 @@ def delay_points(delay_model: str, pade_order: int) -> int:
 def _fast_steps(delay, dt, points, coarse=False):
     """Rational integration steps per sample that resolve a delay's own fast
     dynamics: ``points`` per delay (see :func:`delay_points`); ``coarse``:
-    fewer than one where that is enough (see :func:`_rational_phases`)."""
+    fewer than one where that is enough (see :func:`rational_phases`)."""
     return (_coarse_steps if coarse else _steps_per_sample)(points * dt / delay)
 
 
@@ -382,7 +374,7 @@ def _stretch(samples, steps):
     return tuple((count, k) for count, k in ((whole, steps), (samples - whole, 1)) if count)
 
 
-def _rational_phases(delays, plant, options, dt, n_samples, substeps, points, coarse=False):
+def rational_phases(delays, plant, options, dt, n_samples, substeps, points, coarse=False):
     """The stretches of the rational kernel's integration grid, as
     ``((samples, steps per sample), ...)``.
 
@@ -393,7 +385,7 @@ def _rational_phases(delays, plant, options, dt, n_samples, substeps, points, co
     delay over the first ``FAST_DELAYS`` largest delays (``RESOLVED_FAST_DELAYS``
     where the steps after them are at most half the smallest delay), where
     the delay's own fast dynamics live. Powers of two, so that a batch of many delays
-    falls into few groups (see :func:`_delay_groups`). ``substeps`` given:
+    falls into few groups (see :func:`delay_groups`). ``substeps`` given:
     that many steps per sample throughout.
 
     ``coarse`` (the indices alone, no samples): where those rules ask for
@@ -435,65 +427,42 @@ def _rational_phases(delays, plant, options, dt, n_samples, substeps, points, co
     return _stretch(fast_samples, fast) + (_stretch(intervals - fast_samples, base) if intervals > fast_samples else ())
 
 
-def _loop_config(
-    plant,
-    options,
-    delay_model,
-    pade_order,
-    dt,
-    n_samples,
-    substeps,
-    max_delay,
-    with_trajectory,
-    load=False,
-    integrals=False,
-):
-    """Static configuration; the paths needed for this batch of delays."""
-    delays = concrete(plant.delay)
+class _Delays(NamedTuple):
+    """What the configuration needs of a batch's delays: the concrete ones
+    (None when traced), the largest (or ``Loop.max_delay``), the smallest
+    positive one (None when traced), the positive ones, and whether some or
+    all are zero."""
+
+    values: np.ndarray | None
+    largest: float
+    smallest: float | None
+    positive: np.ndarray
+    any_zero: bool
+    all_zero: bool
+
+
+def _delays_of(plant, loop, delay_model, options) -> _Delays:
+    delays, max_delay = concrete(plant.delay), loop.max_delay
     if delays is None and max_delay is None and (delay_model == "exact" or options.has_limits):
-        raise ValueError("max_delay must be given when plant.delay is traced (it sizes the delay buffer)")
-    if max_delay is not None:
-        max_delay = float(max_delay)
-        if not (math.isfinite(max_delay) and max_delay >= 0):
-            raise ValueError(f"max_delay must be >= 0 and finite; got {max_delay}")
-    if delays is not None:
-        largest = float(np.max(delays))
-        positive = delays[delays > 0]
-        smallest = float(np.min(positive)) if positive.size else 0.0
-        any_zero = bool(np.any(delays == 0))
-        all_zero = not positive.size
-    else:
-        largest, smallest, any_zero, all_zero = max_delay, None, False, False
-        positive = np.zeros(0)
+        raise ValueError("Loop.max_delay must be given when plant.delay is traced (it sizes the delay buffer)")
+    if delays is None:
+        return _Delays(None, max_delay, None, np.zeros(0), False, False)
+    positive = delays[delays > 0]
+    largest = float(np.max(delays))
     if max_delay is not None:
         largest = max(largest, max_delay)
+    smallest = float(np.min(positive)) if positive.size else 0.0
+    return _Delays(delays, largest, smallest, positive, bool(np.any(delays == 0)), not positive.size)
 
-    if options.has_limits:
-        path = "digital"
-    elif delay_model == "exact" and not all_zero:
-        path = "dead_time"
-    else:
-        path = "rational"
 
-    phases = ()
-    if integrals and path != "rational":
-        # Zero delays of the exact model take the rational path (see _run) on these phases.
-        phases = _rational_phases(None, plant, options, dt, n_samples, None, None)
-    if path == "rational":
-        n_sub = 1
-        if integrals:
-            points = delay_points(delay_model, pade_order)
-            # The indices alone may take steps of several samples; samples need a step per sample.
-            index_phases = _rational_phases(delays, plant, options, dt, n_samples, substeps, points, True)
-            phases = index_phases
-            if with_trajectory:
-                phases = _rational_phases(delays, plant, options, dt, n_samples, substeps, points)
-    elif substeps is not None:
-        if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
-            raise ValueError(f"substeps must be a positive integer; got {substeps!r}")
-        n_sub = int(substeps)
+def _internal_steps(path, plant, loop, options, found: _Delays, integrals) -> int:
+    """Internal steps per sample of the dead-time and digital kernels: the
+    loop's ``substeps``, or enough for the smallest delay and time scale."""
+    dt, smallest = loop.dt, found.smallest
+    if loop.substeps is not None:
+        n_sub = loop.substeps
     elif smallest is None:
-        raise ValueError("substeps must be given when plant.delay is traced")
+        raise ValueError("Loop.substeps must be given when plant.delay is traced")
     else:
         scales = [smallest] if smallest > 0 else []
         if path == "digital":
@@ -502,7 +471,7 @@ def _loop_config(
             scales += [] if time_scale is None else [time_scale]
             n_sub = math.ceil(DIGITAL_POINTS * dt / min(scales)) if scales else 1
         else:
-            n_sub = _exact_substeps(positive, dt, integrals, _time_scales(plant, options))
+            n_sub = _exact_substeps(found.positive, dt, integrals, _time_scales(plant, options))
         n_sub = max(1, n_sub)
         if n_sub > MAX_SUBSTEPS:
             raise ValueError(
@@ -515,6 +484,39 @@ def _loop_config(
             f"substeps = {n_sub} gives an internal step {h} longer than the smallest delay {smallest}; "
             "the exact model needs at least one internal step per delay"
         )
+    return n_sub
+
+
+def loop_config(plant, loop, options, with_trajectory, load=False, integrals=False):
+    """Static configuration of ``loop`` (a :class:`Loop`) with the checked
+    ``options``: the paths needed for this batch of delays."""
+    delay_model, pade_order = check_delay_model(loop.delay_model)
+    dt, n_samples, substeps = loop.dt, loop.samples, loop.substeps
+    found = _delays_of(plant, loop, delay_model, options)
+    delays, largest, smallest, positive, any_zero, all_zero = found
+    if options.has_limits:
+        path = "digital"
+    elif delay_model == "exact" and not all_zero:
+        path = "dead_time"
+    else:
+        path = "rational"
+
+    phases = ()
+    if integrals and path != "rational":
+        # Zero delays of the exact model take the rational path (see _run) on these phases.
+        phases = rational_phases(None, plant, options, dt, n_samples, None, None)
+    if path == "rational":
+        n_sub = 1
+        if integrals:
+            points = delay_points(delay_model, pade_order)
+            # The indices alone may take steps of several samples; samples need a step per sample.
+            index_phases = rational_phases(delays, plant, options, dt, n_samples, substeps, points, True)
+            phases = index_phases
+            if with_trajectory:
+                phases = rational_phases(delays, plant, options, dt, n_samples, substeps, points)
+    else:
+        n_sub = _internal_steps(path, plant, loop, options, found, integrals)
+    h = dt / n_sub
     buffer_length, aligned, common_steps, block, slots = _dead_time_layout(path, delays, positive, largest, h, n_sub)
     config = LoopConfig(
         path=path,
@@ -837,17 +839,17 @@ def _reshape(tree, batch_shape):
     return jax.tree_util.tree_map(lambda v: jnp.reshape(v, (*batch_shape, *jnp.shape(v)[1:])), tree)
 
 
-def _common(gains, plant, delay_model, options):
-    """The checked arguments of the public functions: the delay model's
-    family and order, the options, and the flat batch."""
-    delay_model, pade_order = check_delay_model(delay_model)
+def checked_batch(gains, plant, loop):
+    """The checked arguments of the public functions: the loop, its checked
+    options, and the flat batch."""
+    check_loop(loop)
     _check_plant(plant)
-    options = _check_options(options)
-    flat_gains, flat_plant, opts, batch_shape = _prepare(gains, plant, options)
-    return delay_model, pade_order, options, flat_gains, flat_plant, opts, batch_shape
+    options = _check_options(loop.options)
+    flat_gains, flat_plant, opts, batch_shape = flat_batch(gains, plant, options)
+    return options, flat_gains, flat_plant, opts, batch_shape
 
 
-def _delay_groups(plant, options, dt, path, substeps, integrals=False, points=None):
+def delay_groups(plant, options, dt, path, substeps, integrals=False, points=None):
     """Members that share an internal step, or None for a single kernel.
 
     One kernel must take the step of its smallest delay, so in a batch from
@@ -946,28 +948,11 @@ def _subset(tree, members, single):
     )
 
 
-def _dispatch(
-    flat_fn,
-    static,
-    g,
-    p,
-    o,
-    options,
-    delay_model,
-    pade_order,
-    dt,
-    n_samples,
-    substeps,
-    max_delay,
-    with_trajectory,
-    threads,
-    load=False,
-    integrals=False,
-):
+def _dispatch(flat_fn, static, g, p, o, loop, options, with_trajectory, threads, load=False, integrals=False):
     """``flat_fn(g, p, o, cfg, mixed, *static)`` over the flat batch.
 
     Concrete delays of the exact model run as one kernel per internal step
-    (see :func:`_delay_groups`). Outside a trace, a large batch is split into
+    (see :func:`delay_groups`). Outside a trace, a large batch is split into
     up to ``threads`` equal parts of at least ``MIN_THREAD_BATCH`` members, run
     at once from a thread pool: XLA runs each compiled loop on one core, and
     equal parts share one compilation. The workers run under the caller's
@@ -975,24 +960,12 @@ def _dispatch(
     """
 
     def configure(plant):
-        return _loop_config(
-            plant,
-            options,
-            delay_model,
-            pade_order,
-            dt,
-            n_samples,
-            substeps,
-            max_delay,
-            with_trajectory,
-            load,
-            integrals,
-        )
+        return loop_config(plant, loop, options, with_trajectory, load, integrals)
 
     size = g.shape[0]
     whole = configure(p)
-    points = delay_points(delay_model, pade_order)
-    groups = _delay_groups(p, options, dt, whole[0].path, substeps, integrals, points)
+    points = delay_points(*check_delay_model(loop.delay_model))
+    groups = delay_groups(p, options, loop.dt, whole[0].path, loop.substeps, integrals, points)
     workers = 1 if _is_traced((g, p, o)) else min(threads, max(1, size // MIN_THREAD_BATCH))
     if groups is None and workers == 1:
         return flat_fn(g, p, o, *whole, *static)
@@ -1061,59 +1034,27 @@ def evaluate(
     gains,
     plant,
     *,
-    delay_model: DelayModel = EXACT,
-    convention: str = "integral",
-    dt: float = 0.01,
-    horizon: float = 15.0,
-    options: PIDOptions | None = None,
-    substeps: int | None = None,
-    max_delay: float | None = None,
+    loop: Loop = DEFAULT_LOOP,
+    response: str = "setpoint",
     threads: int | None = None,
-    step: str = "setpoint",
 ) -> Indices:
     """The five performance indices of the unit setpoint step response
-    (or of a unit load step, see ``step``).
+    (or of a unit load step, see ``response``).
 
     Args:
         gains: ``(..., 3)`` array of (Kp, Ki, Kd) of the ideal parallel PID.
         plant: ``FOPDT``, ``SOPDT`` or ``IPDT``; its fields broadcast with the
             gains' batch shape.
-        delay_model: :class:`pidjax.Exact` (a true dead time, default),
-            :class:`pidjax.DFR2` (the paper's eq. 7) or
-            :class:`pidjax.Pade` (``Pade(order)``, order 1 to 6).
-        convention: ``"integral"`` (the integrals of the continuous error),
-            ``"sampled"`` (the trapezoid of the ``dt`` samples) or ``"paper"``
-            (the plain sums of the paper's Table 2), see :class:`Indices`.
-        dt: sample time of the error signal (s). horizon: last sample time (s).
-        options: derivative filter, setpoint weights, actuator limits.
-        substeps: internal steps per sample for the exact model, for limited
-            actuators and for the rational models' integrals; by default chosen
-            from the smallest delay (10 internal steps per dead time; for the
-            ``"integral"`` convention 5 where the delays are whole numbers of
-            steps, else 20) and the fastest time constant (see the documentation's
-            discretisation section). More buys accuracy of the true
-            dead time's integrals. Where no grid of the batch holds every
-            delay as whole steps (a traced delay, an explicit ``substeps``
-            that does not, several delays that no substeps align), the true
-            dead time's integrals take each member on a grid of its own,
-            ``h = L / floor(L / h_min)`` with ``h_min = dt / substeps`` (by
-            default a fifth of the smallest delay and time constant).
-        max_delay: upper bound on the delay, needed only when the delay is traced;
-            then also pass ``substeps``: a traced delay shorter than
-            ``dt / substeps``, zero included (zero delays are only
-            recognised when concrete), gets the penalty (and ``stable``
-            False) in the integral convention, since its grid would need
-            more steps than compiled.
+        loop: how the loop is simulated and its indices measured, a
+            :class:`pidjax.Loop`: the delay model, the convention of the
+            indices, the sample time and horizon, the controller's options,
+            the internal steps.
+        response: ``"setpoint"`` or ``"load"``, see :data:`pidjax.RESPONSES`.
         threads: how many parts a large batch is split into (each of at
             least 512 members), run at once on as many cores; by default every
             core this process may use (:func:`available_cores`). Results do not
             depend on it beyond round-off. Inside ``jax.jit`` or ``vmap`` the
             batch runs as one part.
-        step: ``"setpoint"`` (a unit setpoint step, no disturbance) or
-            ``"load"`` (a unit step disturbance added to the controller's
-            output at the plant input, ahead of its dead time, with the
-            setpoint at 0: the error is ``-y``; the setpoint weights then
-            play no part). See :data:`STEP_INPUTS`.
 
     Returns:
         :class:`Indices`, each field of the broadcast batch shape. The
@@ -1123,14 +1064,12 @@ def evaluate(
         Precision). The same holds for :func:`simulate`,
         :func:`step_metrics` and :func:`margins`.
     """
-    check_choice("convention", convention, CONVENTIONS)
-    check_choice("step", step, STEP_INPUTS)
-    dt, horizon, n_samples = check_sampling(dt, horizon)
+    check_choice("response", response, RESPONSES)
     threads = _check_threads(threads)
-    delay_model, pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, options)
-    integrals = convention == "integral"
-    args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, False, threads, step == "load")
-    return _reshape(_dispatch(_evaluate_flat, (convention,), g, p, o, *args, integrals), batch_shape)
+    options, g, p, o, batch_shape = checked_batch(gains, plant, loop)
+    integrals = loop.convention == "integral"
+    args = (loop, options, False, threads, response == "load", integrals)
+    return _reshape(_dispatch(_evaluate_flat, (loop.convention,), g, p, o, *args), batch_shape)
 
 
 @_float64_unless_float32
@@ -1138,38 +1077,35 @@ def simulate(
     gains,
     plant,
     *,
-    delay_model: DelayModel = EXACT,
-    dt: float = 0.01,
-    horizon: float = 15.0,
-    options: PIDOptions | None = None,
-    substeps: int | None = None,
-    max_delay: float | None = None,
+    loop: Loop = DEFAULT_LOOP,
+    response: str = "setpoint",
+    indices: bool = False,
     threads: int | None = None,
-    step: str = "setpoint",
-    convention: str | None = None,
 ) -> Trajectory:
     """Sampled step response (time, output, control, error) to the setpoint
-    or, with ``step="load"``, to a unit load step; see :func:`evaluate`. The
-    control is the controller's output, without the load. With a
-    ``convention`` the trajectory also holds the indices of the same
-    simulation (for ``"integral"`` the integrals of the continuous response,
-    which its samples cannot give)."""
-    check_choice("step", step, STEP_INPUTS)
-    if convention is not None:
-        check_choice("convention", convention, CONVENTIONS)
-    dt, horizon, n_samples = check_sampling(dt, horizon)
+    or, with ``response="load"``, to a unit load step; see :func:`evaluate`.
+    The control is the controller's output, without the load. With
+    ``indices=True`` the trajectory also holds the indices of the same
+    simulation in the loop's convention (for ``"integral"`` the integrals of
+    the continuous response, which its samples cannot give)."""
+    check_choice("response", response, RESPONSES)
+    if not isinstance(indices, (bool, np.bool_)):
+        raise ValueError(f"indices must be True or False; got {indices!r}")
     threads = _check_threads(threads)
-    delay_model, pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, options)
-    args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True, threads, step == "load")
-    indices = None
-    if convention is None:
-        output, control, stable = _reshape(_dispatch(_simulate_flat, (), g, p, o, *args), batch_shape)
+    options, g, p, o, batch_shape = checked_batch(gains, plant, loop)
+    load = response == "load"
+    found = None
+    if not indices:
+        flat = _dispatch(_simulate_flat, (), g, p, o, loop, options, True, threads, load)
+        output, control, stable = _reshape(flat, batch_shape)
     else:
-        flat = _dispatch(_simulate_indices_flat, (convention,), g, p, o, *args, convention == "integral")
-        output, control, stable, indices = _reshape(flat, batch_shape)
-    time = jnp.arange(n_samples, dtype=output.dtype) * dt
-    setpoint = 0.0 if step == "load" else 1.0
-    return Trajectory(time, output, control, setpoint - output, stable, indices)
+        integrals = loop.convention == "integral"
+        static = (loop.convention,)
+        flat = _dispatch(_simulate_indices_flat, static, g, p, o, loop, options, True, threads, load, integrals)
+        output, control, stable, found = _reshape(flat, batch_shape)
+    time = jnp.arange(loop.samples, dtype=output.dtype) * loop.dt
+    setpoint = 0.0 if load else 1.0
+    return Trajectory(time, output, control, setpoint - output, stable, found)
 
 
 @_float64_unless_float32
@@ -1177,18 +1113,13 @@ def step_metrics(
     gains,
     plant,
     *,
-    delay_model: DelayModel = EXACT,
-    dt: float = 0.01,
-    horizon: float = 15.0,
-    options: PIDOptions | None = None,
-    substeps: int | None = None,
-    max_delay: float | None = None,
+    loop: Loop = DEFAULT_LOOP,
     settling_band: float = 0.05,
     rise_limits: tuple[float, float] = (0.0, 0.95),
     threads: int | None = None,
 ) -> StepMetrics:
-    """Overshoot, settling, rise and peak time of the step response, see :class:`StepMetrics`."""
-    dt, horizon, n_samples = check_sampling(dt, horizon)
+    """Overshoot, settling, rise and peak time of the setpoint step response
+    simulated as ``loop`` says, see :class:`StepMetrics`."""
     threads = _check_threads(threads)
     settling_band = check_positive_float("settling_band", settling_band)
     try:
@@ -1197,27 +1128,23 @@ def step_metrics(
         raise ValueError(f"rise_limits must be a pair (low, high); got {rise_limits!r}") from None
     if not 0 <= rise_limits[0] < rise_limits[1] <= 1:
         raise ValueError(f"rise_limits must satisfy 0 <= low < high <= 1; got {rise_limits}")
-    delay_model, pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, options)
-    args = (options, delay_model, pade_order, dt, n_samples, substeps, max_delay, True, threads)
-    result = _dispatch(_step_metrics_flat, (rise_limits, settling_band), g, p, o, *args)
+    options, g, p, o, batch_shape = checked_batch(gains, plant, loop)
+    result = _dispatch(_step_metrics_flat, (rise_limits, settling_band), g, p, o, loop, options, True, threads)
     return _reshape(result, batch_shape)
 
 
 @_float64_unless_float32
-def margins(
-    gains,
-    plant,
-    *,
-    delay_model: DelayModel = EXACT,
-    options: PIDOptions | None = None,
-) -> Margins:
-    """Gain, phase and delay margins, Ms and the paper's SM; see :class:`Margins`.
+def margins(gains, plant, *, loop: Loop = DEFAULT_LOOP) -> Margins:
+    """Gain, phase and delay margins, Ms and the paper's critical Kp of the
+    continuous loop with ``loop``'s delay model and controller options (its
+    sampling plays no part); see :class:`Margins`.
 
     Differentiable: Ms is a maximum over frequency, so its gradient is exact;
     the gain, phase and delay margins are differentiated at their crossover
     frequency held fixed, an approximation (the crossover itself moves).
     """
-    delay_model, pade_order, options, g, p, o, batch_shape = _common(gains, plant, delay_model, options)
+    options, g, p, o, batch_shape = checked_batch(gains, plant, loop)
+    delay_model, pade_order = check_delay_model(loop.delay_model)
     cfg = LoopConfig(
         path="rational",
         delay_model=delay_model,
@@ -1237,15 +1164,10 @@ def margins(
     return _reshape(_margins_flat(g, p, o, cfg), batch_shape)
 
 
-def is_stable(
-    gains,
-    plant,
-    *,
-    delay_model: DelayModel = EXACT,
-    options: PIDOptions | None = None,
-):
-    """Closed-loop stability of the linear loop (actuator limits ignored)."""
-    return margins(gains, plant, delay_model=delay_model, options=options).stable
+def is_stable(gains, plant, *, loop: Loop = DEFAULT_LOOP):
+    """Closed-loop stability of the linear loop (actuator limits ignored),
+    with ``loop``'s delay model and controller options."""
+    return margins(gains, plant, loop=loop).stable
 
 
 @partial(jax.jit, static_argnames=("delay_model", "pade_order"))

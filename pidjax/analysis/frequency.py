@@ -220,9 +220,10 @@ class Margins(NamedTuple):
         delay_margin: extra dead time (s) that destabilises the loop,
             ``min(phase margin / crossover frequency)``; ``inf`` without crossover.
         ms: maximum sensitivity ``max |1 / (1 + L)|``.
-        stability_margin: the paper's SM, ``Kp * gain_margin``: the proportional
-            gain at which the loop oscillates when the whole controller is scaled
-            (0 without proportional action).
+        critical_kp: ``Kp * gain_margin``, the proportional gain at which the
+            loop oscillates when the whole controller is scaled (0 without
+            proportional action): the paper's "stability margin" SM, which is
+            not python-control's stability margin ``min |1 + L| = 1 / Ms``.
         gain_crossover_frequency: rad/s, 0 when there is none.
         phase_crossover_frequency: rad/s, 0 when there is none.
         stable: closed-loop stability verdict.
@@ -232,7 +233,7 @@ class Margins(NamedTuple):
     phase_margin: jnp.ndarray
     delay_margin: jnp.ndarray
     ms: jnp.ndarray
-    stability_margin: jnp.ndarray
+    critical_kp: jnp.ndarray
     gain_crossover_frequency: jnp.ndarray
     phase_crossover_frequency: jnp.ndarray
     stable: jnp.ndarray
@@ -337,7 +338,7 @@ def margins(gains, plant, opts, *, delay_model, pade_order, has_filter, n_points
         phase_margin=phase_margin,
         delay_margin=delay_margin,
         ms=ms,
-        stability_margin=jnp.where(gains[0] == 0, 0.0, gains[0] * gain_margin),
+        critical_kp=jnp.where(gains[0] == 0, 0.0, gains[0] * gain_margin),
         gain_crossover_frequency=gain_crossover,
         phase_crossover_frequency=phase_crossover,
         stable=stable,

@@ -17,7 +17,7 @@ UNSTABLE_PENALTY = 1e10
 
 class Indices(NamedTuple):
     """The paper's five performance indices of the unit setpoint step (or,
-    with ``step="load"``, of the unit load step, whose error is ``-y``).
+    with ``response="load"``, of the unit load step, whose error is ``-y``).
 
     Convention ``"paper"`` (Table 2): plain sums over the samples
     ``e_k = 1 - y(k dt)``, k = 0 ... N - 1: ``ISE = sum e^2``, ``IAE = sum |e|``,

@@ -103,8 +103,8 @@ class GATrace(NamedTuple):
     spread: jnp.ndarray
 
 
-_CROSSOVERS = ("arithmetic_crossovers", "heuristic_crossovers", "simple_crossovers")
-_MUTATIONS = ("boundary_mutations", "multi_non_uniform_mutations", "non_uniform_mutations", "uniform_mutations")
+CROSSOVERS = ("arithmetic_crossovers", "heuristic_crossovers", "simple_crossovers")
+MUTATIONS = ("boundary_mutations", "multi_non_uniform_mutations", "non_uniform_mutations", "uniform_mutations")
 
 
 def operator_rows(config: GAConfig) -> dict[str, int]:
@@ -115,8 +115,8 @@ def operator_rows(config: GAConfig) -> dict[str, int]:
     """
     free = config.population
     granted = {}
-    for name in _CROSSOVERS + _MUTATIONS:
-        width = 2 if name in _CROSSOVERS else 1
+    for name in CROSSOVERS + MUTATIONS:
+        width = 2 if name in CROSSOVERS else 1
         granted[name] = min(getattr(config, name), free // width)
         free -= width * granted[name]
     return granted
@@ -225,7 +225,7 @@ def _vary(key, population, fitness, params: GAParams, progress, config: GAConfig
     keys = dict(zip(rows, keys, strict=True))
     order = jax.random.permutation(order_key, config.population)
     start = 0
-    for name in _CROSSOVERS:
+    for name in CROSSOVERS:
         count = rows[name]
         if count == 0:
             continue
@@ -247,7 +247,7 @@ def _vary(key, population, fitness, params: GAParams, progress, config: GAConfig
         "non_uniform_mutations": lambda k, m: non_uniform_mutation(k, m, params, progress),
         "uniform_mutations": lambda k, m: uniform_mutation(k, m, params),
     }
-    for name in _MUTATIONS:
+    for name in MUTATIONS:
         count = rows[name]
         if count == 0:
             continue

@@ -14,12 +14,13 @@ import numpy as np
 
 from pidjax._checks import check_integer
 from pidjax.analysis.measures import INDEX_NAMES
+from pidjax.analysis.settings import DEFAULT_LOOP, Loop
 from pidjax.models.plants import FOPDT, IPDT, SOPDT
 from pidjax.scale.checkpoint import Checkpoint, fingerprint
 from pidjax.scale.distributed import check_same_sweep, gather_chunks, share
 from pidjax.tuning.progress import Reporter
 from pidjax.tuning.results import SweepTable, Tuning
-from pidjax.tuning.settings import DEFAULT_GOAL, DEFAULT_LOOP, DEFAULT_SEARCH, Goal, Loop
+from pidjax.tuning.settings import DEFAULT_GOAL, DEFAULT_SEARCH, Goal
 from pidjax.tuning.tune import Study, _indices_of, _run, _single, _study, seed_list
 
 SWEEP_CHUNK = 1024

@@ -259,6 +259,10 @@ def binary_power(one, count, join, cache=None):
 _MOMENT_SOLVE = np.linalg.inv(np.array([[1.0, 1.0, 1.0], [1 / 2, 1 / 3, 1 / 4], [1 / 3, 1 / 4, 1 / 5]]))
 
 
+# One function of about 100 lines, not split: its operations are arranged for
+# XLA's CPU fusion (each division and square root with one use, the crossing
+# and the lobe sharing one square root), which pieces would hide from the
+# reader who must keep that arrangement.
 def absolute_integrals(e0, e1, integral, moment, start, h, lobes: bool = True):
     """``int |e|`` and ``int (start + s) |e|`` over a step of length ``h``.
 

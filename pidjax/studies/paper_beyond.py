@@ -3,6 +3,7 @@ re-run there, and its Conclusion 3 (convergence) with paper-style boxes."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import numpy as np
@@ -10,10 +11,11 @@ import numpy as np
 from pidjax import paper
 from pidjax.analysis.evaluation import margins, simulate
 from pidjax.analysis.measures import INDEX_NAMES, UNSTABLE_PENALTY, Indices, step_metrics_from_response
+from pidjax.analysis.settings import Loop
 from pidjax.models.delay import DFR2, Exact
 from pidjax.models.plants import FOPDT
 from pidjax.scale.sweep import sweep
-from pidjax.tuning.settings import GA, Loop
+from pidjax.tuning.settings import GA
 
 # The same loop with a true dead time (indices as textbook integrals), and
 # the paper's DFR loop; the check computes both models' indices as
@@ -53,6 +55,55 @@ def _kendall_tau(first, second):
     return (2 * concordant - pairs) / pairs
 
 
+def _both_models(stacked, dfr_margins):
+    """The controllers ``stacked (methods, delays, 3)`` in the DFR and the
+    true-delay loop: per model its indices, step measures and margins as
+    dicts of ``(methods, delays)`` arrays, and its step responses."""
+    delays = np.asarray(paper.DELAYS)
+    flat = FOPDT(1.0, 1.0, np.tile(delays, stacked.shape[0]))
+    shape = stacked.shape[:2]
+    plant = FOPDT(1.0, 1.0, delays)
+    reports, trajectories = {}, {}
+    for model, loop in (("dfr", DFR_LOOP), ("true", TRUE_LOOP)):
+        response = simulate(stacked, plant, loop=dataclasses.replace(loop, convention="integral"), indices=True)
+        if model == "dfr" and dfr_margins is not None:
+            margin = dfr_margins
+        else:
+            margin = margins(stacked.reshape(-1, 3), flat, loop=loop)
+        # Indices and step measures from the one simulation (integral action
+        # makes every final value 1).
+        indices = Indices(*(np.asarray(v) for v in response.indices))
+        steps = step_metrics_from_response(response.time, response.output, np.ones(shape), stable=indices.stable)
+        reports[model] = [
+            {k: np.asarray(v).reshape(shape) for k, v in group._asdict().items()} for group in (indices, steps, margin)
+        ]
+        trajectories[model] = response
+    return reports, trajectories
+
+
+def _rankings(reports, stable, names) -> list:
+    """Per delay and index, the methods ``names`` in order in each model,
+    whether the best is the same, and Kendall's tau between the orders."""
+    ranking = []
+    for j, delay in enumerate(paper.DELAYS):
+        for name in INDEX_NAMES:
+            orders = {}
+            for model in ("dfr", "true"):
+                values = [_value(reports[model][0][name][k, j], stable[model][k, j]) for k in range(len(names))]
+                orders[model] = _order(values, names)
+            ranking.append(
+                {
+                    "delay": float(delay),
+                    "index": name.upper(),
+                    "order_dfr": " < ".join(orders["dfr"]),
+                    "order_true": " < ".join(orders["true"]),
+                    "same_best": orders["dfr"][0] == orders["true"][0],
+                    "kendall_tau": _kendall_tau(orders["dfr"], orders["true"]),
+                }
+            )
+    return ranking
+
+
 def true_delay_check(gains: dict, labels: dict, dfr_margins=None) -> dict:
     """The paper's controllers (DFR-tuned) on the true dead time.
 
@@ -60,8 +111,9 @@ def true_delay_check(gains: dict, labels: dict, dfr_margins=None) -> dict:
     the second-order DFR approximant (the paper's model) and with the exact
     delay: stability, the jump ``y(0+)`` that the biproper approximant lets
     through an ideal derivative (``Kd / (1 + Kd)`` for this plant; a true
-    dead time has none), each index, the step measures, Ms and SM, and the
-    ranking of the methods per delay and index in each model.
+    dead time has none), each index, the step measures, Ms and the
+    critical Kp (the paper's SM), and the ranking of the methods per delay
+    and index in each model.
 
     ``dfr_margins``: the controllers' :class:`~pidjax.Margins` in the DFR
     model ``(methods, delays)``, when the caller has them already.
@@ -74,29 +126,11 @@ def true_delay_check(gains: dict, labels: dict, dfr_margins=None) -> dict:
     methods = list(gains)
     delays = np.asarray(paper.DELAYS)
     stacked = np.stack([gains[m] for m in methods])
-    flat = FOPDT(1.0, 1.0, np.tile(delays, len(methods)))
-    shape = stacked.shape[:2]
-    plant = FOPDT(1.0, 1.0, delays)
-    reports, trajectories = {}, {}
-    for model, loop in (("dfr", DFR_LOOP), ("true", TRUE_LOOP)):
-        sampling = {"delay_model": loop.delay_model, "dt": loop.dt, "horizon": loop.horizon}
-        response = simulate(stacked, plant, convention="integral", **sampling)
-        if model == "dfr" and dfr_margins is not None:
-            margin = dfr_margins
-        else:
-            margin = margins(stacked.reshape(-1, 3), flat, delay_model=loop.delay_model)
-        # Indices and step measures from the one simulation (integral action
-        # makes every final value 1).
-        indices = Indices(*(np.asarray(v) for v in response.indices))
-        steps = step_metrics_from_response(response.time, response.output, np.ones(shape), stable=indices.stable)
-        reports[model] = [
-            {k: np.asarray(v).reshape(shape) for k, v in group._asdict().items()} for group in (indices, steps, margin)
-        ]
-        trajectories[model] = response
+    reports, trajectories = _both_models(stacked, dfr_margins)
     jump = np.asarray(trajectories["dfr"].output)[..., 0]
     stable = {model: reports[model][0]["stable"].astype(bool) for model in reports}
 
-    measures, index_rows, ranking = [], [], []
+    measures, index_rows = [], []
     for k, method in enumerate(methods):
         for j, delay in enumerate(delays):
             row = {"method": labels[method], "delay": float(delay)}
@@ -106,7 +140,7 @@ def true_delay_check(gains: dict, labels: dict, dfr_margins=None) -> dict:
             for name in _STEP_FIELDS:
                 for model in ("dfr", "true"):
                     row[f"{name}_{model}"] = _value(reports[model][1][name][k, j], stable[model][k, j])
-            for name in ("ms", "stability_margin"):
+            for name in ("ms", "critical_kp"):
                 for model in ("dfr", "true"):
                     row[f"{name}_{model}"] = _value(reports[model][2][name][k, j], stable[model][k, j])
             measures.append(row)
@@ -123,23 +157,7 @@ def true_delay_check(gains: dict, labels: dict, dfr_margins=None) -> dict:
                         "ratio_true_to_dfr": None if dfr is None or true is None else true / dfr,
                     }
                 )
-    names = [labels[m] for m in methods]
-    for j, delay in enumerate(delays):
-        for name in INDEX_NAMES:
-            orders = {}
-            for model in ("dfr", "true"):
-                values = [_value(reports[model][0][name][k, j], stable[model][k, j]) for k in range(len(methods))]
-                orders[model] = _order(values, names)
-            ranking.append(
-                {
-                    "delay": float(delay),
-                    "index": name.upper(),
-                    "order_dfr": " < ".join(orders["dfr"]),
-                    "order_true": " < ".join(orders["true"]),
-                    "same_best": orders["dfr"][0] == orders["true"][0],
-                    "kendall_tau": _kendall_tau(orders["dfr"], orders["true"]),
-                }
-            )
+    ranking = _rankings(reports, stable, [labels[m] for m in methods])
     ga = [k for k, m in enumerate(methods) if m.startswith("ga_")]
     findings = {
         "unstable_on_true_delay": [
@@ -199,7 +217,7 @@ def true_delay_reoptimised(check: dict, seeds: int, generations: int, progress=N
             row.update(dfr_optimum_on_true=theirs, true_optimum=mine)
             row["dfr_optimum_excess_percent"] = None if mine is None or theirs is None else 100 * (theirs / mine - 1)
             for step_name in _STEP_FIELDS:
-                row[f"{step_name}_true"] = None if found is None else found.step[step_name]
+                row[f"{step_name}_true"] = None if found is None else found.step_metrics[step_name]
             row["ms_true"] = None if found is None else found.margins["ms"]
             rows.append(row)
     return {"rows": rows, "results": table.results}

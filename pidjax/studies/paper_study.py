@@ -36,7 +36,7 @@ MEASURES = (
     ("settling_time_5pct_s", "settling_time", "settling time, 5 % (s)"),
     ("rise_time_0_95_s", "rise_time", "rise time, 0-95 % (s)"),
     ("peak_time_s", "peak_time", "peak time (s)"),
-    ("stability_margin", "stability_margin", "stability margin SM"),
+    ("stability_margin", "critical_kp", "stability margin SM = Kp x GM"),
 )
 # The Iterative Method's reconstruction: multiples of the Ziegler-Nichols
 # gains as starting points, then Adam in log-gain coordinates.
@@ -54,7 +54,7 @@ IM_RATE = 0.02
 
 
 def _log_indices(gains, plant):
-    values = evaluate(gains, plant, **paper.LOOP.keywords())
+    values = evaluate(gains, plant, loop=paper.LOOP)
     return jnp.log(jnp.stack([getattr(values, n) for n in INDEX_NAMES], axis=-1))
 
 
@@ -149,71 +149,9 @@ def run_paper_study(
     os.makedirs(out, exist_ok=True)
     report = progress or (lambda stage, done, total: None)
     clock = time.perf_counter()
-    delays = np.asarray(paper.DELAYS)
-    plant = FOPDT(1.0, 1.0, delays)
-    gains = {"ziegler_nichols": np.asarray(rules.ziegler_nichols_closed_loop(plant, delay_model=DFR2()))}
-    # JAX keeps a float64 setting per thread: the fit's thread takes the caller's.
-    x64 = bool(jax.config.jax_enable_x64)
-
-    def fit():
-        with jax.enable_x64(x64):
-            return reconstruct_iterative_method(im_steps)
-
-    # The fit and the GA are independent and each compiled loop runs on one
-    # core: the fit runs beside the GA.
-    report("Iterative Method fit", 0, 1)
-    pool = ThreadPoolExecutor(max_workers=1)
-    try:
-        fitting = pool.submit(fit)
-        best, per_cell = _ga_controllers(seeds, generations, progress)
-        gains["iterative_method"], residual = fitting.result()
-    finally:
-        # An error in the GA is raised at once, not after the fit.
-        pool.shutdown(wait=False, cancel_futures=True)
-    report("Iterative Method fit", 1, 1)
-    for name in INDEX_NAMES:
-        gains[f"ga_{name.upper()}"] = np.array([best[(d, name.upper())].gains for d in delays])
-    report("measures", 0, 1)
-    stacked = np.stack([gains[m] for m in METHODS])  # (7, 9, 3)
-    flat = FOPDT(1.0, 1.0, np.tile(delays, len(METHODS)))
-    groups = measure(stacked.reshape(-1, 3), flat, paper.LOOP)
-    indices, steps, margin = (type(g)(*(v.reshape(len(METHODS), delays.size) for v in g)) for g in groups)
-    report("measures", 1, 1)
-    sources = {key: (margin if key == "stability_margin" else steps, field) for key, field, _ in MEASURES}
-    ours = {
-        "indices": {n: np.asarray(getattr(indices, n)) for n in INDEX_NAMES},
-        "measures": {key: np.asarray(getattr(group, field)) for key, (group, field) in sources.items()},
-    }
-    table1 = _table1(ours)
-    table2 = _table2(ours)
-    _write_table(out, "table1", table1)
-    _write_table(out, "table2", table2)
-    convergence = {
-        f"{d}/{n}": {
-            "values": [r.ga_value for r in runs],
-            "trace_best": [r.trace.best.tolist() for r in runs],
-        }
-        for (d, n), runs in per_cell.items()
-    }
-    spread = _spread(per_cell)
-    _write_table(out, "convergence", spread)
-    summary = {
-        "setting": {
-            "delay_model": paper.LOOP.delay_model.name,
-            "convention": paper.LOOP.convention,
-            "dt": paper.DT,
-            "horizon": paper.HORIZON,
-            "seeds": seeds,
-            "generations": generations,
-            "population": paper.SEARCH.population,
-        },
-        "spread": spread,
-        "gains": {m: gains[m].tolist() for m in METHODS},
-        "iterative_method_fit_residual": residual.tolist(),
-        "table1": table1,
-        "table2": table2,
-        "convergence": convergence,
-    }
+    gains, per_cell, residual = _controllers(seeds, generations, im_steps, progress, report)
+    ours, margin = _measured(gains, report)
+    summary = _paper_tables(out, ours, gains, per_cell, residual, seeds, generations)
     report("true dead time", 0, 1)
     check = beyond.true_delay_check(gains, LABELS, dfr_margins=margin)
     for name in ("measures", "indices", "ranking"):
@@ -244,6 +182,88 @@ def run_paper_study(
     with open(os.path.join(out, "summary.json"), "w", encoding="utf-8") as handle:
         json.dump(_plain(summary), handle, indent=2)
     return summary
+
+
+def _controllers(seeds, generations, im_steps, progress, report):
+    """The seven methods' gains at the nine delays ``{method: (9, 3)}``, the
+    GA's runs per cell and the Iterative Method's fit residual."""
+    delays = np.asarray(paper.DELAYS)
+    plant = FOPDT(1.0, 1.0, delays)
+    gains = {"ziegler_nichols": np.asarray(rules.ziegler_nichols_closed_loop(plant, delay_model=DFR2()))}
+    # JAX keeps a float64 setting per thread: the fit's thread takes the caller's.
+    x64 = bool(jax.config.jax_enable_x64)
+
+    def fit():
+        with jax.enable_x64(x64):
+            return reconstruct_iterative_method(im_steps)
+
+    # The fit and the GA are independent and each compiled loop runs on one
+    # core: the fit runs beside the GA.
+    report("Iterative Method fit", 0, 1)
+    pool = ThreadPoolExecutor(max_workers=1)
+    try:
+        fitting = pool.submit(fit)
+        best, per_cell = _ga_controllers(seeds, generations, progress)
+        gains["iterative_method"], residual = fitting.result()
+    finally:
+        # An error in the GA is raised at once, not after the fit.
+        pool.shutdown(wait=False, cancel_futures=True)
+    report("Iterative Method fit", 1, 1)
+    for name in INDEX_NAMES:
+        gains[f"ga_{name.upper()}"] = np.array([best[(d, name.upper())].gains for d in delays])
+    return gains, per_cell, residual
+
+
+def _measured(gains, report):
+    """Every method's indices and Table 1's measures in the paper's loop,
+    ``{"indices", "measures"}`` of ``(7, 9)`` arrays, and the margins."""
+    delays = np.asarray(paper.DELAYS)
+    report("measures", 0, 1)
+    stacked = np.stack([gains[m] for m in METHODS])  # (7, 9, 3)
+    flat = FOPDT(1.0, 1.0, np.tile(delays, len(METHODS)))
+    groups = measure(stacked.reshape(-1, 3), flat, paper.LOOP)
+    indices, steps, margin = (type(g)(*(v.reshape(len(METHODS), delays.size) for v in g)) for g in groups)
+    report("measures", 1, 1)
+    sources = {key: (margin if key == "stability_margin" else steps, field) for key, field, _ in MEASURES}
+    ours = {
+        "indices": {n: np.asarray(getattr(indices, n)) for n in INDEX_NAMES},
+        "measures": {key: np.asarray(getattr(group, field)) for key, (group, field) in sources.items()},
+    }
+    return ours, margin
+
+
+def _paper_tables(out, ours, gains, per_cell, residual, seeds, generations) -> dict:
+    """Tables 1 and 2 and the GA's convergence written to ``out``; the summary."""
+    table1 = _table1(ours)
+    table2 = _table2(ours)
+    _write_table(out, "table1", table1)
+    _write_table(out, "table2", table2)
+    convergence = {
+        f"{d}/{n}": {
+            "values": [r.ga_value for r in runs],
+            "trace_best": [r.trace.best.tolist() for r in runs],
+        }
+        for (d, n), runs in per_cell.items()
+    }
+    spread = _spread(per_cell)
+    _write_table(out, "convergence", spread)
+    return {
+        "setting": {
+            "delay_model": paper.LOOP.delay_model.name,
+            "convention": paper.LOOP.convention,
+            "dt": paper.DT,
+            "horizon": paper.HORIZON,
+            "seeds": seeds,
+            "generations": generations,
+            "population": paper.SEARCH.population,
+        },
+        "spread": spread,
+        "gains": {m: gains[m].tolist() for m in METHODS},
+        "iterative_method_fit_residual": residual.tolist(),
+        "table1": table1,
+        "table2": table2,
+        "convergence": convergence,
+    }
 
 
 def _plain(value):

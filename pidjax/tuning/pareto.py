@@ -11,9 +11,10 @@ import numpy as np
 
 from pidjax._checks import check_choice
 from pidjax.analysis.constraints import PerRun
+from pidjax.analysis.settings import DEFAULT_LOOP, Loop
 from pidjax.tuning.progress import Reporter
 from pidjax.tuning.results import csv_text, markdown_text, written
-from pidjax.tuning.settings import DEFAULT_GOAL, DEFAULT_LOOP, DEFAULT_SEARCH, Goal, Loop
+from pidjax.tuning.settings import DEFAULT_GOAL, DEFAULT_SEARCH, Goal
 from pidjax.tuning.tune import _indices_of, _run, _single, _study, seed_list
 
 # against: (the constraint it bounds, the measure reached, where the
@@ -60,7 +61,7 @@ class ParetoFront:
             result = best.get(bound)
             row = {bound_column: bound, "index": index, "status": "ok" if result else "no feasible candidate"}
             if result is not None:
-                reached = (result.margins if source == "margins" else result.step)[measure]
+                reached = (result.margins if source == "margins" else result.step_metrics)[measure]
                 row.update({measure: reached, "value": result.value})
                 row.update(dict(zip(("kp", "ki", "kd"), result.gains, strict=True)))
                 row["setpoint_weight"] = result.setpoint_weight

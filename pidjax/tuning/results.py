@@ -28,7 +28,7 @@ class Tuning:
             refinement when on). ga_value: the GA's best value.
         improvement: relative decrease by the refinement, ``1 - value /
             ga_value`` (0 without it).
-        indices, step, margins: every index, the step measures and the margins
+        indices, step_metrics, margins: every index, the step measures and the margins
             of ``gains`` (see :class:`Indices`, :class:`StepMetrics`,
             :class:`Margins`), as floats; None without gains.
         trace: the GA's :class:`GATrace`, arrays of ``(generations,)``.
@@ -57,7 +57,7 @@ class Tuning:
     ga_value: float
     improvement: float
     indices: dict | None
-    step: dict | None
+    step_metrics: dict | None
     margins: dict | None
     trace: GATrace = field(repr=False)
     lower: tuple = ()
@@ -78,14 +78,14 @@ class Tuning:
         row.update({f"load_{k}": v for k, v in (self.load or {}).items()})
         row.update(dict(zip(("kp", "ki", "kd"), self.gains or (None,) * 3, strict=True)))
         row.update(ga_value=self.ga_value, value=self.value, improvement_percent=100 * self.improvement)
-        for group in (self.indices, self.step, self.margins):
+        for group in (self.indices, self.step_metrics, self.margins):
             row.update(group or {})
         if self.constraints is not None:
             row["constraints_met"] = all(c["met"] for c in self.constraints.values())
         return row
 
 
-MARGIN_COLUMNS = ("gain_margin", "phase_margin", "delay_margin", "ms", "stability_margin")
+MARGIN_COLUMNS = ("gain_margin", "phase_margin", "delay_margin", "ms", "critical_kp")
 STEP_COLUMNS = ("overshoot_percent", "settling_time", "rise_time", "peak_time", "steady_state_error", "peak_control")
 LOAD_FIELDS = INDEX_NAMES + ("peak",)
 COLUMNS = (

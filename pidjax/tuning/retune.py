@@ -14,33 +14,34 @@ import numpy as np
 from pidjax._checks import check_integer
 from pidjax.analysis.evaluation import UNALIGNED_REFINEMENT, _least_member_step, _time_scales, points_per_delay
 from pidjax.analysis.measures import INDEX_NAMES, UNSTABLE_PENALTY
+from pidjax.analysis.settings import DEFAULT_LOOP, Loop
 from pidjax.models.controller import PIDOptions
 from pidjax.models.delay import DFR2, Exact, Pade
 from pidjax.optim.ga import GAParams, _evolve
-from pidjax.tuning.settings import DEFAULT_LOOP, GA, Loop
-from pidjax.tuning.tune import SETPOINT_TARGET, _box, _fitness_fn, _indices_of, _single, decode, warm_members
+from pidjax.tuning.settings import GA
+from pidjax.tuning.tune import SETPOINT_TARGET, _indices_of, _single, decode, fitness_function, search_box, warm_members
 
 RETUNE_GA = GA(population=40, generations=20)
 """The :class:`Retuner`'s GA by default: a small population, 20 generations
 an update (the first update runs ``first_generations``)."""
 
 
-@functools.partial(jax.jit, static_argnames=("config", "settings", "shape"))
-def _generations(key, population, plant, picks, lower, upper, config, settings, shape):
+@functools.partial(jax.jit, static_argnames=("config", "loop", "shape"))
+def _generations(key, population, plant, picks, lower, upper, config, loop, shape):
     """``config.generations`` GA generations from ``population`` on ``plant``
     (a batch of one run, as the tuner's); ``shape``: GAOT's selection
     pressure q and non-uniform shape b."""
-    fitness = _fitness_fn(plant, picks, dict(settings), "log-time", (), None, SETPOINT_TARGET, None)
+    fitness = fitness_function(plant, picks, loop, "log-time", (), None, SETPOINT_TARGET, None)
     params = GAParams(lower, upper, jnp.full((1,), shape[0]), jnp.full((1,), shape[1]))
     state, _ = _evolve(key[None], params, fitness, config, population[None])
     return state.population[0], state.fitness[0], state.best[0], state.best_fitness[0]
 
 
-@functools.partial(jax.jit, static_argnames=("settings",))
-def _verified(candidates, plant, picks, settings):
+@functools.partial(jax.jit, static_argnames=("loop",))
+def _verified(candidates, plant, picks, loop):
     """The best of ``candidates`` (k, 3) by the index on the delivered delay
     model, and that index."""
-    fitness = _fitness_fn(plant, picks, dict(settings), "log-time", (), None, SETPOINT_TARGET, None)
+    fitness = fitness_function(plant, picks, loop, "log-time", (), None, SETPOINT_TARGET, None)
     values = fitness(candidates[None])[0]
     best = jnp.argmin(values)
     return candidates[best], values[best]
@@ -70,7 +71,8 @@ class Retuner:
     plant of the same kind.
 
     With the exact delay model the dead time is traced, which needs a fixed
-    least internal step ``dt / substeps`` and a delay buffer: ``substeps``
+    least internal step ``dt / substeps`` and a delay buffer: the loop's
+    ``substeps``
     (default for the integrals: 5 internal steps per half the first delay
     and per plant time constant; each update's delay then takes a grid of
     its own, ``h = L / floor(L substeps / dt)``, as :func:`pidjax.evaluate`
@@ -89,15 +91,15 @@ class Retuner:
     Args:
         plant: the first plant (``FOPDT``, ``SOPDT`` or ``IPDT``, scalar fields).
         index: the index to minimise.
-        loop: as in :func:`pidjax.tune`, for the ideal PID (no options).
+        loop: as in :func:`pidjax.tune`, for the ideal PID (no options);
+            with ``Exact()`` its ``substeps`` and ``max_delay`` are the traced
+            delay's least step and largest value, see above.
         search: the GA (:data:`RETUNE_GA` by default; its encoding must be
             ``"log-time"``): its population and the generations of every
             update after the first, which runs ``first_generations``.
         search_model: None (the GA searches the loop's delay model) or a
             rational model the GA searches instead, see above. verified: how
             many of its best members are checked on the loop's delay model.
-        substeps, max_delay: the traced delay's least step and largest value,
-            see above.
         seed: fixes every update's result, given the sequence of plants.
     """
 
@@ -111,8 +113,6 @@ class Retuner:
         first_generations: int = 300,
         search_model=None,
         verified: int = 4,
-        substeps: int | None = None,
-        max_delay: float | None = None,
         seed: int = 0,
     ):
         _single(plant)
@@ -122,28 +122,25 @@ class Retuner:
         if not isinstance(search, GA) or search.encoding != "log-time":
             raise ValueError(f"search must be a pidjax.GA of encoding 'log-time'; got {search!r}")
         self._kind = type(plant)
-        with jax.enable_x64(True):
-            # Seeds above 2**32 keep their own keys, as in tune.
-            self._key = jax.random.PRNGKey(check_integer("seed", seed, 0))
+        seed = check_integer("seed", seed, 0)
         first = dataclasses.replace(search, generations=check_integer("first_generations", first_generations, 1))
         self._configs = [first.config(), search.config()]
         self._shape = (float(search.selection_pressure), float(search.non_uniform_shape))
-        dt, convention = loop.dt, loop.convention
-        settings = {"delay_model": loop.delay_model, "convention": convention, "dt": dt, "horizon": loop.horizon}
         if isinstance(loop.delay_model, Exact):
             delay = float(plant.delay)
             if delay <= 0:
                 raise ValueError("Retuner with the Exact() delay model needs a first plant with a positive delay")
-            self.max_delay = 2.0 * delay if max_delay is None else float(max_delay)
-            if not (np.isfinite(self.max_delay) and self.max_delay >= delay):
-                raise ValueError(f"max_delay must be finite and at least the first delay {delay:g}; got {max_delay!r}")
+            max_delay = 2.0 * delay if loop.max_delay is None else loop.max_delay
+            if max_delay < delay:
+                raise ValueError(f"Loop.max_delay must be at least the first delay {delay:g}; got {max_delay:g}")
+            substeps = loop.substeps
             if substeps is None:
-                substeps = _traced_substeps(plant, delay, dt, convention)
-            settings.update(substeps=check_integer("substeps", substeps, 1), max_delay=self.max_delay)
-            self.least_delay = dt / substeps
+                substeps = _traced_substeps(plant, delay, loop.dt, loop.convention)
+            loop = dataclasses.replace(loop, substeps=substeps, max_delay=max_delay)
+            self.max_delay, self.least_delay = max_delay, loop.dt / substeps
         else:
             self.max_delay = self.least_delay = None
-        self._settings = tuple(sorted(settings.items()))
+        self._loop = loop
         self._search = None
         if search_model is not None:
             if not isinstance(search_model, (DFR2, Pade)):
@@ -155,9 +152,12 @@ class Retuner:
             self._verified = check_integer("verified", verified, 1)
             if self._verified > search.population:
                 raise ValueError(f"verified must be at most the population ({search.population}); got {verified}")
-            surrogate = {**settings, "delay_model": search_model}
-            self._search = tuple(sorted((k, v) for k, v in surrogate.items() if k not in ("substeps", "max_delay")))
+            self._search = dataclasses.replace(loop, delay_model=search_model, substeps=None, max_delay=None)
         self._delay_model = loop.delay_model
+        # The first array operation, after every check: misuse compiles nothing.
+        with jax.enable_x64(True):
+            # Seeds above 2**32 keep their own keys, as in tune.
+            self._key = jax.random.PRNGKey(seed)
         self._population = self._fitness = None
         self._bests = []
         self.updates = 0
@@ -187,7 +187,8 @@ class Retuner:
         least = None if self.least_delay is None else self.least_delay * (1 - 1e-9)
         if self.max_delay is not None and not least <= float(plant.delay) <= self.max_delay:
             raise ValueError(
-                f"plant.delay must be in [dt / substeps = {self.least_delay:g}, max_delay = {self.max_delay:g}]; "
+                f"plant.delay must be in [Loop.dt / Loop.substeps = {self.least_delay:g}, Loop.max_delay = "
+                f"{self.max_delay:g}]; "
                 f"got {float(plant.delay)}"
             )
         # float64 whatever jax_enable_x64 says, as tune and sweep.
@@ -196,7 +197,7 @@ class Retuner:
 
     def _update(self, plant, fields) -> dict:
         batch = type(plant)(*(v[None] for v in fields))
-        lower, upper, _, _ = _box("auto", "log-time", batch, self._delay_model)
+        lower, upper, _, _ = search_box("auto", "log-time", batch, self._delay_model)
         first = self._population is None
         config = self._configs[0] if first else self._configs[1]
         if first:
@@ -208,7 +209,7 @@ class Retuner:
         self._key, key = jax.random.split(self._key)
         traced = type(plant)(*(jnp.asarray(v, float) for v in batch))
         picks = jnp.asarray([INDEX_NAMES.index(self.index)])
-        settings = self._settings if self._search is None else self._search
+        searched = self._loop if self._search is None else self._search
         population, fitness, best, value = _generations(
             key,
             jnp.asarray(population),
@@ -217,12 +218,12 @@ class Retuner:
             jnp.asarray(lower),
             jnp.asarray(upper),
             config,
-            settings,
+            searched,
             self._shape,
         )
         if self._search is not None:
             candidates = population[jnp.argsort(fitness)[: self._verified]]
-            best, value = _verified(candidates, traced, picks, self._settings)
+            best, value = _verified(candidates, traced, picks, self._loop)
         self._population, self._fitness = np.asarray(population), np.asarray(fitness)
         value = float(value)
         if value < UNSTABLE_PENALTY:

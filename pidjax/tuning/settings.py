@@ -1,5 +1,6 @@
 """The settings of a tuning as small objects, each checking itself once
-when it is made: how the loop is simulated (:class:`Loop`), what is
+when it is made: how the loop is simulated (:class:`Loop`, shared with the
+analysis functions), what is
 minimised besides the index (:class:`Goal`) and how it is searched, a
 pipeline of stages (:class:`GA`, then optionally :class:`Refine`).
 
@@ -8,15 +9,12 @@ pipeline of stages (:class:`GA`, then optionally :class:`Refine`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import optax
 
-from pidjax._checks import check_choice, check_sampling
-from pidjax.analysis.measures import CONVENTIONS
-from pidjax.models.controller import PIDOptions
-from pidjax.models.delay import DelayModel, Exact, check_delay_model
+from pidjax._checks import check_choice
 from pidjax.optim.ga import GAConfig, _check_config, check_shapes
 from pidjax.optim.refine import check_settings
 
@@ -50,51 +48,6 @@ def _flag(name, value):
     if not isinstance(value, (bool, np.bool_)):
         raise ValueError(f"{name} must be True or False; got {value!r}")
     return bool(value)
-
-
-@dataclass(frozen=True)
-class Loop:
-    """How the closed loop is simulated and its indices measured.
-
-    Attributes:
-        delay_model: :class:`Exact` (the true dead time, default),
-            :class:`DFR2` (the paper's eq. 7) or :class:`Pade`.
-        convention: ``"integral"`` (the integrals of the continuous error,
-            default), ``"sampled"`` or ``"paper"``, see :class:`pidjax.Indices`.
-        dt: sample time of the error signal (s). horizon: last sample time (s).
-        options: the controller's structure, :class:`pidjax.PIDOptions`
-            (a derivative filter, setpoint weights, actuator limits); None
-            for the paper's ideal PID.
-    """
-
-    delay_model: DelayModel = field(default_factory=Exact)
-    convention: str = "integral"
-    dt: float = 0.01
-    horizon: float = 15.0
-    options: PIDOptions | None = None
-
-    def __post_init__(self):
-        check_delay_model(self.delay_model, "Loop.delay_model")
-        check_choice("Loop.convention", self.convention, CONVENTIONS)
-        try:
-            dt, horizon, _ = check_sampling(self.dt, self.horizon)
-        except ValueError as error:
-            raise ValueError(f"Loop.{error}") from None
-        object.__setattr__(self, "dt", dt)
-        object.__setattr__(self, "horizon", horizon)
-        if self.options is not None and not isinstance(self.options, PIDOptions):
-            raise ValueError(f"Loop.options must be None or a pidjax.PIDOptions; got {type(self.options).__name__}")
-
-    def keywords(self) -> dict:
-        """These settings as the keywords of :func:`pidjax.evaluate` and
-        :func:`pidjax.simulate`."""
-        return {
-            "delay_model": self.delay_model,
-            "convention": self.convention,
-            "dt": self.dt,
-            "horizon": self.horizon,
-            "options": self.options,
-        }
 
 
 @dataclass(frozen=True)
@@ -215,7 +168,6 @@ class Refine:
         return f"Refine(steps={self.steps})"
 
 
-DEFAULT_LOOP = Loop()
 DEFAULT_GOAL = Goal()
 DEFAULT_SEARCH = (GA(), Refine())
 

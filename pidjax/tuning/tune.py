@@ -20,6 +20,7 @@ from pidjax.analysis.constraints import report as _constraint_report
 from pidjax.analysis.evaluation import EXACT, _check_options, _check_plant, evaluate, margins, simulate
 from pidjax.analysis.evaluation import ultimate as _ultimate
 from pidjax.analysis.measures import INDEX_NAMES, UNSTABLE_PENALTY, StepMetrics
+from pidjax.analysis.settings import DEFAULT_LOOP, Loop
 from pidjax.models.controller import PIDOptions
 from pidjax.models.delay import DelayModel, Exact
 from pidjax.models.plants import FOPDT, SOPDT
@@ -33,7 +34,7 @@ from pidjax.tuning.results import (
     STEP_COLUMNS,
     Tuning,
 )
-from pidjax.tuning.settings import DEFAULT_GOAL, DEFAULT_LOOP, DEFAULT_SEARCH, GA, Goal, Loop, Refine, check_search
+from pidjax.tuning.settings import DEFAULT_GOAL, DEFAULT_SEARCH, GA, Goal, Refine, check_search
 
 # The setpoint weight's range when it is tuned, a fourth gene.
 SETPOINT_WEIGHT_RANGE = (0.0, 1.0)
@@ -101,7 +102,7 @@ def decode(genes, encoding: str):
     return jnp.stack([e[..., 0], e[..., 0] / e[..., 1], e[..., 0] * e[..., 2]], axis=-1)
 
 
-def _encode(gains, encoding):
+def encode(gains, encoding):
     """Chromosomes of positive-gain controllers, numpy."""
     if encoding == "gains":
         return gains
@@ -109,7 +110,7 @@ def _encode(gains, encoding):
     return np.stack([np.log(kp), np.log(kp / ki), np.log(kd / kp)], axis=-1)
 
 
-def _box(bounds, encoding, plant, delay_model):
+def search_box(bounds, encoding, plant, delay_model):
     """The gene box ``(runs, 3)`` each, and the box in the encoding's units."""
     if isinstance(bounds, str):
         if bounds != "auto":
@@ -173,20 +174,19 @@ def warm_members(plant, encoding, population, delay_model):
     usable = np.all(np.isfinite(starts) & (starts > 0), axis=(0, 2))
     if not np.any(usable):
         return None
-    return _encode(starts[:, usable], encoding)[:, :population]
+    return encode(starts[:, usable], encoding)[:, :population]
 
 
 # ---------------------------------------------------------------- the study
 
 
-def _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds, target: Target, load_weights):
+def fitness_function(plant, picks, loop: Loop, encoding, constraint_names, bounds, target: Target, load_weights):
     """The GA's objective of chromosomes ``(runs, members, genes)``: the
     picked index of the target's response(s), penalised where a constraint
     fails. Each response is simulated once: the step constraints, which
     bound the setpoint step response, are measured on the very response
-    whose index is the setpoint objective. ``settings``: keywords of
-    :func:`pidjax.evaluate` (its delay model, convention, dt, horizon)."""
-    sampling = {k: v for k, v in settings.items() if k != "convention"}
+    whose index is the setpoint objective. ``loop``: how the loop is
+    simulated, its options those of ``target``."""
     with_response = needs_response(constraint_names)
 
     def pick(values):
@@ -200,17 +200,18 @@ def _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds, targ
         options = target.options
         if target.tune_setpoint_weight:
             options = options._replace(setpoint_weight=genes[..., 3])
+        simulated = dataclasses.replace(loop, options=options)
         response = None
         if with_response:
-            response = simulate(gains, members, options=options, convention=settings["convention"], **sampling)
+            response = simulate(gains, members, loop=simulated, indices=True)
         if target.objective == "load":
             objective = None
         elif with_response:
             objective = pick(response.indices)
         else:
-            objective = pick(evaluate(gains, members, options=options, **settings))
+            objective = pick(evaluate(gains, members, loop=simulated))
         if target.objective != "setpoint":
-            load = pick(evaluate(gains, members, options=options, step="load", **settings))
+            load = pick(evaluate(gains, members, loop=simulated, response="load"))
             if objective is None:
                 objective = load
             else:
@@ -221,23 +222,13 @@ def _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds, targ
         if not constraint_names:
             return objective
         per_run = [bounds[:, None, i] for i in range(len(constraint_names))]
-        delay_model = sampling["delay_model"]
-        return penalised(
-            objective,
-            gains,
-            members,
-            constraint_names,
-            per_run,
-            delay_model=delay_model,
-            options=options,
-            response=response,
-        )
+        return penalised(objective, gains, members, constraint_names, per_run, loop=simulated, response=response)
 
     return fitness
 
 
 @functools.lru_cache(maxsize=32)
-def _compiled(settings_items, config, encoding, steps, optimizer, plant_key, constraint_names, target):
+def _compiled(loop, config, encoding, steps, optimizer, plant_key, constraint_names, target):
     """The jitted GA and refinement for one static setting.
 
     The exact delay model aligns its internal step to the delays, and
@@ -247,13 +238,12 @@ def _compiled(settings_items, config, encoding, steps, optimizer, plant_key, con
     Progress goes out on the ``channel`` argument (see ``pidjax.tuning.progress``), so a
     new callable compiles nothing.
     """
-    settings = dict(settings_items)
     fixed = None if plant_key is None else plant_key[0](*(np.asarray(v) for v in plant_key[1]))
 
     @jax.jit
     def study(keys, plant, picks, params, initial, bounds, load_weights, channel):
         plant = fixed if fixed is not None else plant
-        fitness = _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds, target, load_weights)
+        fitness = fitness_function(plant, picks, loop, encoding, constraint_names, bounds, target, load_weights)
         state, trace = _evolve(
             keys, params, fitness, config, initial, on_generation=lambda g: tick(channel, 0, g, config.generations)
         )
@@ -262,7 +252,7 @@ def _compiled(settings_items, config, encoding, steps, optimizer, plant_key, con
     @jax.jit
     def polish(start, plant, picks, lower, upper, bounds, load_weights, channel):
         plant = fixed if fixed is not None else plant
-        fitness = _fitness_fn(plant, picks, settings, encoding, constraint_names, bounds, target, load_weights)
+        fitness = fitness_function(plant, picks, loop, encoding, constraint_names, bounds, target, load_weights)
         return _refine(
             lambda genes: fitness(genes[:, None, :])[:, 0],
             start,
@@ -331,7 +321,7 @@ def _prepare(plant, names, seeds, study: Study) -> _Prepared:
     loop, goal, ga = study.loop, study.goal, study.ga
     constraint_names, constraint_bounds = check_constraints(goal.constraints, len(names))
     target = _check_target(goal, loop.options)
-    lower, upper, box_lower, box_upper = _box(study.bounds, ga.encoding, plant, loop.delay_model)
+    lower, upper, box_lower, box_upper = search_box(study.bounds, ga.encoding, plant, loop.delay_model)
     # The GA checked its own configuration when it was made.
     check_box(lower, upper)
     runs = len(names)
@@ -345,12 +335,6 @@ def _prepare(plant, names, seeds, study: Study) -> _Prepared:
         box_upper = np.concatenate([box_upper, upper[:, 3:]], axis=1)
         if initial is not None:
             initial = np.concatenate([initial, np.ones(initial.shape[:2] + (1,))], axis=2)
-    settings = (
-        ("convention", loop.convention),
-        ("delay_model", loop.delay_model),
-        ("dt", loop.dt),
-        ("horizon", loop.horizon),
-    )
     plant_key = None
     if isinstance(loop.delay_model, Exact) or target.options.has_limits:
         # Their kernels size the delay line from the delays: concrete ones.
@@ -358,7 +342,17 @@ def _prepare(plant, names, seeds, study: Study) -> _Prepared:
     steps = study.refine.steps if study.refine is not None else 0
     optimizer = study.refine.optimizer if study.refine is not None else None
     optimizer = DEFAULT_OPTIMIZER if optimizer is None else optimizer
-    compiled = (settings, ga.config(), ga.encoding, steps, optimizer, plant_key, constraint_names, target)
+    # The options are the target's: not twice in the key.
+    compiled = (
+        dataclasses.replace(loop, options=None),
+        ga.config(),
+        ga.encoding,
+        steps,
+        optimizer,
+        plant_key,
+        constraint_names,
+        target,
+    )
     return _Prepared(
         compiled,
         list(seeds),
@@ -446,7 +440,7 @@ def _report(plant, names, seeds, study: Study, prepared: _Prepared, best, ga_val
                 ga_value=float(ga_value[i]),
                 improvement=float(1 - value[i] / ga_value[i]) if ok and ga_value[i] != 0 else 0.0,
                 indices=floats(indices, i, INDEX_NAMES + ("stable",)) if ok else None,
-                step=step,
+                step_metrics=step,
                 margins=margin_values,
                 trace=GATrace(*(t[i] for t in trace)),
                 lower=tuple(float(v) for v in box_lower[i]),
@@ -509,13 +503,13 @@ def measure(gains, plant, loop: Loop, *, setpoint_weight=None):
     gains, plant, pad = _padded(gains, plant)
     if setpoint_weight is not None:
         options = options._replace(setpoint_weight=pad(setpoint_weight))
-    keywords = {**loop.keywords(), "options": options}
+    simulated = dataclasses.replace(loop, options=options)
     # One simulation for the indices and the step measures, as the fitness.
-    response = simulate(gains, plant, **keywords)
+    response = simulate(gains, plant, loop=simulated, indices=True)
     groups = (
         response.indices,
         _StepReport(**response_measures(response, jnp.asarray(gains), plant, options)),
-        margins(gains, plant, delay_model=loop.delay_model, options=options),
+        margins(gains, plant, loop=simulated),
     )
     return tuple(type(g)(*(np.asarray(v)[:n] for v in g)) for g in groups)
 
@@ -525,7 +519,7 @@ def measure_load(gains, plant, loop: Loop) -> dict:
     ``loop`` and its ``peak`` (the largest ``|y|``), numpy ``(n,)`` each."""
     n = gains.shape[0]
     gains, plant, _ = _padded(gains, plant)
-    response = simulate(gains, plant, step="load", **loop.keywords())
+    response = simulate(gains, plant, loop=loop, response="load", indices=True)
     indices = response.indices
     out = {name: np.asarray(getattr(indices, name))[:n] for name in INDEX_NAMES}
     out["peak"] = np.asarray(jnp.max(jnp.abs(response.output), axis=-1))[:n]
