@@ -20,7 +20,7 @@ flip.
 4. ``step_metrics`` (overshoot in percentage points, times in seconds and
    samples) and ``margins`` (gain and phase margin, Ms), exact delay, the
    four delays together.
-5. ``sweep`` (small GA, no refinement) with ``precision="float64"`` (its
+5. ``sweep`` (small GA, no refinement) with ``GA(precision="float64")`` (its
    default) and ``"float32"`` (the GA in float32): the float64 value of the
    float32-tuned gains against the float64-tuned value, beside the spread
    between two seeds.
@@ -216,14 +216,12 @@ def sweeps(args):
     The second seed's sweep reuses the first one's compilation, so its wall time
     is the warm one; its values give the GA's own spread.
     """
-    search = pidjax.GA(population=args.population, generations=args.generations)
     tables, seconds = {}, {}
     for dtype in pidjax.PRECISIONS:
+        search = pidjax.GA(population=args.population, generations=args.generations, precision=dtype)
         for seed in (0, 1):
             start = time.perf_counter()
-            tables[dtype, seed] = pidjax.sweep(
-                TUNE_DELAYS, TUNE_INDICES, [seed], search=search, precision=dtype
-            ).results
+            tables[dtype, seed] = pidjax.sweep(TUNE_DELAYS, TUNE_INDICES, [seed], search=search).results
             seconds[dtype, seed] = time.perf_counter() - start
     return tables, seconds
 

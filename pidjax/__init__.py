@@ -32,8 +32,8 @@ from pidjax.sim.loop import DIVERGENCE_BOUND
 from pidjax.tuning.pareto import ParetoFront, pareto
 from pidjax.tuning.results import SweepTable, Tuning
 from pidjax.tuning.retune import RETUNE_GA, Retuner
-from pidjax.tuning.settings import ENCODINGS, GA, OBJECTIVES, Goal, Refine
-from pidjax.tuning.tune import PRECISIONS, SETPOINT_WEIGHT_RANGE, tune, warm_start
+from pidjax.tuning.settings import ENCODINGS, GA, OBJECTIVES, PRECISIONS, Goal, Refine
+from pidjax.tuning.tune import SETPOINT_WEIGHT_RANGE, tune, warm_start
 
 __version__ = "0.1.0"
 

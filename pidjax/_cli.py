@@ -164,6 +164,7 @@ def _ga_settings(args):
         population=args.population,
         generations=args.generations,
         encoding=args.encoding,
+        bounds="auto" if args.bounds is None else [args.bounds[:3], args.bounds[3:]],
         warm_start=not args.no_warm_start,
     )
     settings = {
@@ -177,8 +178,6 @@ def _ga_settings(args):
         "search": ga if args.no_refine else (ga, Refine(steps=args.refine_steps)),
         "progress": _progress(args),
     }
-    if args.bounds is not None:
-        settings["bounds"] = [args.bounds[:3], args.bounds[3:]]
     return settings
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import control
 import numpy as np
+import scipy.signal
 
 import pidjax
 
@@ -59,24 +60,26 @@ def controller_polynomials(gains, filter_time=None, b=1.0, c=1.0):
     return feedback, setpoint, den
 
 
-def closed_loop(gains, plant_poly, delay_poly, filter_time=None, b=1.0, c=1.0):
-    """(num, den) of setpoint -> output: C_r P / (1 + C P)."""
+def _loop_polynomials(gains, plant_poly, delay_poly, filter_time, b=1.0, c=1.0):
+    """The controller's (feedback, setpoint, denominator) polynomials, the
+    delayed plant's (num, den), and the loop's characteristic polynomial."""
     n_c, n_r, d_c = controller_polynomials(gains, filter_time, b, c)
     n_p = np.polymul(plant_poly[0], delay_poly[0])
     d_p = np.polymul(plant_poly[1], delay_poly[1])
-    num = np.polymul(n_r, n_p)
-    den = np.polyadd(np.polymul(d_c, d_p), np.polymul(n_c, n_p))
-    return np.trim_zeros(num, "f"), np.trim_zeros(den, "f")
+    characteristic = np.polyadd(np.polymul(d_c, d_p), np.polymul(n_c, n_p))
+    return (n_c, n_r, d_c), n_p, characteristic
+
+
+def closed_loop(gains, plant_poly, delay_poly, filter_time=None, b=1.0, c=1.0):
+    """(num, den) of setpoint -> output: C_r P / (1 + C P)."""
+    (_, n_r, _), n_p, den = _loop_polynomials(gains, plant_poly, delay_poly, filter_time, b, c)
+    return np.trim_zeros(np.polymul(n_r, n_p), "f"), np.trim_zeros(den, "f")
 
 
 def load_loop(gains, plant_poly, delay_poly, filter_time=None):
     """(num, den) of a load at the plant input -> output: P / (1 + C P)."""
-    n_c, _, d_c = controller_polynomials(gains, filter_time)
-    n_p = np.polymul(plant_poly[0], delay_poly[0])
-    d_p = np.polymul(plant_poly[1], delay_poly[1])
-    num = np.polymul(d_c, n_p)
-    den = np.polyadd(np.polymul(d_c, d_p), np.polymul(n_c, n_p))
-    return np.trim_zeros(num, "f"), np.trim_zeros(den, "f")
+    (_, _, d_c), n_p, den = _loop_polynomials(gains, plant_poly, delay_poly, filter_time)
+    return np.trim_zeros(np.polymul(d_c, n_p), "f"), np.trim_zeros(den, "f")
 
 
 def open_loop(gains, plant_poly, delay_poly, filter_time=None):
@@ -85,3 +88,17 @@ def open_loop(gains, plant_poly, delay_poly, filter_time=None):
         np.polymul(n_c, np.polymul(*[plant_poly[0], delay_poly[0]])),
         np.polymul(d_c, np.polymul(plant_poly[1], delay_poly[1])),
     )
+
+
+# The paper's samples: 15 s at 0.01 s. A rational kernel's sampled response
+# agrees with scipy's at every sample to RTOL; the absolute floor ATOL only
+# matters where the response itself passes through zero.
+DT, N = 0.01, 1501
+TIME = np.arange(N) * DT
+RTOL, ATOL = 1e-6, 1e-9
+
+
+def scipy_step(num, den):
+    """scipy.signal's step response of ``num / den`` at ``TIME``."""
+    _, y = scipy.signal.step(scipy.signal.lti(num, den), T=TIME)
+    return y

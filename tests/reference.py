@@ -12,6 +12,8 @@ order; nothing here is shared with pidjax.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -158,3 +160,13 @@ def rational_integrals(num, den, horizon, setpoint=1.0, panel=1e-3, fast=(0.0, 1
         "itae": float(np.sum(weight * t * np.abs(e))),
         "itse": float(np.sum(weight * t * e * e)),
     }
+
+
+# The default discretisation's accuracy on the indices, against the reference.
+INDEX_RTOL = 5e-3
+
+
+def reference_nodes(delay, dt=0.01):
+    """An even number of reference steps per sample of ``dt``, >= 40 per dead time."""
+    n = max(4, math.ceil(40 * dt / delay))
+    return n + n % 2

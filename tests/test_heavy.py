@@ -5,10 +5,8 @@ import numpy as np
 import pytest
 from conftest import PAPER_DELAYS
 from indices import integral_indices
-from loops import closed_loop, delay_polynomials, plant_polynomials
-from reference import dead_time_reference
-from test_dead_time import INDEX_RTOL, reference_nodes
-from test_rational import ATOL, RTOL, scipy_step
+from loops import ATOL, RTOL, closed_loop, delay_polynomials, plant_polynomials, scipy_step
+from reference import INDEX_RTOL, dead_time_reference, reference_nodes
 
 import pidjax
 

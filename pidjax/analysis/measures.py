@@ -7,6 +7,10 @@ from typing import NamedTuple
 import jax.numpy as jnp
 
 INDEX_NAMES = ("mse", "iae", "ise", "itae", "itse")
+"""The five indices as fields and keys: lower case (``Indices.itae``,
+``Tuning.indices["itae"]``). An index named as a choice or a label is upper
+case, as the paper writes it (``Tuning.index == "ITAE"``, the tables'
+columns); the drivers accept either case."""
 CONVENTIONS = ("integral", "sampled", "paper")
 # The conventions computed from the samples alone.
 SAMPLE_CONVENTIONS = ("sampled", "paper")

@@ -104,8 +104,6 @@ def sweep(
     loop: Loop = DEFAULT_LOOP,
     goal: Goal = DEFAULT_GOAL,
     search=DEFAULT_SEARCH,
-    bounds="auto",
-    precision: str = "float64",
     progress: Callable | None = None,
     chunk: int | None = None,
     checkpoint=None,
@@ -120,9 +118,9 @@ def sweep(
         seeds: a count ``N`` (seeds 0 to N - 1) or a sequence of seeds.
         plant: the plant whose delay is replaced by each of ``delays``
             (``FOPDT(1, 1)``, the paper's, by default).
-        loop, goal, search, precision: as in :func:`tune`, shared by every run.
-        bounds: as in :func:`tune`, or a ``(len(delays), 2, 3)`` array, one
-            box per delay (as the paper chose its boxes).
+        loop, goal, search: as in :func:`tune`, shared by every run; the
+            GA's ``bounds`` may hold one box per delay, ``(len(delays), 2,
+            3)`` (as the paper chose its boxes).
         progress: ``callable(stage, done, total)`` called as each chunk's
             generations and refinement steps finish; chunks running at once
             on several devices call it one at a time, their counts
@@ -164,7 +162,8 @@ def sweep(
     Returns:
         :class:`SweepTable`, rows ordered by delay, then index, then seed.
     """
-    study = _study(loop, goal, search, bounds, precision)
+    study = _study(loop, goal, search)
+    bounds = study.bounds
     template, fields, delays = _sweep_plant(plant, delays)
     names = _indices_of([indices] if isinstance(indices, str) else list(indices))
     if not names:
@@ -177,8 +176,7 @@ def sweep(
     count, index = share(distributed)
     reporter = Reporter(progress)
     described = {"plant": [type(template).__name__, *map(float, fields)], "grid": grid, "chunk": chunk}
-    described.update(loop=study.loop, goal=study.goal, search=(study.ga, study.refine), precision=precision)
-    described["bounds"] = bounds if isinstance(bounds, str) else np.asarray(study.bounds, float).tolist()
+    described.update(loop=study.loop, goal=study.goal, search=(study.ga, study.refine))
     digest = fingerprint(described)
     starts = list(range(0, len(grid), chunk))
     # This process's own checks; in a distributed job every process hears

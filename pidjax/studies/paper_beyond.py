@@ -251,14 +251,9 @@ def bounds_study(default_runs: dict, box, seeds: int, generations: int, progress
     search = GA(population=population, generations=generations, encoding="gains", warm_start=False)
     runs = {"pidjax default": default_runs}
     for arm, bounds in (("paper box", box), ("auto box, gains", "auto")):
+        arm_search = dataclasses.replace(search, bounds=bounds)
         table = sweep(
-            paper.DELAYS,
-            INDEX_NAMES,
-            seeds,
-            loop=paper.LOOP,
-            search=search,
-            bounds=bounds,
-            progress=_staged(arm, progress),
+            paper.DELAYS, INDEX_NAMES, seeds, loop=paper.LOOP, search=arm_search, progress=_staged(arm, progress)
         )
         runs[arm] = table.by_cell()
     published = paper.table2_ga()

@@ -121,8 +121,6 @@ def pareto(
     loop: Loop = DEFAULT_LOOP,
     goal: Goal = DEFAULT_GOAL,
     search=DEFAULT_SEARCH,
-    bounds="auto",
-    precision: str = "float64",
     progress: Callable | None = None,
 ) -> ParetoFront:
     """``index`` minimised under ``measure <= m`` for every ``m`` of
@@ -146,7 +144,7 @@ def pareto(
     Returns:
         :class:`ParetoFront`.
     """
-    study = _study(loop, goal, search, bounds, precision)
+    study = _study(loop, goal, search)
     fields = _single(plant)
     (name,) = _indices_of([index])
     check_choice("against", against, tuple(AGAINST))

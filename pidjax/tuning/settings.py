@@ -33,7 +33,7 @@ OBJECTIVES = ("setpoint", "load", "combined")
 """What a tuning minimises the ``index`` of (:attr:`Goal.objective`):
 ``"setpoint"`` the unit setpoint step response (the paper's); ``"load"`` the
 response to a unit step load disturbance at the plant input (see
-:func:`pidjax.evaluate`'s ``step``); ``"combined"`` the setpoint response's
+:func:`pidjax.evaluate`'s ``response``); ``"combined"`` the setpoint response's
 index plus ``load_weight`` times the load response's."""
 
 # The load index's weight in "combined", at most: a weighted index of a
@@ -42,6 +42,29 @@ index plus ``load_weight`` times the load response's."""
 MAX_LOAD_WEIGHT = 1e3
 
 OPERATORS = tuple(name for name in GAConfig._fields if name not in ("population", "generations"))
+
+PRECISIONS = ("float64", "float32")
+"""The arithmetic of a compiled search (:attr:`GA.precision`): the GA's and
+the refinement's. ``"float64"`` whatever ``jax_enable_x64`` says; a tuning's
+report (indices, step measures, margins) is float64 either way."""
+
+
+def _box(value):
+    """``"auto"``, or a box of finite numbers ``(2, 3)`` or ``(n, 2, 3)`` as
+    nested tuples (a value: comparable, hashable, its repr complete)."""
+    if isinstance(value, str):
+        check_choice("GA.bounds", value, ("auto",))
+        return value
+    try:
+        box = np.asarray(value, float)
+    except (TypeError, ValueError):
+        box = None
+    if box is None or box.shape[-2:] != (2, 3) or box.ndim not in (2, 3) or not np.all(np.isfinite(box)):
+        raise ValueError(
+            f"GA.bounds must be 'auto' or finite numbers [lower, upper] of shape (2, 3), or (delays, 2, 3) for "
+            f"sweep; got {value!r}"
+        )
+    return tuple(tuple(tuple(row) for row in part) for part in box) if box.ndim == 3 else tuple(map(tuple, box))
 
 
 def _flag(name, value):
@@ -103,24 +126,38 @@ class GA:
             populations, so a run costs ``population * generations``
             evaluations.
         encoding: ``"log-time"`` (default) or ``"gains"``, see :data:`ENCODINGS`.
+        bounds: the search box. ``"auto"`` (default), a box from the plant's
+            ultimate gain Ku and period Tu (with the loop's delay model; see
+            :data:`pidjax.tuning.tune.AUTO_LOG_TIME` and ``AUTO_GAINS``), or
+            ``[lower, upper]`` of shape ``(2, 3)`` in the encoding's units;
+            :func:`pidjax.sweep` takes ``(len(delays), 2, 3)`` too, one box
+            per delay (as the paper chose its boxes). The refinement stays
+            inside it.
         warm_start: place classical controllers (:func:`pidjax.warm_start`)
             in the initial population in place of uniform draws; False is
             GAOT's purely uniform initialisation.
         operators: GAOT operator counts by :class:`pidjax.GAConfig` field name.
         selection_pressure, non_uniform_shape: q of the selection and b of
             the non-uniform mutations.
+        precision: the compiled search's arithmetic, this GA's and the
+            refinement's after it, see :data:`PRECISIONS`; a tuning's
+            ``value`` and ``ga_value`` are in it.
     """
 
     population: int = 100
     generations: int = 300
     encoding: str = "log-time"
+    bounds: object = "auto"
     warm_start: bool = True
     operators: dict | None = None
     selection_pressure: float = 0.08
     non_uniform_shape: float = 3.0
+    precision: str = "float64"
 
     def __post_init__(self):
         check_choice("GA.encoding", self.encoding, ENCODINGS)
+        object.__setattr__(self, "bounds", _box(self.bounds))
+        check_choice("GA.precision", self.precision, PRECISIONS)
         object.__setattr__(self, "warm_start", _flag("GA.warm_start", self.warm_start))
         operators = self.operators or {}
         if not isinstance(operators, dict):

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pidjax import rules
-from pidjax._checks import check_choice, check_integer
+from pidjax._checks import check_integer
 from pidjax.analysis.constraints import check_constraints, needs_response, penalised, response_measures
 from pidjax.analysis.constraints import report as _constraint_report
 from pidjax.analysis.evaluation import EXACT, _check_options, _check_plant, evaluate, margins, simulate
@@ -38,7 +38,6 @@ from pidjax.tuning.settings import DEFAULT_GOAL, DEFAULT_SEARCH, GA, Goal, Refin
 
 # The setpoint weight's range when it is tuned, a fourth gene.
 SETPOINT_WEIGHT_RANGE = (0.0, 1.0)
-PRECISIONS = ("float64", "float32")
 """The GA's and the refinement's arithmetic in :func:`tune`, :func:`sweep`
 and :func:`pidjax.pareto`: float64 by default, whatever ``jax_enable_x64`` says (the
 time-weighted indices of a float32 loop at short delays or long horizons are
@@ -287,14 +286,13 @@ class Study(NamedTuple):
     precision: str
 
 
-def _study(loop, goal, search, bounds, precision) -> Study:
+def _study(loop, goal, search) -> Study:
     """The settings of ``tune``, ``sweep`` and ``pareto``, checked."""
     for name, value, kind in (("loop", loop, Loop), ("goal", goal, Goal)):
         if not isinstance(value, kind):
             raise ValueError(f"{name} must be a pidjax.{kind.__name__}; got {value!r}")
     ga, refine = check_search(search)
-    check_choice("precision", precision, PRECISIONS)
-    return Study(loop, goal, ga, refine, bounds, precision)
+    return Study(loop, goal, ga, refine, ga.bounds, ga.precision)
 
 
 class _Prepared(NamedTuple):
@@ -556,9 +554,7 @@ def tune(
     loop: Loop = DEFAULT_LOOP,
     goal: Goal = DEFAULT_GOAL,
     search=DEFAULT_SEARCH,
-    bounds="auto",
     seed: int = 0,
-    precision: str = "float64",
     progress: Callable | None = None,
 ) -> Tuning:
     """Tune a PID for one plant: the GA, then (by default) the gradient refinement.
@@ -577,16 +573,10 @@ def tune(
         search: the stages, ``GA(...)`` alone or ``(GA(...), Refine(...))``
             (default: :class:`pidjax.GA` then :class:`pidjax.Refine` at
             their defaults); a run costs ``population * generations``
-            evaluations plus the refinement's steps.
-        bounds: ``"auto"``, a box from the plant's ultimate gain Ku and period
-            Tu (with the loop's delay model; see :data:`AUTO_LOG_TIME` and
-            :data:`AUTO_GAINS`), or a ``(2, 3)`` array ``[lower, upper]`` in
-            the GA's encoding's units.
+            evaluations plus the refinement's steps. The GA holds the search
+            box (``GA.bounds``) and the search's arithmetic
+            (``GA.precision``; the report is float64).
         seed: fixes the result bit for bit.
-        precision: ``"float64"`` (default, whatever ``jax_enable_x64``
-            says) or ``"float32"``, the GA's and the refinement's arithmetic
-            (see :data:`PRECISIONS`); ``value`` and ``ga_value`` are theirs,
-            the report (indices, step measures, margins) is float64.
         progress: ``callable(stage, done, total)`` called as generations
             (stage ``"GA"``) and refinement steps (``"refinement"``) finish.
 
@@ -594,7 +584,7 @@ def tune(
         :class:`Tuning`. When no candidate was ever stable, its ``gains`` are
         None and ``status`` says so.
     """
-    study = _study(loop, goal, search, bounds, precision)
+    study = _study(loop, goal, search)
     fields = _single(plant)
     (name,) = _indices_of([index])
     seed = check_integer("seed", seed, 0)

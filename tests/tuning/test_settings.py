@@ -38,6 +38,11 @@ BAD = [
     (lambda: GA(operators={"mutation": 3}), "GA.operators: unknown operator 'mutation'"),
     (lambda: GA(selection_pressure=1.0), r"GA.selection_pressure must be in \(0, 1\)"),
     (lambda: GA(non_uniform_shape=float("inf")), "GA.non_uniform_shape must be positive and finite"),
+    (lambda: GA(bounds="tight"), "GA.bounds must be one of 'auto'"),
+    (lambda: GA(bounds=[[0.1, 0.1], [1.0, 1.0]]), r"GA.bounds must be 'auto' or finite numbers \[lower, upper\]"),
+    (lambda: GA(bounds=[[0.1, 0.1, np.nan], [1.0, 1.0, 1.0]]), "GA.bounds must be 'auto' or finite numbers"),
+    (lambda: Loop(substeps=0), "Loop.substeps must be an integer >= 1"),
+    (lambda: Loop(max_delay=-0.1), "Loop.max_delay must be None or a finite number >= 0"),
     (lambda: Refine(steps=0), "Refine.steps must be an integer >= 1"),
     (lambda: Refine(optimizer="adam"), "Refine.optimizer must be an optax.GradientTransformation"),
 ]
@@ -59,7 +64,7 @@ def test_a_setting_checks_itself_when_made(make, message):
         (lambda: pidjax.tune(PLANT, search=(TINY, TINY)), "search must be GA"),
         (lambda: pidjax.tune(PLANT, search=(TINY, Refine(), Refine())), "search must be GA"),
         (lambda: pidjax.sweep([0.1], search=[Refine(), TINY]), "search must be GA"),
-        (lambda: pidjax.pareto(PLANT, precision="float16"), "precision must be one of"),
+        (lambda: pidjax.GA(precision="float16"), "GA.precision must be one of"),
         (
             lambda: pidjax.evaluate([1.0, 1.0, 0.1], PLANT, loop=pidjax.Loop("dfr2")),
             "delay_model must be pidjax.Exact()",
@@ -90,6 +95,9 @@ def test_settings_are_values():
     assert repr(Refine(optax.sgd(0.1), steps=7)) == "Refine(steps=7)"
     assert pidjax.paper.LOOP == Loop(DFR2(), "paper", pidjax.paper.DT, pidjax.paper.HORIZON)
     assert (Loop().substeps, Loop().max_delay, Loop(horizon=1.0).samples) == (None, None, 101)
+    # A box is held as nested tuples: a value, whose repr is complete.
+    box = GA(bounds=np.array([[0.1, 0.1, 0.01], [1.0, 5.0, 1.0]]))
+    assert box == GA(bounds=[[0.1, 0.1, 0.01], [1.0, 5.0, 1.0]]) and hash(box) == hash(GA(bounds=box.bounds))
 
 
 def test_the_loop_evaluates_as_the_tuner_does():

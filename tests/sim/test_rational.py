@@ -2,23 +2,11 @@
 
 import numpy as np
 import pytest
-import scipy.signal
 from conftest import PAPER_DELAYS
-from loops import closed_loop, delay_polynomials, plant_of, plant_polynomials
+from loops import ATOL, RTOL, closed_loop, delay_polynomials, plant_of, plant_polynomials, scipy_step
 
 import pidjax
 from pidjax.internal import delay_model_of
-
-DT, N = 0.01, 1501
-TIME = np.arange(N) * DT
-# Relative agreement required at every sample; the absolute floor only
-# matters where the response itself passes through zero.
-RTOL, ATOL = 1e-6, 1e-9
-
-
-def scipy_step(num, den):
-    _, y = scipy.signal.step(scipy.signal.lti(num, den), T=TIME)
-    return y
 
 
 def stabilising_gains(plant, model, order, rng, count):

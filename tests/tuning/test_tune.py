@@ -94,9 +94,8 @@ def test_no_stable_candidate_is_reported_not_hidden():
     result = pidjax.tune(
         pidjax.FOPDT(1.0, 1.0, 1.0),
         "ISE",
-        bounds=box,
         loop=LOOP,
-        search=dataclasses.replace(GA, encoding="gains"),
+        search=dataclasses.replace(GA, encoding="gains", bounds=box),
     )
     assert result.gains is None and result.status == "no stable candidate"
     assert result.indices is None and result.ga_value == pidjax.UNSTABLE_PENALTY
@@ -144,11 +143,11 @@ BAD = [
     ("population", lambda: _ga(population=1), "GA.population"),
     ("generations", lambda: _ga(generations=0), "GA.generations"),
     ("encoding", lambda: _ga(encoding="bits"), "GA.encoding"),
-    ("lower <= upper", lambda: {"bounds": [[1, 1, 1], [0, 2, 2]]}, "lower <= upper"),
-    ("finite", lambda: {"bounds": [[0, 0, 0], [np.inf, 1, 1]]}, "finite"),
-    ("bounds", lambda: {"bounds": [[0.1, 0.1], [1, 1]]}, "bounds"),
-    ("bounds", lambda: {"bounds": "wide"}, "bounds"),
-    ("log-time", lambda: {"bounds": [[0, 0.1, 0.1], [1, 1, 1]]}, "log-time"),
+    ("lower <= upper", lambda: _ga(bounds=[[1, 1, 1], [0, 2, 2]]), "lower <= upper"),
+    ("finite", lambda: _ga(bounds=[[0, 0, 0], [np.inf, 1, 1]]), "finite"),
+    ("bounds", lambda: _ga(bounds=[[0.1, 0.1], [1, 1]]), "bounds"),
+    ("bounds", lambda: _ga(bounds="wide"), "bounds"),
+    ("log-time", lambda: _ga(bounds=[[0, 0.1, 0.1], [1, 1, 1]]), "log-time"),
     ("unknown operator", lambda: _ga(operators={"crossover_of_doom": 2}), "GA.operators: unknown operator"),
     ("refine_steps", lambda: _refine(steps=0), "Refine.steps"),
     ("optimizer", lambda: _refine(optimizer="adam"), "optimizer"),
@@ -178,7 +177,7 @@ def test_bad_plants_and_sweep_arguments():
     with pytest.raises(ValueError, match="index"):
         pidjax.sweep([0.1], ["ISE", "XYZ"], **SMALL)
     with pytest.raises(ValueError, match=r"\(2, 2, 3\), one per delay"):
-        pidjax.sweep([0.1, 0.25], bounds=np.ones((3, 2, 3)), **{**SMALL, **_ga(encoding="gains")})
+        pidjax.sweep([0.1, 0.25], **{**SMALL, **_ga(encoding="gains", bounds=np.ones((3, 2, 3)))})
 
 
 def test_tune_with_the_exact_dead_time():

@@ -7,19 +7,11 @@ import numpy as np
 import pytest
 from conftest import PAPER_DELAYS
 from indices import integral_indices
-from reference import dead_time_reference
+from reference import INDEX_RTOL, dead_time_reference, reference_nodes
 
 import pidjax
 
 DT, N = 0.01, 1501
-# The issue's accuracy requirement for the default discretisation.
-INDEX_RTOL = 5e-3
-
-
-def reference_nodes(delay):
-    """An even number of reference steps per sample, >= 40 per dead time."""
-    n = max(4, math.ceil(40 * DT / delay))
-    return n + n % 2
 
 
 def test_paper_delays_are_whole_reference_steps():

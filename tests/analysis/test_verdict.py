@@ -3,8 +3,7 @@
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from loops import closed_loop, delay_polynomials, exact_loop, plant_of, plant_polynomials
-from test_rational import scipy_step
+from loops import closed_loop, delay_polynomials, exact_loop, plant_of, plant_polynomials, scipy_step
 
 import pidjax
 from pidjax.internal import delay_model_of, sincos

@@ -7,8 +7,10 @@ the rational models, which integrate the deviation from the equilibrium,
 are off by about 1e-4 (experiments/float32_safety.py measures where float32
 is safe). So pidjax computes in float64 even with
 ``jax_enable_x64`` off, unless the gains are float32 (or the call is traced
-in float32), and tuning is float64 unless ``precision="float32"``.
+in float32), and tuning is float64 unless ``GA(precision="float32")``.
 """
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -63,7 +65,7 @@ def test_traced_float32_stays_float32():
 
 def test_tuning_is_float64_whatever_the_flag():
     """tune gives the same result, bit for bit, with x64 on and off;
-    precision="float32" runs the GA in float32 (its value is float32's) and
+    GA(precision="float32") runs the GA in float32 (its value is float32's) and
     reports float64 indices of its gains (1e-9 against evaluate, as for
     float64: batches of other sizes round differently)."""
     on = pidjax.tune(PLANT, "ITAE", **SMALL)
@@ -77,7 +79,8 @@ def test_tuning_is_float64_whatever_the_flag():
         PLANT, "ITAE", search=pidjax.GA(population=8, generations=20), first_generations=4, loop=DFR2_LOOP
     ).update(PLANT)
     assert retuned_off == retuned_on
-    single = pidjax.tune(PLANT, "ITAE", precision="float32", **SMALL)
+    search = dataclasses.replace(SMALL["search"], precision="float32")
+    single = pidjax.tune(PLANT, "ITAE", **{**SMALL, "search": search})
     assert single.status == "ok"
     itae = float(pidjax.evaluate(np.asarray(single.gains), PLANT, loop=pidjax.Loop(pidjax.DFR2())).itae)
     np.testing.assert_allclose(single.indices["itae"], itae, rtol=1e-9)
@@ -86,7 +89,5 @@ def test_tuning_is_float64_whatever_the_flag():
 
 def test_bad_precision():
     for bad in ("float16", "double", None):
-        with pytest.raises(ValueError, match="precision must be one of 'float64', 'float32'"):
-            pidjax.tune(PLANT, "ITAE", precision=bad, **SMALL)
-        with pytest.raises(ValueError, match="precision must be one of"):
-            pidjax.sweep([0.1], ["IAE"], 1, precision=bad, **SMALL)
+        with pytest.raises(ValueError, match="GA.precision must be one of 'float64', 'float32'"):
+            pidjax.GA(precision=bad)

@@ -112,8 +112,8 @@ def test_rule_by_hand(name, plant, expected):
 
 def test_every_rule_is_covered_and_vectorised():
     """Each registered rule is checked by hand above at two plants (the
-    closed-loop Ziegler-Nichols rule, from Ku and Tu, in tests/test_margins.py
-    and tests/test_table2.py), and each maps a batch of plants to the rows it
+    closed-loop Ziegler-Nichols rule, from Ku and Tu, in tests/analysis/test_margins.py
+    and tests/studies/test_table2.py), and each maps a batch of plants to the rows it
     gives each plant alone."""
     counts = {name: sum(h[0] == name for h in HAND) for name in rules.RULES if name != "ziegler_nichols_closed_loop"}
     assert set(counts.values()) == {2} and len(counts) == len(rules.RULES) - 1
