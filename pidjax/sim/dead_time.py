@@ -641,7 +641,8 @@ def _block_integrals(k: _DeadTimeSetup, seen, y_ends, w_data, delayed: Delayed, 
     nodes = [k.level - v for v in y_ends]
     start_time = index.astype(dtype) * (k.size * h)
     if k.hermite:
-        w_data = w_data + [[_mixed(k, c, slopes) for c in range(k.m)] for slopes in delayed[2:4]]
+        slopes = (delayed.slope_start, delayed.slope_end)
+        w_data = w_data + [[_mixed(k, c, ends) for c in range(k.m)] for ends in slopes]
     step_sums = _dead_time_step_sums(k.step_rows, seen, nodes, w_data, start_time, h, steps_inside)
     if cfg.grid:
         # A member's whole steps; the part of one that its horizon
@@ -762,10 +763,8 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     """
     k, line = _dead_time_setup(gains, plant, opts, cfg)
     batch, size, dtype = k.batch, k.size, k.ctrl.mix.dtype
-    if size % cfg.substeps == 0:
-        sample_rows = list(range(0, size, cfg.substeps))
-    else:
-        sample_rows = [0]
+    # A block of whole samples holds a sample every substeps rows; a shorter one at most one.
+    sample_rows = list(range(0, size, cfg.substeps)) if k.blocks_per_sample == 1 else [0]
     last_node = (cfg.n_samples - 1) * cfg.substeps
     full_blocks = last_node // size
     final_rows = sample_rows[: (last_node % size) // cfg.substeps + 1]

@@ -282,8 +282,8 @@ class Study(NamedTuple):
     goal: Goal
     ga: GA
     refine: Refine | None
+    # The GA's box, or for a sweep one box per run expanded from its boxes per delay.
     bounds: object
-    precision: str
 
 
 def _study(loop, goal, search) -> Study:
@@ -292,7 +292,7 @@ def _study(loop, goal, search) -> Study:
         if not isinstance(value, kind):
             raise ValueError(f"{name} must be a pidjax.{kind.__name__}; got {value!r}")
     ga, refine = check_search(search)
-    return Study(loop, goal, ga, refine, ga.bounds, ga.precision)
+    return Study(loop, goal, ga, refine, ga.bounds)
 
 
 class _Prepared(NamedTuple):
@@ -371,7 +371,7 @@ def _search(prepared: _Prepared, plant_type, study: Study, reporter: Reporter, d
     """The GA and the refinement of a prepared batch on ``device`` (the
     default one for None), in the precision asked for: the best genes, the
     refined and the GA's values, and the GA's trace."""
-    with jax.enable_x64(study.precision != "float32"):
+    with jax.enable_x64(study.ga.precision != "float32"):
         dtype = jnp.result_type(float)
         runs = prepared.picks.size
         # Seeds above 2**32 keep their own keys (a float32 context folds them).
@@ -460,7 +460,7 @@ def _run(plant, names, seeds, study: Study, reporter: Reporter, device=None) -> 
     """Every run of the flat batch: ``plant`` fields, ``names`` and
     ``seeds`` ``(runs,)``. The box, the warm start and the report in float64
     whatever ``jax_enable_x64`` says; the GA and the refinement too unless
-    ``study.precision`` asks for float32, which is not safe in the paper's
+    ``GA.precision`` asks for float32, which is not safe in the paper's
     setting (short delays, the time-weighted indices:
     ``experiments/float32_safety.py``)."""
     with jax.enable_x64(True):
