@@ -74,9 +74,9 @@ plugins:
             show_signature_annotations: true
             merge_init_into_class: true
             docstring_options:
-              # The signatures are being reworked: griffe's checks that every
+              # The docstrings describe parameters in prose, some several
+              # at once ("lower, upper: ..."): griffe's checks that every
               # documented parameter has a type and appears in the signature
-              # are off, so the docstrings' prose ("lower, upper: ...") builds
-              # without warnings.
+              # are off, so that prose builds without warnings.
               warn_missing_types: false
               warn_unknown_params: false

@@ -44,15 +44,17 @@ model, delays, kind, tree = sys.argv[1:]
 assert pidjax.__file__.startswith(tree), (pidjax.__file__, tree)
 delay = np.array([float(d) for d in delays.split(",")]) if "," in delays else float(delays)
 plant = pidjax.FOPDT(1.0, 1.0, delay)
-# The delay model as an object; a revision from before the objects (--against) takes its name.
+# A revision from before the settings objects (--against) takes the delay
+# model as a keyword, and one from before the model objects by its name.
 model = getattr(pidjax, {"exact": "Exact", "dfr2": "DFR2"}[model], lambda: model)()
+settings = {"loop": pidjax.Loop(model)} if hasattr(pidjax, "Loop") else {"delay_model": model}
 start = time.perf_counter()
 if kind == "evaluate":
     gains = np.ones((128, 1, 3)) * np.array([1.0, 1.0, 0.1])
-    jax.block_until_ready(pidjax.evaluate(gains, plant, delay_model=model).itae)
+    jax.block_until_ready(pidjax.evaluate(gains, plant, **settings).itae)
 else:
     gains = jnp.ones((8, 3)) * jnp.array([1.0, 1.0, 0.1])
-    jax.block_until_ready(jax.grad(lambda g: jnp.sum(pidjax.evaluate(g, plant, delay_model=model).itae))(gains))
+    jax.block_until_ready(jax.grad(lambda g: jnp.sum(pidjax.evaluate(g, plant, **settings).itae))(gains))
 print(time.perf_counter() - start)
 """
 # A first call that takes longer has hung.

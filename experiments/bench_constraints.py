@@ -4,8 +4,8 @@ The objective needs the index of the setpoint step response, the
 constraint its overshoot and largest |u|. Measuring them as two calls
 (``pidjax.evaluate`` for the index, ``pidjax.step_metrics`` for the
 overshoot, and the control signal not at all) simulates the loop twice;
-pidjax's fitness simulates it once (``pidjax.simulate``) and takes the index
-and every step measure from that one response. Both are jitted over one GA
+pidjax's fitness simulates it once (``pidjax.simulate(..., indices=True)``)
+and takes the index and every step measure from that one response. Both are jitted over one GA
 population and timed alternately in the same run; also the unconstrained
 fitness (``pidjax.evaluate`` alone) as the floor.
 
@@ -15,7 +15,6 @@ Reports median times and the ratio two-calls / one-response.
 """
 
 import argparse
-import dataclasses
 import statistics
 
 import jax
@@ -41,26 +40,23 @@ def main():
     zn = np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant))
     gains = jnp.asarray(zn * np.random.default_rng(0).uniform(0.3, 1.0, (args.population, 3)))
 
-    # The one response's IAE is the trapezoid of its samples: the sampled
-    # convention, so that both ways compute the same numbers.
-    sampled = dataclasses.replace(loop, convention="sampled")
-
     @jax.jit
     def index_only(g):
-        return pidjax.evaluate(g, plant, loop=sampled).iae
+        return pidjax.evaluate(g, plant, loop=loop).iae
 
     @jax.jit
     def two_calls(g):
-        return pidjax.evaluate(g, plant, loop=sampled).iae, pidjax.step_metrics(g, plant, loop=loop).overshoot_percent
+        return pidjax.evaluate(g, plant, loop=loop).iae, pidjax.step_metrics(g, plant, loop=loop).overshoot_percent
 
     @jax.jit
     def one_response(g):
-        response = pidjax.simulate(g, plant, loop=loop)
-        error, time = response.error, response.time
-        absolute = jnp.abs(error)
-        iae = 0.01 * (absolute.sum(-1) - 0.5 * (absolute[..., 0] + absolute[..., -1]))
-        steps = pidjax.step_metrics_from_response(time, response.output, jnp.ones(g.shape[0]), stable=response.stable)
-        return iae, steps.overshoot_percent, jnp.max(jnp.abs(response.control), axis=-1)
+        # As the fitness does: the index of the very response the step
+        # measures are taken from.
+        response = pidjax.simulate(g, plant, loop=loop, indices=True)
+        steps = pidjax.step_metrics_from_response(
+            response.time, response.output, jnp.ones(g.shape[0]), stable=response.stable
+        )
+        return response.indices.iae, steps.overshoot_percent, jnp.max(jnp.abs(response.control), axis=-1)
 
     fns = [lambda f=f: jax.block_until_ready(f(gains)) for f in (index_only, two_calls, one_response)]
     for fn in fns:

@@ -57,7 +57,6 @@ TARGETS = {"dfr2": 100_000, "exact": 20_000}
 RATIO_TARGETS = {"python-control": 1000, "numpy": 10}
 # Rounds of the alternating pidjax / python-control / numpy calls behind the target ratios.
 ALTERNATING_ROUNDS = 5
-# pidjax's delay model of each model name above.
 DELAY_MODELS = {"dfr2": pidjax.DFR2(), "exact": pidjax.Exact()}
 
 
@@ -504,7 +503,7 @@ def summary_rows(pj_rows, pc_rows, np_rows):
 
 
 def targets(summary, np_rows, alternating, quick):
-    """The issue's targets on L = 0.1: rates from the table, ratios from the
+    """The evaluator's targets on L = 0.1 (``TARGETS``, ``RATIO_TARGETS``): rates from the table, ratios from the
     alternating calls (see :func:`bench_alternating`), and as extras the ratio
     to the exact model's ten-node numpy reference.
 

@@ -53,7 +53,7 @@ def converged(delays, index, model, fresh):
         if stored["key"] == key:
             print(f"converged references from {path.name}")
             return np.array(stored["reference"])
-    loop = pidjax.Loop(delay_model=delay_model_of(model["delay_model"], model.get("pade_order", 4)))
+    loop = pidjax.Loop(delay_model=delay_model_of(model["delay_model"], model["pade_order"]))
     sweep = pidjax.sweep(delays, [index], 2, loop=loop)
     reference = [min(r.value for r in sweep.results if r.delay == d) for d in delays]
     RESULTS.mkdir(exist_ok=True)

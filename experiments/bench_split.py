@@ -30,7 +30,7 @@ import numpy as np
 import pidjax
 from pidjax import internal
 from pidjax.analysis import evaluation as _api
-from pidjax.sim import rational as _loop
+from pidjax.sim import rational as _rational
 
 jax.config.update("jax_enable_x64", True)
 
@@ -52,11 +52,11 @@ def variants():
             _api.RESOLVED_FAST_DELAYS = fast
             cfg = internal.loop_config(plant, pidjax.Loop(pidjax.DFR2()), pidjax.PIDOptions(), False, integrals=True)[0]
             for lobes in (True, False):
-                _loop.absolute_integrals = partial(split, lobes=lobes)
-                fn = jax.jit(lambda g, p, o, cfg=cfg: _loop.simulate_rational(g, p, o, cfg).sums)
+                _rational.absolute_integrals = partial(split, lobes=lobes)
+                fn = jax.jit(lambda g, p, o, cfg=cfg: _rational.simulate_rational(g, p, o, cfg).sums)
                 compiled[f"{grid}, {'with' if lobes else 'without'} lobes"] = fn.lower(*args).compile()
     finally:
-        _api.RESOLVED_FAST_DELAYS, _loop.absolute_integrals = default_fast, split
+        _api.RESOLVED_FAST_DELAYS, _rational.absolute_integrals = default_fast, split
     return compiled, args
 
 

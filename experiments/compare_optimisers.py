@@ -33,9 +33,6 @@ jax.config.update("jax_enable_x64", True)
 import pidjax  # noqa: E402
 from pidjax import internal, paper  # noqa: E402
 
-# The fitness's settings: paper mode's loop (the ideal PID, no options).
-LOOP = paper.LOOP
-
 
 def cells(quick):
     delays = paper.DELAYS[:2] if quick else paper.DELAYS
@@ -61,7 +58,7 @@ def cma_values(grid, seeds, generations, warm):
     width = upper - lower
     picks = jnp.asarray([pidjax.INDEX_NAMES.index(r[1]) for r in runs])
     target = internal.SETPOINT_TARGET
-    fitness = internal.fitness_function(plant, picks, LOOP, "log-time", (), None, target, None)
+    fitness = internal.fitness_function(plant, picks, paper.LOOP, "log-time", (), None, target, None)
     if warm:
         starts = internal.encode(np.asarray(pidjax.warm_start(plant, paper.LOOP.delay_model)), "log-time")
         values = np.asarray(fitness(jnp.asarray(starts)))

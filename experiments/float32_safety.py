@@ -16,7 +16,7 @@ flip.
    median wall times of repeated calls after compilation (a batch this
    small runs on one core, below pidjax's thread split).
 2. ``evaluate`` on an SOPDT(1, 1, 0.5, 0.1) and an IPDT(1, 0.1), default sampling.
-3. ``evaluate(step="load")`` on FOPDT(1, 1, 0.1), exact delay.
+3. ``evaluate(response="load")`` on FOPDT(1, 1, 0.1), exact delay.
 4. ``step_metrics`` (overshoot in percentage points, times in seconds and
    samples) and ``margins`` (gain and phase margin, Ms), exact delay, the
    four delays together.

@@ -110,7 +110,6 @@ def main():
     parser.add_argument("--out", help="folder for load_rejection.json")
     args = parser.parse_args()
     settings = {"population": args.population, "generations": args.generations}
-    # The GA of these sizes, then the gradient refinement.
     search = (pidjax.GA(**settings), pidjax.Refine())
     start = time.perf_counter()
     za = zhuang_atherton_check(args.delays, search)

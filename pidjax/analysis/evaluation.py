@@ -855,7 +855,7 @@ def delay_groups(plant, options, dt, path, substeps, integrals=False, points=Non
     One kernel must take the step of its smallest delay, so in a batch from
     0.01 s to 1 s every member would pay the ten substeps that 0.01 s needs.
     Grouped by the step each delay needs alone, the large delays run at one
-    substep; all groups still trace into one compiled function. The rational
+    substep; each group runs a program of its own (see :func:`_dispatch`). The rational
     kernel's integrals are grouped alike, by their fine stretch's steps at
     ``points`` per delay (see :func:`delay_points`).
     """
@@ -880,12 +880,6 @@ def delay_groups(plant, options, dt, path, substeps, integrals=False, points=Non
     keys = np.array([key(v) for v in values])[inverse]
     groups = [np.flatnonzero(keys == k) for k in np.unique(keys)]
     return groups if 1 < len(groups) <= MAX_DELAY_GROUPS else None
-
-
-@partial(jax.jit, static_argnames=("flat_fn", "configs", "static"))
-def _grouped(parts, flat_fn, configs, static):
-    outs = [flat_fn(*part, *config, *static) for part, config in zip(parts, configs, strict=True)]
-    return jax.tree_util.tree_map(lambda *leaves: jnp.concatenate(leaves), *outs)
 
 
 @jax.jit
@@ -952,11 +946,13 @@ def _dispatch(flat_fn, static, g, p, o, loop, options, with_trajectory, threads,
     """``flat_fn(g, p, o, cfg, mixed, *static)`` over the flat batch.
 
     Concrete delays of the exact model run as one kernel per internal step
-    (see :func:`delay_groups`). Outside a trace, a large batch is split into
-    up to ``threads`` equal parts of at least ``MIN_THREAD_BATCH`` members, run
-    at once from a thread pool: XLA runs each compiled loop on one core, and
-    equal parts share one compilation. The workers run under the caller's
-    float64 setting (JAX keeps a ``with jax.enable_x64(...)`` per thread).
+    (see :func:`delay_groups`), each a program of its own. Outside a trace,
+    a large batch is split into up to ``threads`` equal parts of at least
+    ``MIN_THREAD_BATCH`` members, and the parts of every group run at once
+    from a thread pool of up to ``threads`` workers: XLA runs each compiled
+    loop on one core, and equal parts share one compilation. The workers run
+    under the caller's float64 setting (JAX keeps a ``with
+    jax.enable_x64(...)`` per thread).
     """
 
     def configure(plant):
@@ -966,7 +962,8 @@ def _dispatch(flat_fn, static, g, p, o, loop, options, with_trajectory, threads,
     whole = configure(p)
     points = delay_points(*check_delay_model(loop.delay_model))
     groups = delay_groups(p, options, loop.dt, whole[0].path, loop.substeps, integrals, points)
-    workers = 1 if _is_traced((g, p, o)) else min(threads, max(1, size // MIN_THREAD_BATCH))
+    traced = _is_traced((g, p, o))
+    workers = 1 if traced else min(threads, max(1, size // MIN_THREAD_BATCH))
     if groups is None and workers == 1:
         return flat_fn(g, p, o, *whole, *static)
     groups = groups or [np.arange(size)]
@@ -991,19 +988,23 @@ def _dispatch(flat_fn, static, g, p, o, loop, options, with_trajectory, threads,
         assignments.append(assigned)
 
     x64 = bool(jax.config.jax_enable_x64)
+    # Every group of every worker's share, a program of its own: a group's
+    # program is the one a call of that group alone runs (and compiles, or
+    # loads from a cache, once for both), and on several cores the groups
+    # compile and run at once.
+    tasks = [(assigned[i], i) for assigned in assignments for i in range(len(groups))]
 
-    def run(assigned):
-        parts = tuple(take(members, i) for i, members in enumerate(assigned))
+    def run(task):
+        members, group = task
         with jax.enable_x64(x64):
-            if len(parts) == 1:
-                return flat_fn(*parts[0], *configs[0], *static)
-            return _grouped(parts, flat_fn, configs, tuple(static))
+            return flat_fn(*take(members, group), *configs[group], *static)
 
-    if workers == 1:
-        outs = [run(assignments[0])]
+    if traced or len(tasks) == 1:
+        # A trace belongs to its thread.
+        outs = [run(task) for task in tasks]
     else:
-        outs = list(_pool(workers).map(run, assignments))
-    members = np.concatenate([np.concatenate(assigned) for assigned in assignments])
+        outs = list(_pool(min(threads, len(tasks))).map(run, tasks))
+    members = np.concatenate([members for members, _ in tasks])
     # Each member's first row; the padding rows repeat members computed elsewhere.
     _, positions = np.unique(members, return_index=True)
     return _assemble(tuple(outs), jnp.asarray(positions))

@@ -34,13 +34,14 @@ def _per_delay_box(bounds, n_delays, runs_per_delay):
         box = np.asarray(bounds, float)
     except (TypeError, ValueError):
         raise ValueError(
-            f"bounds must be 'auto', a (2, 3) array (lower; upper) or ({n_delays}, 2, 3), one per delay; got {bounds!r}"
+            f"GA.bounds must be 'auto', a (2, 3) array (lower; upper) or ({n_delays}, 2, 3), one per delay; "
+            f"got {bounds!r}"
         ) from None
     if box.shape == (2, 3):
         return box
     if box.shape != (n_delays, 2, 3):
         raise ValueError(
-            f"bounds must be 'auto', a (2, 3) array (lower; upper) or ({n_delays}, 2, 3), one per delay; "
+            f"GA.bounds must be 'auto', a (2, 3) array (lower; upper) or ({n_delays}, 2, 3), one per delay; "
             f"got shape {box.shape}"
         )
     return np.repeat(box, runs_per_delay, axis=0)

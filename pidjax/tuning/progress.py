@@ -5,6 +5,8 @@ for every new one, so the study takes a :class:`Reporter`'s ``channel``, an
 integer array, and its host callback hands each tick to the reporter open
 on that channel. Each call of ``tune``, ``sweep`` or ``pareto`` opens its
 own, so two tunings in two threads report to their own callables.
+A call without a callable runs programs that have no host callback, which
+JAX's on-disk compilation cache can keep (it skips those that have one).
 """
 
 from __future__ import annotations
@@ -40,6 +42,12 @@ class Reporter:
         self._progress = progress
         self._lock = threading.Lock()
         self.channel = next(_CHANNELS) if progress is not None else 0
+
+    @property
+    def reports(self) -> bool:
+        """Whether there is a callable to report to: the compiled study
+        calls back to the host only then."""
+        return self._progress is not None
 
     def __enter__(self):
         if self._progress is not None:

@@ -227,7 +227,7 @@ def fitness_function(plant, picks, loop: Loop, encoding, constraint_names, bound
 
 
 @functools.lru_cache(maxsize=32)
-def _compiled(loop, config, encoding, steps, optimizer, plant_key, constraint_names, target):
+def _compiled(loop, config, encoding, steps, optimizer, plant_key, constraint_names, target, reports):
     """The jitted GA and refinement for one static setting.
 
     The exact delay model aligns its internal step to the delays, and
@@ -235,7 +235,9 @@ def _compiled(loop, config, encoding, steps, optimizer, plant_key, constraint_na
     the key (``plant_key``) and closed over; otherwise the rational models
     take the plant as an argument and do not compile again for new delays.
     Progress goes out on the ``channel`` argument (see ``pidjax.tuning.progress``), so a
-    new callable compiles nothing.
+    new callable compiles nothing. Without a callable (``reports`` False)
+    the programs hold no host callback: JAX's on-disk compilation cache
+    keeps only programs without one, so these can be loaded from it.
     """
     fixed = None if plant_key is None else plant_key[0](*(np.asarray(v) for v in plant_key[1]))
 
@@ -243,9 +245,8 @@ def _compiled(loop, config, encoding, steps, optimizer, plant_key, constraint_na
     def study(keys, plant, picks, params, initial, bounds, load_weights, channel):
         plant = fixed if fixed is not None else plant
         fitness = fitness_function(plant, picks, loop, encoding, constraint_names, bounds, target, load_weights)
-        state, trace = _evolve(
-            keys, params, fitness, config, initial, on_generation=lambda g: tick(channel, 0, g, config.generations)
-        )
+        on_generation = (lambda g: tick(channel, 0, g, config.generations)) if reports else None
+        state, trace = _evolve(keys, params, fitness, config, initial, on_generation=on_generation)
         return state.best, state.best_fitness, trace
 
     @jax.jit
@@ -259,7 +260,7 @@ def _compiled(loop, config, encoding, steps, optimizer, plant_key, constraint_na
             upper,
             optimizer=optimizer,
             steps=steps,
-            on_step=lambda i: tick(channel, 1, i, steps),
+            on_step=(lambda i: tick(channel, 1, i, steps)) if reports else None,
         )
 
     return study, polish
@@ -392,7 +393,7 @@ def _search(prepared: _Prepared, plant_type, study: Study, reporter: Reporter, d
         if device is not None:
             per_run = jax.device_put(per_run, device)
         keys, plant, picks, params, initial, constraints, load_weights, channel = per_run
-        study_fn, polish = _compiled(*prepared.compiled)
+        study_fn, polish = _compiled(*prepared.compiled, reporter.reports)
         best, ga_value, trace = study_fn(*per_run)
         value = ga_value
         if study.refine is not None:

@@ -64,7 +64,7 @@ def test_bitwise_reproducible():
 
 # float32 leaves a steady-state bias of a few 1e-6 in y, which the time-weighted
 # indices integrate to up to about 1 %.
-@pytest.mark.parametrize("model,rtol", [(pidjax.DFR2(), 2e-2), (pidjax.Exact(), 2e-2)], ids=["dfr2-0.02", "exact-0.02"])
+@pytest.mark.parametrize("model,rtol", [(pidjax.DFR2(), 2e-2), (pidjax.Exact(), 2e-2)], ids=["dfr2", "exact"])
 def test_float32_against_float64(model, rtol):
     """float32 follows float32 gains; its indices agree with float64 to ``rtol``."""
     rng = np.random.default_rng(0)

@@ -8,25 +8,28 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import scipy.signal
 from conftest import compilations
-from loops import controller_polynomials, delay_polynomials, load_loop, plant_of, plant_polynomials
+from loops import (
+    DT,
+    TIME,
+    controller_polynomials,
+    delay_polynomials,
+    load_loop,
+    plant_of,
+    plant_polynomials,
+    scipy_step,
+)
 from reference import dead_time_reference, rational_integrals
 
 import pidjax
 
-DT, HORIZON = 0.01, 15.0
-TIME = np.arange(int(round(HORIZON / DT)) + 1) * DT
+# The horizon of the reference loops (TIME's last sample).
+HORIZON = float(TIME[-1])
 GAINS = np.array([[1.2, 0.9, 0.3], [0.8, 0.6, 0.0], [2.0, 1.5, 0.5]])
 PLANT = pidjax.FOPDT(1.0, 1.0, 0.25)
 LOOP = pidjax.Loop(pidjax.Pade(6))
 GA = pidjax.GA(population=20, generations=10)
 SMALL = {"loop": LOOP, "search": (GA, pidjax.Refine(steps=10))}
-
-
-def _scipy_step(num, den):
-    _, y = scipy.signal.step(scipy.signal.lti(num, den), T=TIME)
-    return y
 
 
 @pytest.mark.parametrize(
@@ -47,7 +50,7 @@ def test_rational_load_step_matches_scipy(kind, model, filter_time):
     for g, y in zip(gains, np.asarray(ours.output), strict=True):
         delay = delay_polynomials(model.name, 0.3, model.order)
         num, den = load_loop(g, plant_polynomials(kind, 1.0, 1.0, 0.5), delay, filter_time)
-        np.testing.assert_allclose(y, _scipy_step(num, den), atol=1e-10)
+        np.testing.assert_allclose(y, scipy_step(num, den), atol=1e-10)
     np.testing.assert_array_equal(np.asarray(ours.error), -np.asarray(ours.output))
 
 
@@ -76,7 +79,7 @@ def test_exact_load_step_matches_dead_time_reference(delay):
         # internal step: its integral is 1 / Ki up to that step.
         (pidjax.Exact(), pidjax.PIDOptions(filter_time=0.05, output_limits=(-100.0, 100.0)), 2e-3),
     ],
-    ids=["exact-options0-3e-05", "exact-options1-3e-05", "dfr2-options2-3e-05", "exact-options3-0.002"],
+    ids=["exact", "exact-filter", "dfr2-filter", "exact-filter-limits"],
 )
 def test_load_integral_is_one_over_ki(model, options, rtol):
     """Closed form: with integral action the integrator must cancel the
@@ -116,7 +119,7 @@ def _with_options(options, **changes):
     return {**SMALL, "loop": dataclasses.replace(LOOP, options=options), **changes}
 
 
-def test_bad_step_and_goal_arguments():
+def test_bad_response_and_goal_arguments():
     """Misuse raises ValueError naming the argument, before any compilation."""
     with pytest.raises(ValueError, match="response must be one of 'setpoint', 'load'"):
         pidjax.evaluate(GAINS, PLANT, response="disturbance")
@@ -137,12 +140,12 @@ def test_bad_step_and_goal_arguments():
         pidjax.tune(PLANT, **_with_options(pidjax.PIDOptions(setpoint_weight="high")))
     with pytest.raises(ValueError, match=r"options.output_limits\[0\] must be real numbers"):
         pidjax.tune(PLANT, **_with_options(pidjax.PIDOptions(output_limits=(None, 2.0))))
-    with pytest.raises(ValueError, match="Loop.options must be None or a pidjax.PIDOptions"):
-        pidjax.sweep([0.1], **_with_options({"filter_time": 0.1}))
+    with pytest.raises(ValueError, match="Loop.options.filter_time must be one number"):
+        pidjax.sweep([0.1], **_with_options(pidjax.PIDOptions(filter_time=np.array([0.1, 0.2]))))
 
 
 def test_combined_objective_with_the_setpoint_weight_tuned():
-    """objective='combined', b a fourth gene: ``value`` is the setpoint IAE
+    """Goal(objective='combined'), b a fourth gene: ``value`` is the setpoint IAE
     (at the tuned b) plus twice the load IAE, each of which matches the
     closed-form integrals of the same Pade loop to 1e-5 relative; b lies in
     [0, 1]; a second call with the same shapes does not recompile. (The
@@ -163,7 +166,7 @@ def test_combined_objective_with_the_setpoint_weight_tuned():
     load_iae = rational_integrals(*load_polynomials, HORIZON, setpoint=0.0)["iae"]
     np.testing.assert_allclose(result.indices["iae"], setpoint_iae, rtol=1e-5)
     np.testing.assert_allclose(result.load["iae"], load_iae, rtol=1e-5)
-    np.testing.assert_allclose(result.load["peak"], np.max(np.abs(_scipy_step(*load_polynomials))), rtol=1e-6)
+    np.testing.assert_allclose(result.load["peak"], np.max(np.abs(scipy_step(*load_polynomials))), rtol=1e-6)
     row = result.row()
     assert row["setpoint_weight"] == b and row["load_iae"] == result.load["iae"] and row["objective"] == "combined"
     with compilations() as count:
@@ -174,7 +177,7 @@ def test_combined_objective_with_the_setpoint_weight_tuned():
 
 @pytest.mark.slow
 def test_load_objective_rejects_loads_better():
-    """objective='load' tunes for the load: its load IAE is below that of the
+    """Goal(objective='load') tunes for the load: its load IAE is below that of the
     setpoint-tuned controller (by more than 10 % here), whose setpoint IAE
     in turn is the lower one."""
     settings = {**SMALL, "search": (dataclasses.replace(GA, generations=30), pidjax.Refine(steps=50))}
@@ -192,7 +195,7 @@ def _scipy_control(gains, filter_time):
     n_c, n_r, d_c = controller_polynomials(gains, filter_time)
     delay = delay_polynomials("pade", PLANT.delay, 6)
     n_p, d_p = delay[0], np.polymul([1.0, 1.0], delay[1])
-    return _scipy_step(np.polymul(n_r, d_p), np.polyadd(np.polymul(d_c, d_p), np.polymul(n_c, n_p)))
+    return scipy_step(np.polymul(n_r, d_p), np.polyadd(np.polymul(d_c, d_p), np.polymul(n_c, n_p)))
 
 
 def test_control_effort_front():

@@ -85,9 +85,3 @@ def test_tuning_is_float64_whatever_the_flag():
     itae = float(pidjax.evaluate(np.asarray(single.gains), PLANT, loop=pidjax.Loop(pidjax.DFR2())).itae)
     np.testing.assert_allclose(single.indices["itae"], itae, rtol=1e-9)
     assert single.value != pytest.approx(itae, rel=1e-6)
-
-
-def test_bad_precision():
-    for bad in ("float16", "double", None):
-        with pytest.raises(ValueError, match="GA.precision must be one of 'float64', 'float32'"):
-            pidjax.GA(precision=bad)

@@ -18,7 +18,7 @@ def no_compilation(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("compiled before the arguments were checked")
 
-    for name in ("_evaluate_flat", "_simulate_flat", "_step_metrics_flat", "_margins_flat"):
+    for name in ("_evaluate_flat", "_simulate_flat", "_simulate_indices_flat", "_step_metrics_flat", "_margins_flat"):
         monkeypatch.setattr(_api, name, refuse)
 
 
@@ -73,6 +73,8 @@ def test_other_entry_points_check_too():
             fn(GAINS, PLANT, response="step")
     with pytest.raises(ValueError, match="indices must be True or False"):
         pidjax.simulate(GAINS, PLANT, indices="integral")
+    with pytest.raises(ValueError, match="plant.time_constant"):
+        pidjax.simulate(GAINS, bad, indices=True)
     with pytest.raises(ValueError, match="rise_limits"):
         pidjax.step_metrics(GAINS, PLANT, rise_limits=(0.9, 0.1))
     with pytest.raises(ValueError, match="settling_band"):

@@ -41,7 +41,9 @@ pidjax.sweep({grid}, chunk=2, checkpoint=folder, progress=progress, **{small})
 def test_killed_sweep_resumes_with_identical_results(tmp_path):
     """A sweep of 12 runs in chunks of 2, killed with SIGKILL during its
     second chunk, leaves the first chunk (and no partial file); run again with the same arguments it loads
-    that chunk, runs the rest, and its table equals an uninterrupted sweep's."""
+    that chunk, runs the rest, and its table equals an uninterrupted sweep's.
+    The first chunk came from the programs that report progress, the
+    uninterrupted sweep from those without the host callback: the same bits."""
     folder = tmp_path / "checkpoint"
     script = textwrap.dedent(CHILD).format(grid=repr(GRID)[1:-1], small=repr(SMALL), imports=SETTINGS_IMPORT)
     child = subprocess.run([sys.executable, "-c", script, str(folder)], capture_output=True, text=True, timeout=600)
@@ -78,8 +80,11 @@ def test_checkpoint_of_another_sweep_and_bad_chunks(tmp_path):
     for chunk in (0, 2.5, True):
         with pytest.raises(ValueError, match="chunk must be an integer >= 1"):
             pidjax.sweep([0.1], ["IAE"], 1, chunk=chunk, **SMALL)
-    with pytest.raises(ValueError, match="GA.population"):
-        pidjax.sweep([0.1], ["IAE"], 1, checkpoint=tmp_path / "fresh", **_search(population=1))
+    # Refused before the folder is made.
+    with pytest.raises(ValueError, match="index"):
+        pidjax.sweep([0.1], ["XYZ"], 1, checkpoint=tmp_path / "fresh", **SMALL)
+    with pytest.raises(ValueError, match="one per delay"):
+        pidjax.sweep([0.1], ["IAE"], 1, checkpoint=tmp_path / "fresh", **_search(bounds=[[[0.1] * 3, [1.0] * 3]] * 2))
     assert not (tmp_path / "fresh").exists()
 
 
@@ -174,9 +179,9 @@ except ValueError as error:
     print("refused:", error)
 try:
     # One chunk, process 0's, which fails: process 1 (with nothing to run)
-    # hears of it rather than wait. (A bad precision no longer reaches the
-    # chunk: every process refuses it up front. The automatic box fails
-    # inside the chunk, on the plant of delay 0.)
+    # hears of it rather than wait. The automatic box fails inside the
+    # chunk, on the plant of delay 0 (it has no phase crossover), where the
+    # checks that every process makes up front cannot see it.
     pidjax.sweep([0.0], ["IAE"], 1, **small)
 except (ValueError, RuntimeError) as error:
     print("failed:", type(error).__name__, error)

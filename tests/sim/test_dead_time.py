@@ -7,11 +7,10 @@ import numpy as np
 import pytest
 from conftest import PAPER_DELAYS
 from indices import integral_indices
+from loops import DT, N
 from reference import INDEX_RTOL, dead_time_reference, reference_nodes
 
 import pidjax
-
-DT, N = 0.01, 1501
 
 
 def test_paper_delays_are_whole_reference_steps():

@@ -28,21 +28,22 @@ from pidjax.internal import delay_model_of, indices_from_response
 
 NAMES = ("ise", "iae", "itae", "itse")
 # The rational models' integrals are exact up to the split of |e| at its sign
-# changes (fifth order in the step): the tolerance of the issue.
+# changes (fifth order in the step): 1e-5 relative is required of them.
 RATIONAL_TOLERANCE = 1e-5
-# The true dead time: the issue's bound, for every delay.
+# The true dead time: 1e-3 relative is required, at every delay.
 DEAD_TIME_TOLERANCE = 1e-3
 # Delays that are whole numbers of internal steps: the delayed signal a cubic
 # Hermite over each step, fourth order (3e-5 off at worst at the defaults).
 HERMITE_TOLERANCE = 1e-4
 DELAYS = (0.001, *PAPER_DELAYS, 5.0)
+DFR2 = pidjax.DFR2()
 
 
-def ziegler_nichols(delay, delay_model=None):
-    if delay_model is None:
-        delay_model = pidjax.DFR2()
-    ku, tu = (float(v) for v in pidjax.ultimate(pidjax.FOPDT(1.0, 1.0, delay), delay_model=delay_model))
-    return np.array([0.6 * ku, 1.2 * ku / tu, 0.075 * ku * tu])
+def ziegler_nichols(delay, delay_model=DFR2):
+    """The closed-loop Ziegler-Nichols gains of FOPDT(1, 1, delay), Ku and Tu
+    taken with ``delay_model``."""
+    plant = pidjax.FOPDT(1.0, 1.0, delay)
+    return np.asarray(pidjax.rules.ziegler_nichols_closed_loop(plant, delay_model=delay_model), float)
 
 
 def controllers(delay, options=None):
@@ -58,10 +59,10 @@ def controllers(delay, options=None):
     return gains, np.asarray(pidjax.is_stable(gains, plant, loop=pidjax.Loop(pidjax.DFR2(), options=options)))
 
 
-def rational_reference(gains, delay, model, step, filter_time=None, horizon=15.0):
+def rational_reference(gains, delay, model, response, filter_time=None, horizon=15.0):
     plant = plant_polynomials("fopdt")
     delay_poly = delay_polynomials("pade" if model == "pade" else "dfr2", delay, order=4)
-    if step == "load":
+    if response == "load":
         num, den = load_loop(gains, plant, delay_poly, filter_time)
         return rational_integrals(num, den, horizon, setpoint=0.0, panel=2e-3, fast=(1000 * delay, delay / 8))
     num, den = closed_loop(gains, plant, delay_poly, filter_time)
@@ -239,9 +240,9 @@ def test_split_gradient_is_finite_where_the_discriminant_rounds_to_zero():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("step", ["setpoint", "load"])
+@pytest.mark.parametrize("response", ["setpoint", "load"])
 @pytest.mark.parametrize("filter_time", [None, 0.05])
-def test_rational_integrals_are_the_integrals_of_the_continuous_error(step, filter_time):
+def test_rational_integrals_are_the_integrals_of_the_continuous_error(response, filter_time):
     # dfr2 at every paper delay, 0.001 and 5, at dt = 0.01 and 0.001, in one
     # batch (one compilation per sample time).
     options = pidjax.PIDOptions(filter_time=filter_time)
@@ -249,15 +250,14 @@ def test_rational_integrals_are_the_integrals_of_the_continuous_error(step, filt
     gains = np.stack([g for g, _ in sets])
     plant = pidjax.FOPDT(1.0, 1.0, np.array(DELAYS)[:, None])
     references = {
-        (i, k): rational_reference(g, delay, "dfr2", step, filter_time)
+        (i, k): rational_reference(g, delay, "dfr2", response, filter_time)
         for i, (delay, (controller_set, stable)) in enumerate(zip(DELAYS, sets, strict=True))
         for k, g in enumerate(controller_set)
         if stable[k]
     }
     for dt in (0.01, 0.001):
-        got = pidjax.evaluate(
-            gains, plant, loop=pidjax.Loop(pidjax.DFR2(), convention="integral", dt=dt, options=options), response=step
-        )
+        loop = pidjax.Loop(pidjax.DFR2(), convention="integral", dt=dt, options=options)
+        got = pidjax.evaluate(gains, plant, loop=loop, response=response)
         for (i, k), reference in references.items():
             assert bool(got.stable[i, k])
             for name in NAMES:
@@ -267,7 +267,7 @@ def test_rational_integrals_are_the_integrals_of_the_continuous_error(step, filt
 
 @pytest.mark.parametrize("model", ["exact", "dfr2", "pade"])
 def test_integrals_at_a_delay_of_ten_time_constants(model):
-    # The long end of the issue's range, L = 10 T, over 100 s (ten delays),
+    # The long end of the delays pidjax is checked over, L = 10 T, over 100 s (ten delays),
     # setpoint and load. Ziegler-Nichols itself is unstable there on the
     # true dead time (Kd K / T = 1.7: the derivative's echoes grow), so two
     # detunings of it with Kd K / T = 0.51 and 0.17.
@@ -277,11 +277,11 @@ def test_integrals_at_a_delay_of_ten_time_constants(model):
     zn = ziegler_nichols(delay, delay_model)
     gains = zn * np.array([[0.6, 0.6, 0.3], [0.4, 0.5, 0.1]])
     assert np.all(np.asarray(pidjax.is_stable(gains, plant, loop=pidjax.Loop(delay_model))))
-    for step in ("setpoint", "load"):
-        got = pidjax.evaluate(gains, plant, loop=pidjax.Loop(delay_model, horizon=horizon), response=step)
+    for response in ("setpoint", "load"):
+        got = pidjax.evaluate(gains, plant, loop=pidjax.Loop(delay_model, horizon=horizon), response=response)
         if model == "exact":
             # 400 and 800 nodes per delay: 40 and 80 per time constant.
-            references = dead_time_reference(gains, delay, horizon, step, nodes=400)
+            references = extrapolated_dead_time(gains, delay, horizon, response, nodes=400)
         for k, g in enumerate(gains):
             if model == "exact":
                 reference = {name: values[k] for name, values in references.items()}
@@ -289,12 +289,12 @@ def test_integrals_at_a_delay_of_ten_time_constants(model):
             else:
                 # Panels of L / 32 (L / 8 leaves the load's IAE 1.2e-5 off).
                 delay_poly = delay_polynomials(model, delay, order=4)
-                loop = (load_loop if step == "load" else closed_loop)(g, plant_polynomials("fopdt"), delay_poly)
-                setpoint = 0.0 if step == "load" else 1.0
+                loop = (load_loop if response == "load" else closed_loop)(g, plant_polynomials("fopdt"), delay_poly)
+                setpoint = 0.0 if response == "load" else 1.0
                 reference = rational_integrals(*loop, horizon, setpoint, panel=1e-3, fast=(horizon, delay / 32))
                 tolerance = RATIONAL_TOLERANCE
             for name in NAMES:
-                assert relative(getattr(got, name)[k], reference[name]) < tolerance, (step, k, name)
+                assert relative(getattr(got, name)[k], reference[name]) < tolerance, (response, k, name)
 
 
 def test_rational_load_integrals_at_the_smallest_delay():
@@ -368,9 +368,11 @@ def test_sampled_convention_is_the_trapezoid_of_the_samples():
         indices_from_response(response.time, response.error, response.stable, "integral")
 
 
-def dead_time_reference(gains, delay, horizon, step="setpoint", nodes=100):
-    coarse = dead_time_integrals(gains, 1.0, 1.0, delay, horizon, nodes, load=step == "load")
-    fine = dead_time_integrals(gains, 1.0, 1.0, delay, horizon, 2 * nodes, load=step == "load")
+def extrapolated_dead_time(gains, delay, horizon, response="setpoint", nodes=100):
+    """The dead-time reference integrals at ``nodes`` and twice as many per
+    step, Richardson-extrapolated."""
+    coarse = dead_time_integrals(gains, 1.0, 1.0, delay, horizon, nodes, load=response == "load")
+    fine = dead_time_integrals(gains, 1.0, 1.0, delay, horizon, 2 * nodes, load=response == "load")
     return extrapolated(coarse, fine)
 
 
@@ -381,7 +383,7 @@ def test_dead_time_integrals(delay):
     horizon = {0.01: 3.0, 0.1: 8.0, 1.0: 15.0}[delay]
     gains, stable = controllers(delay)
     gains = gains[stable & np.asarray(pidjax.is_stable(gains, pidjax.FOPDT(1.0, 1.0, delay)))]
-    reference = dead_time_reference(gains, delay, horizon)
+    reference = extrapolated_dead_time(gains, delay, horizon)
     plant = pidjax.FOPDT(1.0, 1.0, delay)
     for dt in (0.01, 0.001):
         got = pidjax.evaluate(gains, plant, loop=pidjax.Loop(convention="integral", dt=dt, horizon=horizon))
@@ -397,7 +399,7 @@ def test_dead_time_integrals_at_an_itae_optimum():
     # 20 steps per delay; the Hermite model, at the default 5, within 1e-4.
     delay, horizon = 0.01, 15.0
     gains = np.array([[74.58911510771786, 74.29890203521276, 0.29682497312595923]])
-    reference = dead_time_reference(gains, delay, horizon, nodes=20)
+    reference = extrapolated_dead_time(gains, delay, horizon, nodes=20)
     got = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, delay), loop=pidjax.Loop(convention="integral"))
     for name in NAMES:
         assert relative(getattr(got, name)[0], reference[name][0]) < HERMITE_TOLERANCE, name
@@ -417,7 +419,7 @@ def test_a_delay_between_samples_is_aligned_by_the_default():
     delay, horizon = 0.337, 8.0
     plant = pidjax.FOPDT(1.0, 1.0, delay)
     gains = ziegler_nichols(delay, pidjax.Exact())
-    reference = dead_time_reference(gains, delay, horizon, nodes=337)
+    reference = extrapolated_dead_time(gains, delay, horizon, nodes=337)
     got = pidjax.evaluate(gains, plant, loop=pidjax.Loop(convention="integral", horizon=horizon))
     for name in NAMES:
         assert relative(getattr(got, name), reference[name][0]) < 1e-5, name
@@ -436,7 +438,7 @@ def test_a_delay_no_substeps_align_takes_its_own_grid(delay):
     strong = np.array([0.6 / delay**0.9, 1.0 / delay**0.8, min(0.68, 0.3 + delay)])
     gains = np.vstack([zn, 0.7 * zn, strong])
     gains = gains[np.asarray(pidjax.is_stable(gains, plant))]
-    reference = dead_time_reference(gains, delay, horizon, nodes=60)
+    reference = extrapolated_dead_time(gains, delay, horizon, nodes=60)
     # An explicit substeps sets the least step of a grid the delay divides.
     for dt, substeps in ((0.01, None), (0.001, None), (0.01, 4)):
         if abs(horizon / dt - round(horizon / dt)) > 1e-9:
@@ -530,18 +532,18 @@ def test_a_traced_delay_takes_a_grid_of_its_own(dt, substeps):
     assert np.all(np.asarray(pidjax.is_stable(gains, pidjax.FOPDT(1.0, 1.0, delay))))
 
     @partial(jax.jit, static_argnums=1)
-    def evaluate(d, step):
+    def evaluate(d, response):
         plant = pidjax.FOPDT(1.0, 1.0, d)
         return pidjax.evaluate(
-            gains, plant, loop=pidjax.Loop(dt=dt, horizon=horizon, substeps=substeps, max_delay=0.3), response=step
+            gains, plant, loop=pidjax.Loop(dt=dt, horizon=horizon, substeps=substeps, max_delay=0.3), response=response
         )
 
-    for step in ("setpoint", "load") if dt == 0.01 and substeps == 3 else ("setpoint",):
-        reference = dead_time_reference(gains, delay, horizon, nodes=40, step=step)
-        got = evaluate(jnp.asarray(delay), step)
+    for response in ("setpoint", "load") if dt == 0.01 and substeps == 3 else ("setpoint",):
+        reference = extrapolated_dead_time(gains, delay, horizon, nodes=40, response=response)
+        got = evaluate(jnp.asarray(delay), response)
         for name in NAMES:
             errors = np.abs(np.asarray(getattr(got, name)) / reference[name] - 1.0)
-            assert np.all(errors < HERMITE_TOLERANCE), (step, name, errors)
+            assert np.all(errors < HERMITE_TOLERANCE), (response, name, errors)
 
 
 def test_gradient_on_a_grid_of_its_own_matches_central_differences():
@@ -611,7 +613,7 @@ def test_unaligned_delays_beyond_the_kernels_of_one_call(monkeypatch):
 def test_dead_time_load_integrals():
     delay, horizon = 0.1, 8.0
     gains = controllers(delay)[0][:2]
-    reference = dead_time_reference(gains, delay, horizon, step="load")
+    reference = extrapolated_dead_time(gains, delay, horizon, response="load")
     got = pidjax.evaluate(
         gains, pidjax.FOPDT(1.0, 1.0, delay), loop=pidjax.Loop(convention="integral", horizon=horizon), response="load"
     )

@@ -18,10 +18,10 @@ def absurd_gains(rng, count):
 @pytest.mark.parametrize(
     "model,plant",
     [
-        pytest.param(pidjax.Exact(), pidjax.FOPDT(1.0, 1.0, 0.1), id="exact-plant0"),
-        pytest.param(pidjax.DFR2(), pidjax.FOPDT(1.0, 1.0, 0.1), marks=pytest.mark.slow, id="dfr2-plant1"),
-        pytest.param(pidjax.Pade(), pidjax.SOPDT(2.0, 1.0, 0.3, 0.2), id="pade-plant2"),
-        pytest.param(pidjax.Exact(), pidjax.IPDT(0.5, 0.3), id="exact-plant3"),
+        pytest.param(pidjax.Exact(), pidjax.FOPDT(1.0, 1.0, 0.1), id="exact-fopdt"),
+        pytest.param(pidjax.DFR2(), pidjax.FOPDT(1.0, 1.0, 0.1), marks=pytest.mark.slow, id="dfr2-fopdt"),
+        pytest.param(pidjax.Pade(), pidjax.SOPDT(2.0, 1.0, 0.3, 0.2), id="pade-sopdt"),
+        pytest.param(pidjax.Exact(), pidjax.IPDT(0.5, 0.3), id="exact-ipdt"),
     ],
 )
 def test_thousands_of_absurd_gains_stay_finite(model, plant):

@@ -73,7 +73,8 @@ def test_zero_delay_is_the_delay_free_loop(model):
 
 
 def test_dfr2_jumps_to_kd_over_one_plus_kd():
-    """NOTES.md: with the biproper DFR series, y(0+) = Kd / (1 + Kd) (K = T = 1)."""
+    """With the biproper DFR series, y(0+) = Kd / (1 + Kd) (K = T = 1; see
+    docs/study/beyond.md)."""
     kd = 0.47
     y0 = pidjax.simulate(
         np.array([5.0, 20.0, kd]), pidjax.FOPDT(1.0, 1.0, 0.1), loop=pidjax.Loop(pidjax.DFR2())

@@ -5,7 +5,8 @@ import pytest
 
 import pidjax
 
-# The issue's tolerance; NOTES.md reports the recomputation within 1.5 %.
+# The reproduction's target: every cell within 2 % of the paper's (the
+# recomputation is within 1.5 %, docs/study/paper.md).
 TOLERANCE = 0.02
 
 
@@ -26,7 +27,8 @@ def test_every_cell_within_two_percent(zn_indices):
 
 
 def test_paper_stability_margin_average():
-    """NOTES.md: SM = Kp x GM of the ZN controllers averages 36.4 (paper: 36.25)."""
+    """SM = Kp x GM of the ZN controllers averages within 2 % of the paper's
+    36.25 (docs/study/paper.md, Table 1)."""
     plant = pidjax.FOPDT(1.0, 1.0, np.asarray(pidjax.paper.DELAYS))
     gains = pidjax.rules.ziegler_nichols_closed_loop(plant, delay_model=pidjax.DFR2())
     sm = np.asarray(pidjax.margins(gains, plant, loop=pidjax.Loop(pidjax.DFR2())).critical_kp)

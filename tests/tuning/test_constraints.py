@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import compilations
+from loops import delay_polynomials, open_loop, plant_polynomials
 
 import pidjax
 from pidjax import internal
@@ -18,15 +19,8 @@ SMALL = {"loop": LOOP, "search": (GA, pidjax.Refine(steps=10))}
 BOUNDS = {"ms": 1.5, "gain_margin": 2.5, "phase_margin": 50.0, "overshoot": 5.0}
 
 
-def _loop(gains):
-    kp, ki, kd = gains
-    controller = control.tf([kd, kp, ki], [1.0, 0.0])
-    num, den = control.pade(PLANT.delay, LOOP.delay_model.order)
-    return controller * control.tf([1.0], [1.0, 1.0]) * control.tf(num, den)
-
-
 def _python_control_measures(gains):
-    loop = _loop(gains)
+    loop = open_loop(gains, plant_polynomials("fopdt"), delay_polynomials("pade", PLANT.delay, LOOP.delay_model.order))
     ms = np.max(1.0 / np.abs(1.0 + loop(1j * np.logspace(-3, 3, 200_001))))
     gm, pm, *_ = control.stability_margins(loop)
     info = control.step_info(control.feedback(loop, 1), T=np.linspace(0, 15, 150_001))
@@ -82,8 +76,7 @@ BAD = [
     # Not a dict: Goal itself refuses it, when it is made.
     ([("ms", 1.4)], "Goal.constraints must be a dict"),
 ]
-# The test ids of the messages before Goal named its field.
-IDS = [m for _, m in BAD[:-1]] + ["dict"]
+IDS = [m for _, m in BAD[:-1]] + ["not-a-dict"]
 
 
 @pytest.mark.parametrize(("constraints", "message"), BAD, ids=IDS)

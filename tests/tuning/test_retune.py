@@ -2,16 +2,12 @@
 
 import dataclasses
 
-import jax
 import numpy as np
 import pytest
+from conftest import compilations
 
 import pidjax
 
-COMPILES = []
-jax.monitoring.register_event_duration_secs_listener(
-    lambda name, *_, **__: COMPILES.append(name) if name.endswith("backend_compile_duration") else None
-)
 GA = pidjax.GA(population=16, generations=4)
 SMALL = {"search": GA, "first_generations": 12, "loop": pidjax.Loop(delay_model=pidjax.Pade())}
 
@@ -24,15 +20,13 @@ def test_retuner_follows_a_drifting_delay_without_recompiling():
 
     def run():
         retuner = pidjax.Retuner(pidjax.FOPDT(1.0, 1.0, delays[0]), "ITAE", **SMALL)
-        out = []
-        for k, delay in enumerate(delays):
-            if k == 2:
-                COMPILES.clear()
-            out.append(retuner.update(pidjax.FOPDT(1.0, 1.0, delay)))
+        out = [retuner.update(pidjax.FOPDT(1.0, 1.0, delay)) for delay in delays[:2]]
+        with compilations() as count:
+            out += [retuner.update(pidjax.FOPDT(1.0, 1.0, delay)) for delay in delays[2:]]
+        assert count[0] == 0
         return out
 
     first = run()
-    assert not COMPILES
     for delay, result in zip(delays, first, strict=True):
         value = pidjax.evaluate(result["gains"], pidjax.FOPDT(1.0, 1.0, delay), loop=pidjax.Loop(pidjax.Pade())).itae
         np.testing.assert_allclose(result["value"], float(value), rtol=1e-9)
@@ -64,12 +58,10 @@ def test_retuner_searching_a_surrogate_reports_the_true_dead_time():
         pidjax.FOPDT(1.0, 1.0, 0.2), "ITAE", search=GA, first_generations=12, search_model=pidjax.Pade()
     )
     delays = [0.2, 0.22, 0.24]
-    results = []
-    for k, delay in enumerate(delays):
-        if k == 2:
-            COMPILES.clear()
-        results.append(retuner.update(pidjax.FOPDT(1.0, 1.0, delay)))
-    assert not COMPILES
+    results = [retuner.update(pidjax.FOPDT(1.0, 1.0, delay)) for delay in delays[:2]]
+    with compilations() as count:
+        results.append(retuner.update(pidjax.FOPDT(1.0, 1.0, delays[2])))
+    assert count[0] == 0
     for delay, result in zip(delays, results, strict=True):
         exact = float(pidjax.evaluate(result["gains"], pidjax.FOPDT(1.0, 1.0, delay)).itae)
         np.testing.assert_allclose(result["value"], exact, rtol=1e-6)

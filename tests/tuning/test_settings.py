@@ -4,6 +4,7 @@ progress of a call goes to that call's callable, and a new callable
 compiles nothing."""
 
 import dataclasses
+import re
 import threading
 
 import numpy as np
@@ -16,6 +17,7 @@ from pidjax import DFR2, GA, Exact, Goal, Loop, Pade, Refine
 
 PLANT = pidjax.FOPDT(1.0, 1.0, 0.2)
 TINY = GA(population=8, generations=3)
+MODELS = re.escape("delay_model must be pidjax.Exact()")
 
 BAD = [
     (lambda: Pade(7), "Pade order must be an integer from 1 to 6"),
@@ -44,6 +46,8 @@ BAD = [
     (lambda: Loop(substeps=0), "Loop.substeps must be an integer >= 1"),
     (lambda: Loop(max_delay=-0.1), "Loop.max_delay must be None or a finite number >= 0"),
     (lambda: Refine(steps=0), "Refine.steps must be an integer >= 1"),
+    (lambda: GA(precision="double"), "GA.precision must be one of 'float64', 'float32'"),
+    (lambda: GA(precision=None), "GA.precision must be one of 'float64', 'float32'"),
     (lambda: Refine(optimizer="adam"), "Refine.optimizer must be an optax.GradientTransformation"),
 ]
 
@@ -64,16 +68,15 @@ def test_a_setting_checks_itself_when_made(make, message):
         (lambda: pidjax.tune(PLANT, search=(TINY, TINY)), "search must be GA"),
         (lambda: pidjax.tune(PLANT, search=(TINY, Refine(), Refine())), "search must be GA"),
         (lambda: pidjax.sweep([0.1], search=[Refine(), TINY]), "search must be GA"),
-        (lambda: pidjax.GA(precision="float16"), "GA.precision must be one of"),
         (
             lambda: pidjax.evaluate([1.0, 1.0, 0.1], PLANT, loop=pidjax.Loop("dfr2")),
-            "delay_model must be pidjax.Exact()",
+            MODELS,
         ),
-        (lambda: pidjax.margins([1.0, 1.0, 0.1], PLANT, loop=pidjax.Loop(Pade)), "delay_model must be pidjax.Exact()"),
-        (lambda: pidjax.ultimate(PLANT, delay_model=None), "delay_model must be pidjax.Exact()"),
+        (lambda: pidjax.margins([1.0, 1.0, 0.1], PLANT, loop=pidjax.Loop(Pade)), MODELS),
+        (lambda: pidjax.ultimate(PLANT, delay_model=None), MODELS),
         (lambda: pidjax.Retuner(PLANT, search=GA(encoding="gains")), "search must be a pidjax.GA of encoding"),
         (lambda: pidjax.Retuner(PLANT, loop=Loop(options=pidjax.PIDOptions())), "loop must be a pidjax.Loop of"),
-        (lambda: pidjax.Retuner(PLANT, search_model="pade"), "search_model must be None, pidjax.DFR2()"),
+        (lambda: pidjax.Retuner(PLANT, search_model="pade"), re.escape("search_model must be None, pidjax.DFR2()")),
         (lambda: pidjax.Retuner(PLANT, loop=Loop(DFR2()), search_model=Pade()), "search_model needs the loop's"),
     ],
 )

@@ -53,7 +53,7 @@ def test_tune_result_is_the_evaluators_value_inside_the_box():
 
 
 def test_auto_box_is_the_ultimate_point_multiples():
-    """bounds="auto" in the log-time encoding: Kp in [0.01, 1] Ku, Ti in
+    """GA(bounds="auto") in the log-time encoding: Kp in [0.01, 1] Ku, Ti in
     [0.05, 50] Tu, Td in [0.001, 1] Tu, Ku and Tu of the chosen delay model."""
     result = pidjax.tune(PLANT, "ISE", **SMALL)
     ku, tu = (float(v) for v in pidjax.ultimate(PLANT, delay_model=pidjax.DFR2()))
@@ -122,37 +122,18 @@ def test_sweep_rows_match_independent_tunes_and_tables_round_trip():
     assert table.to_markdown().count("\n") == 10
 
 
-def _loop(**changes):
-    return {"loop": dataclasses.replace(LOOP, **changes)}
-
-
 def _ga(**changes):
     return {"search": (dataclasses.replace(GA, **changes), REFINE)}
 
 
-def _refine(**changes):
-    return {"search": (GA, dataclasses.replace(REFINE, **changes))}
-
-
-# (test id, the keywords of tune, built inside the test: a settings object
-# checks itself when it is made; the message).
+# What tune itself checks (test id, its keywords, the message): a settings
+# object checks its own fields when it is made (see test_settings.py); a box
+# that is well formed may still be empty or reach below 0 in log-time.
 BAD = [
     ("index", lambda: {"index": "IAEX"}, "index"),
-    ("delay_model", lambda: _loop(delay_model="foo"), "Loop.delay_model"),
-    ("convention", lambda: _loop(convention="sum"), "Loop.convention"),
-    ("population", lambda: _ga(population=1), "GA.population"),
-    ("generations", lambda: _ga(generations=0), "GA.generations"),
-    ("encoding", lambda: _ga(encoding="bits"), "GA.encoding"),
     ("lower <= upper", lambda: _ga(bounds=[[1, 1, 1], [0, 2, 2]]), "lower <= upper"),
-    ("finite", lambda: _ga(bounds=[[0, 0, 0], [np.inf, 1, 1]]), "finite"),
-    ("bounds", lambda: _ga(bounds=[[0.1, 0.1], [1, 1]]), "bounds"),
-    ("bounds", lambda: _ga(bounds="wide"), "bounds"),
     ("log-time", lambda: _ga(bounds=[[0, 0.1, 0.1], [1, 1, 1]]), "log-time"),
-    ("unknown operator", lambda: _ga(operators={"crossover_of_doom": 2}), "GA.operators: unknown operator"),
-    ("refine_steps", lambda: _refine(steps=0), "Refine.steps"),
-    ("optimizer", lambda: _refine(optimizer="adam"), "optimizer"),
     ("seed", lambda: {"seed": -1}, "seed"),
-    ("selection_pressure", lambda: _ga(selection_pressure=1.5), "GA.selection_pressure"),
 ]
 
 
