@@ -1,6 +1,7 @@
 """The notebooks run top to bottom (their code cells, in order, at a small GA
 size): explore.ipynb's tuned controller beats every classical rule on its
-index; robust.ipynb's constrained controller meets its bounds."""
+index; robust.ipynb's constrained controller meets its bounds; evaluate.ipynb
+reproduces the paper's Ziegler-Nichols column."""
 
 import json
 import pathlib
@@ -56,3 +57,18 @@ def test_robust_notebook_runs():
     assert len(namespace["front"].rows) == 6 and len(namespace["history"]) == 4
     assert namespace["two_dof"].objective == "combined" and 0 <= namespace["two_dof"].setpoint_weight <= 1
     assert len(namespace["effort"].rows) == 5 and namespace["saturated"].step_metrics["peak_control"] <= 2.0 + 1e-12
+
+
+def test_evaluate_notebook_runs():
+    """As it is: the paper's Ziegler-Nichols ITAE (within 2 % of Table 2,
+    paper mode), their responses on both delay models, 10 000 random
+    controllers on the true dead time."""
+    namespace = _run("evaluate.ipynb", {})
+    itae = np.asarray(
+        namespace["pidjax"].evaluate(namespace["zn"], namespace["plant"], loop=namespace["pidjax"].paper.LOOP).itae
+    )
+    published = namespace["pidjax"].paper.table2("ziegler_nichols")
+    paper_itae = [published[d]["ITAE"] for d in namespace["pidjax"].paper.DELAYS]
+    np.testing.assert_allclose(itae, paper_itae, rtol=0.02)
+    stable = namespace["stable"]
+    assert stable.shape == (10_000,) and 0 < stable.mean() < 1
