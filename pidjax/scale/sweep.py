@@ -30,13 +30,8 @@ SWEEP_CHUNK = 1024
 def _per_delay_box(bounds, n_delays, runs_per_delay):
     """A sweep's ``bounds``: one ``(2, 3)`` box for all, or ``(delays, 2, 3)``
     one per delay, as one box per run (delay-major, like the grid)."""
-    try:
-        box = np.asarray(bounds, float)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"GA.bounds must be 'auto', a (2, 3) array (lower; upper) or ({n_delays}, 2, 3), one per delay; "
-            f"got {bounds!r}"
-        ) from None
+    # GA.bounds is already a finite box of shape (2, 3) or (n, 2, 3).
+    box = np.asarray(bounds, float)
     if box.shape == (2, 3):
         return box
     if box.shape != (n_delays, 2, 3):
@@ -164,15 +159,14 @@ def sweep(
         :class:`SweepTable`, rows ordered by delay, then index, then seed.
     """
     study = _study(loop, goal, search)
-    bounds = study.bounds
     template, fields, delays = _sweep_plant(plant, delays)
     names = _indices_of([indices] if isinstance(indices, str) else list(indices))
     if not names:
         raise ValueError("indices must name at least one index")
     seeds = seed_list(seeds)
     grid = [(d, n, s) for d in delays for n in names for s in seeds]
-    if not isinstance(bounds, str):
-        study = study._replace(bounds=_per_delay_box(bounds, delays.size, len(grid) // delays.size))
+    if not isinstance(study.bounds, str):
+        study = study._replace(bounds=_per_delay_box(study.bounds, delays.size, len(grid) // delays.size))
     chunk = SWEEP_CHUNK if chunk is None else check_integer("chunk", chunk, 1)
     count, index = share(distributed)
     reporter = Reporter(progress)

@@ -45,8 +45,11 @@ OPERATORS = tuple(name for name in GAConfig._fields if name not in ("population"
 
 PRECISIONS = ("float64", "float32")
 """The arithmetic of a compiled search (:attr:`GA.precision`): the GA's and
-the refinement's. ``"float64"`` whatever ``jax_enable_x64`` says; a tuning's
-report (indices, step measures, margins) is float64 either way."""
+the refinement's. ``"float64"`` whatever ``jax_enable_x64`` says (the
+time-weighted indices of a float32 loop at short delays or long horizons are
+off by percents to orders of magnitude, see the documentation's precision
+notes); a tuning's report (indices, step measures, margins) is float64
+either way."""
 
 
 def _box(value):

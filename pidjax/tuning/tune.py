@@ -38,11 +38,6 @@ from pidjax.tuning.settings import DEFAULT_GOAL, DEFAULT_SEARCH, GA, Goal, Refin
 
 # The setpoint weight's range when it is tuned, a fourth gene.
 SETPOINT_WEIGHT_RANGE = (0.0, 1.0)
-"""The GA's and the refinement's arithmetic in :func:`tune`, :func:`sweep`
-and :func:`pidjax.pareto`: float64 by default, whatever ``jax_enable_x64`` says (the
-time-weighted indices of a float32 loop at short delays or long horizons are
-off by percents to orders of magnitude, see the documentation's precision notes); the
-report is float64 either way."""
 
 # bounds="auto": multiples of the plant's ultimate gain Ku and period Tu.
 AUTO_LOG_TIME = ((0.01, 1.0), (0.05, 50.0), (0.001, 1.0))  # Kp / Ku, Ti / Tu, Td / Tu
