@@ -65,7 +65,11 @@ def main():
     np.testing.assert_allclose(check_two[0], check_one[0], rtol=1e-9)
     # The exact delay's integrals align its internal step to the delay, so
     # the samples that the step measures read there differ from
-    # step_metrics' own grid (1e-4 relative in the overshoot, measured).
+    # step_metrics' own grid (1e-4 relative in the overshoot). The aligned
+    # grid is the closer: against tests/reference.py's output-form
+    # integration (200 and 400 nodes per sample), 1.5e-7 percentage points
+    # at worst against step_metrics' 7.9e-3, on ZN detunings and a tuned IAE
+    # optimum of FOPDT(1, 1, 0.25).
     np.testing.assert_allclose(check_two[1], check_one[1], rtol=1e-3, atol=1e-9)
     rounds = alternated(fns, args.rounds)
     medians = [statistics.median(r[k] for r in rounds) * 1e3 for k in range(3)]
