@@ -4,8 +4,11 @@ Each case runs in a fresh process (no compilation cache) and times its first
 call, which is tracing and compilation and one evaluation: ``evaluate`` of
 128 controllers (dfr2 at L = 0.1, dfr2 over the paper's nine delays, the
 true dead time at L = 0.1) and the first ``jax.grad`` of the summed ITAE of
-8 controllers (dfr2 and the true dead time at L = 0.1), with the
-``"integral"`` convention and no compiler flags. With ``--against REV``
+8 controllers (dfr2 and the true dead time at L = 0.1), and the first
+``tune`` (a GA of 16 x 4 and 50 refinement steps, ITAE, L = 0.1: the GA's,
+the refinement's and the report's programs), with the ``"integral"``
+convention and no compiler flags; ``tune warm`` times a second tuning of the
+same shapes (another seed), which compiles nothing: the run time. With ``--against REV``
 the same cases run on that revision's ``pidjax`` too (``git archive`` into
 a temporary folder), the two trees alternating case by case, which goes
 first swapped every round, ``--rounds`` times: medians per tree and their
@@ -34,6 +37,10 @@ CASES = {
     "exact L=0.1": ("exact", "0.1", "evaluate"),
     "dfr2 grad L=0.1": ("dfr2", "0.1", "grad"),
     "exact grad L=0.1": ("exact", "0.1", "grad"),
+    "dfr2 tune L=0.1": ("dfr2", "0.1", "tune"),
+    "exact tune L=0.1": ("exact", "0.1", "tune"),
+    "dfr2 tune warm": ("dfr2", "0.1", "tune warm"),
+    "exact tune warm": ("exact", "0.1", "tune warm"),
 }
 CHILD = """
 import sys, time
@@ -52,9 +59,15 @@ start = time.perf_counter()
 if kind == "evaluate":
     gains = np.ones((128, 1, 3)) * np.array([1.0, 1.0, 0.1])
     jax.block_until_ready(pidjax.evaluate(gains, plant, **settings).itae)
-else:
+elif kind == "grad":
     gains = jnp.ones((8, 3)) * jnp.array([1.0, 1.0, 0.1])
     jax.block_until_ready(jax.grad(lambda g: jnp.sum(pidjax.evaluate(g, plant, **settings).itae))(gains))
+else:
+    search = (pidjax.GA(population=16, generations=4), pidjax.Refine(steps=50))
+    pidjax.tune(plant, "ITAE", search=search, **settings)
+    if kind == "tune warm":
+        start = time.perf_counter()
+        pidjax.tune(plant, "ITAE", search=search, seed=1, **settings)
 print(time.perf_counter() - start)
 """
 # A first call that takes longer has hung.

@@ -63,10 +63,17 @@ def refine(
     of any scale. Unstable loops carry pidjax's constant penalty, whose
     gradient is zero: a step into them is never kept, because the result is
     the best point visited, not the last. Runs stay independent as long as the
-    optimiser is elementwise (Adam, SGD, ...).
+    optimiser is elementwise (Adam, SGD, ...) and each run's value depends
+    on its own genes alone: the gradient is differentiated forward, along
+    each gene in every run at once, so a fitness that mixes runs (a mean
+    over the batch, say) gets a wrong gradient, and a step costs about one
+    evaluation per gene.
 
     Args:
-        fitness: ``(runs, genes) -> (runs,)`` values to minimise, differentiable.
+        fitness: ``(runs, genes) -> (runs,)`` values to minimise,
+            differentiable forward (``jax.jvp``; not through a
+            ``jax.custom_vjp``), each run's value a function of its own
+            genes alone.
         start: ``(runs, genes)`` starting points, for example the GA's best.
         lower, upper: the box, ``(genes,)`` or ``(runs, genes)``.
         optimizer: an ``optax.GradientTransformation``; by default
@@ -89,10 +96,23 @@ def refine(
     def objective(u):
         return fitness(lower + u * width)
 
+    basis = jnp.eye(start.shape[-1], dtype=dtype)
+
+    def value_and_gradient(u):
+        """The values and each run's gradient, differentiated forward along
+        every gene at once in all runs (they are independent): a tangent per
+        gene through one pass, where reverse mode compiled about twice as
+        long and stored every step of the simulations (see the
+        documentation's benchmarks, Compilation)."""
+
+        def along(direction):
+            return jax.jvp(objective, (u,), (jnp.broadcast_to(direction, u.shape),))
+
+        return jax.vmap(along, out_axes=(None, -1))(basis)
+
     def step(carry, number):
         u, opt_state, best_u, best_value = carry
-        values, pullback = jax.vjp(objective, u)
-        (gradient,) = pullback(jnp.ones_like(values))
+        values, gradient = value_and_gradient(u)
         gradient = jnp.where(jnp.isfinite(gradient), gradient, 0.0)
         best_u, best_value = _keep_better(best_u, best_value, u, values)
         updates, opt_state = optimizer.update(gradient, opt_state, u)

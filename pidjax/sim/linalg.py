@@ -47,8 +47,13 @@ def matmul(a, b):
     """``a @ b`` for ``a`` (n, k, ...) and ``b`` (k, p, ...)."""
     n, k, p = a.shape[0], a.shape[1], b.shape[1]
     if n * k * p > _UNROLL_LIMIT:
-        return jnp.einsum("ij...,jk...->ik...", a, b)
+        return _einsum_matmul(a, b)
     return jnp.stack([jnp.stack([sum(a[i, j] * b[j, q] for j in range(k)) for q in range(p)]) for i in range(n)])
+
+
+def _einsum_matmul(a, b):
+    """``a @ b`` as one ``einsum``, whatever the size."""
+    return jnp.einsum("ij...,jk...->ik...", a, b)
 
 
 def dot(v, x):
@@ -115,18 +120,27 @@ def _power_of_two(exponent, dtype):
     return lax.bitcast_convert_type(bits, dtype)
 
 
+def _squarings(a):
+    """Per member, the squarings that bring ``a``'s norm to ``_TARGET_NORM``."""
+    norm = jnp.max(jnp.sum(jnp.abs(a), axis=1), axis=0)
+    return jnp.clip(jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-300) / _TARGET_NORM)), 0, _MAX_SQUARINGS)
+
+
 def _exponential(a, order: int):
     """Scaling, Taylor of degree ``order`` in the Paterson-Stockmeyer form
     (a third of the products) and squaring, for one matrix or a batch-last
     batch; squared back only as often as its largest member needs."""
     n = a.shape[0]
-    norm = jnp.max(jnp.sum(jnp.abs(a), axis=1), axis=0)
-    squarings = jnp.clip(jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-300) / _TARGET_NORM)), 0, _MAX_SQUARINGS)
+    squarings = _squarings(a)
     scaled = a / (2.0**squarings)
     eye = jnp.eye(n, dtype=a.dtype).reshape((n, n) + (1,) * (a.ndim - 2))
     eye = jnp.broadcast_to(eye, a.shape)
-    square = matmul(scaled, scaled)
-    cube = matmul(square, scaled)
+    # Its products as einsums, whatever the size: an exponential is taken
+    # once a member, outside the time loops, and unrolled its products were
+    # 4 900 of the 17 000 operations of a dfr2 step response with its
+    # indices (compiled in 5.3 s where 7.6 s).
+    square = _einsum_matmul(scaled, scaled)
+    cube = _einsum_matmul(square, scaled)
     coefficients = [1.0 / math.factorial(k) for k in range(order + 1)]
 
     def chunk(k):
@@ -136,50 +150,71 @@ def _exponential(a, order: int):
 
     result = chunk(order // 3)
     for k in range(order // 3 - 1, -1, -1):
-        result = chunk(k) + matmul(cube, result)
+        result = chunk(k) + _einsum_matmul(cube, result)
 
     def body(state):
         i, x = state
-        return i + 1, jnp.where(i < squarings, matmul(x, x), x)
+        return i + 1, jnp.where(i < squarings, _einsum_matmul(x, x), x)
 
     most = jnp.max(squarings)
     return lax.while_loop(lambda state: state[0] < most, body, (jnp.zeros((), squarings.dtype), result))[1]
 
 
-def _frechet_adjoint(a, cotangent):
-    """Adjoint of the Frechet derivative of the exponential at ``a`` applied
-    to ``cotangent``: ``L(A, .)^T = L(A^T, .)``, read off the upper right
-    block of ``expm([[A^T, G], [0, A^T]])`` (of the accurate degree: a
-    gradient is compared with finite differences to 1e-6)."""
+def _frechet_tangent(a, tangent, order: int):
+    """The Frechet derivative ``L(A, E)`` of the degree-``order`` exponential
+    at ``a`` along ``tangent``: the derivative of Horner's scheme and of
+    the squarings, ``L <- X L + L X`` as ``X <- X X``, all linear in ``E``.
+    Both loops run a fixed number of times (the squarings masked per
+    member), so that reverse mode can transpose them; the exponential they
+    carry beside the derivative is only the derivative's, so that the value
+    stays the undifferentiated one."""
+    squarings = _squarings(a)
+    scale = 2.0**-squarings
+    scaled, step = a * scale, tangent * scale
     n = a.shape[0]
-    a_t = jnp.swapaxes(a, 0, 1)
-    zeros = jnp.zeros_like(a)
-    # The derivative is linear in G: scaled to unit size, G leaves the block
-    # matrix's norm (and so its squarings) to A. A large G (an index summed
-    # without dt, say) would otherwise exceed the squaring limit.
-    scale = jnp.max(jnp.abs(cotangent), axis=(0, 1), keepdims=True)
-    scale = jnp.where((scale > 0) & jnp.isfinite(scale), scale, 1.0)
-    unit = cotangent / scale
-    blocks = jnp.concatenate([jnp.concatenate([a_t, unit], axis=1), jnp.concatenate([zeros, a_t], axis=1)], axis=0)
-    return _exponential(blocks, _ACCURATE_ORDER)[:n, n:] * scale
+    eye = jnp.broadcast_to(jnp.eye(n, dtype=a.dtype).reshape((n, n) + (1,) * (a.ndim - 2)), a.shape)
+    coefficients = jnp.asarray([1.0 / math.factorial(k) for k in range(order + 1)], a.dtype)
+
+    def horner(i, state):
+        x, derivative = state
+        k = order - 1 - i
+        return coefficients[k] * eye + matmul(scaled, x), matmul(step, x) + matmul(scaled, derivative)
+
+    x, derivative = lax.fori_loop(0, order, horner, (coefficients[order] * eye, jnp.zeros_like(tangent)))
+
+    def square(i, state):
+        x, derivative = state
+        more = i < squarings
+        doubled = matmul(x, derivative) + matmul(derivative, x)
+        return jnp.where(more, matmul(x, x), x), jnp.where(more, doubled, derivative)
+
+    return lax.fori_loop(0, _MAX_SQUARINGS, square, (x, derivative))[1]
 
 
-def _with_frechet_gradient(order: int, doc: str):
-    """:func:`_exponential` of degree ``order`` with the gradient of
-    :func:`_frechet_adjoint`: differentiating the unrolled forward pass
-    instead makes XLA compile for minutes, and the block exponential is only
-    needed when gradients are; the forward pass is then free to loop on data."""
+def _with_frechet_tangent(order: int, doc: str):
+    """:func:`_exponential` of degree ``order`` with the tangent of
+    :func:`_frechet_tangent`: the undifferentiated squarings loop only as
+    often as the batch's largest member needs, a ``while_loop`` that reverse
+    mode cannot differentiate. A tangent rule, so that the refinement can
+    differentiate forward (one pass carrying a tangent per gene, which
+    compiles in about half the time of reverse mode), and ``jax.grad``
+    still works: reverse mode transposes the rule's linear part. The value
+    is the undifferentiated one, to the bit."""
 
-    @jax.custom_vjp
+    @jax.custom_jvp
     def exponential(a):
         return _exponential(a, order)
 
-    exponential.defvjp(lambda a: (exponential(a), a), lambda a, cotangent: (_frechet_adjoint(a, cotangent),))
+    @exponential.defjvp
+    def _(primals, tangents):
+        (a,), (tangent,) = primals, tangents
+        return exponential(a), _frechet_tangent(a, tangent, order)
+
     exponential.__doc__ = doc
     return exponential
 
 
-expm = _with_frechet_gradient(
+expm = _with_frechet_tangent(
     _TAYLOR_ORDER,
     """Matrix exponential of a batch ``(n, n, ...)`` by scaling, Taylor and squaring.
 
@@ -189,7 +224,7 @@ expm = _with_frechet_gradient(
     needs.
     """,
 )
-dense_expm = _with_frechet_gradient(
+dense_expm = _with_frechet_tangent(
     _ACCURATE_ORDER,
     """The matrix exponential to round-off, for the kernels' setup: as
     :func:`expm` with the degree-18 Taylor polynomial (its first omitted term

@@ -136,22 +136,17 @@ def _step_maps(m, r, h, bounded):
     return lax.fori_loop(0, most, body, (state, delta))[0]
 
 
-@partial(jax.custom_vjp, nondiff_argnums=(2,))
+@partial(jax.custom_jvp, nondiff_argnums=(2,))
 def _maps(m, r, h):
     return _step_maps(m, r, h, bounded=False)
 
 
-def _maps_forward(m, r, h):
-    return _step_maps(m, r, h, bounded=False), (m, r)
-
-
-def _maps_backward(h, saved, cotangent):
-    m, r = saved
-    _, pullback = jax.vjp(lambda m_, r_: _step_maps(m_, r_, h, bounded=True), m, r)
-    return pullback(cotangent)
-
-
-_maps.defvjp(_maps_forward, _maps_backward)
+@_maps.defjvp
+def _maps_tangent(h, primals, tangents):
+    """Differentiated through the fixed loop (its masked doublings leave the
+    values as they are), which reverse mode can transpose; undifferentiated,
+    the loop stops where the batch's largest member does."""
+    return jax.jvp(lambda m_, r_: _step_maps(m_, r_, h, bounded=True), primals, tangents)
 
 
 def step_integrals(m, r, h: float, counts=(1,)) -> tuple[StepIntegrals, ...]:
