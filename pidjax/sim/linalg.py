@@ -120,6 +120,12 @@ def _power_of_two(exponent, dtype):
     return lax.bitcast_convert_type(bits, dtype)
 
 
+def identity_like(a):
+    """The identity in ``a``'s batch-last layout ``(n, n, ...)``."""
+    n = a.shape[0]
+    return jnp.broadcast_to(jnp.eye(n, dtype=a.dtype).reshape((n, n) + (1,) * (a.ndim - 2)), a.shape)
+
+
 def _squarings(a):
     """Per member, the squarings that bring ``a``'s norm to ``_TARGET_NORM``."""
     norm = jnp.max(jnp.sum(jnp.abs(a), axis=1), axis=0)
@@ -130,11 +136,9 @@ def _exponential(a, order: int):
     """Scaling, Taylor of degree ``order`` in the Paterson-Stockmeyer form
     (a third of the products) and squaring, for one matrix or a batch-last
     batch; squared back only as often as its largest member needs."""
-    n = a.shape[0]
     squarings = _squarings(a)
     scaled = a / (2.0**squarings)
-    eye = jnp.eye(n, dtype=a.dtype).reshape((n, n) + (1,) * (a.ndim - 2))
-    eye = jnp.broadcast_to(eye, a.shape)
+    eye = identity_like(a)
     # Its products as einsums, whatever the size: an exponential is taken
     # once a member, outside the time loops, and unrolled its products were
     # 4 900 of the 17 000 operations of a dfr2 step response with its
@@ -171,8 +175,7 @@ def _frechet_tangent(a, tangent, order: int):
     squarings = _squarings(a)
     scale = 2.0**-squarings
     scaled, step = a * scale, tangent * scale
-    n = a.shape[0]
-    eye = jnp.broadcast_to(jnp.eye(n, dtype=a.dtype).reshape((n, n) + (1,) * (a.ndim - 2)), a.shape)
+    eye = identity_like(a)
     coefficients = jnp.asarray([1.0 / math.factorial(k) for k in range(order + 1)], a.dtype)
 
     def horner(i, state):

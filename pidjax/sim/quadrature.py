@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from pidjax.sim.linalg import balancing
+from pidjax.sim.linalg import balancing, identity_like
 
 # Taylor terms at a scaled norm of at most 1/2: the first omitted is below 1e-14.
 _TAYLOR_TERMS = 14
@@ -90,8 +90,7 @@ def _congruence(a, q):
 def _base(m, r, delta):
     """The maps over ``delta`` (per member) with ``||M delta|| <= 1/2``."""
     scaled = m * delta
-    n = m.shape[0]
-    eye = jnp.broadcast_to(jnp.eye(n, dtype=m.dtype).reshape((n, n) + (1,) * (m.ndim - 2)), scaled.shape)
+    eye = identity_like(scaled)
     # Horner's scheme as a loop: one product compiled, not fourteen.
     transition = lax.fori_loop(
         0, _TAYLOR_TERMS, lambda i, t: eye + product(scaled, t) / (_TAYLOR_TERMS - i).astype(m.dtype), eye

@@ -7,6 +7,7 @@ import pytest
 
 import pidjax
 from pidjax import paper
+from pidjax.sim import linalg
 
 GAINS = np.array([[5.0, 6.0, 0.3], [1.0, 0.8, 0.4]])
 PLANT = pidjax.FOPDT(1.0, 1.0, np.array([0.1, 1.0]))
@@ -51,3 +52,42 @@ def test_index_gradients_match_central_differences(loop, plant_of_test, index):
     plant = pidjax.FOPDT(1.0, 1.0, 0.01)
     steep = jax.grad(lambda g: jnp.sum(getattr(pidjax.evaluate(g, plant, loop=loop), index)))(high)
     assert np.all(np.isfinite(np.asarray(steep)))
+
+
+def _hard_matrices(rng):
+    """4 x 4 matrices, batch-last, that take 0 to 12 squarings: small and
+    unit norms, a stable one of norm 60, the stiff step of a dfr2 loop at
+    L = 0.01 (dt = 0.01), and a rotation of norm about 1000, whose
+    squarings amplify every rounding of the scaled exponential."""
+    matrices = []
+    for size in (1e-3, 1.0, 60.0):
+        m = rng.normal(size=(4, 4))
+        matrices.append(m / np.abs(m).sum(axis=0).max() * size - 0.5 * size * np.eye(4))
+    delay = 0.01
+    stiff = [[-1.0, 1.0, 0.0, 0.0], [0.0, -2 / delay, -0.01 / delay**2, 0.0], [0.0, 1.0, 0.0, 0.0], [1.0, 0, 0, -10.0]]
+    matrices.append(0.01 * np.array(stiff))
+    skew = rng.normal(size=(4, 4))
+    matrices.append(250.0 * (skew - skew.T))
+    return np.stack(matrices, axis=-1)
+
+
+@pytest.mark.parametrize(("name", "tolerance"), [("expm", 1e-10), ("dense_expm", 1e-12)])
+def test_exponential_derivatives_match_scipy_expm_frechet(name, tolerance):
+    """The exponentials' tangent rule (forward mode, which the refinement
+    uses) and its transpose (reverse mode, ``jax.grad``) against
+    scipy.linalg.expm_frechet, Al-Mohy and Higham's Pade algorithm, which
+    shares none of pidjax's Taylor form or squarings: the value, the
+    derivative along E, and the adjoint L(A^T, C), each within
+    ``tolerance`` of its largest entry, at the hard matrices above."""
+    scipy_linalg = pytest.importorskip("scipy.linalg")
+    exponential = getattr(linalg, name)
+    rng = np.random.default_rng(0)
+    a = _hard_matrices(rng)
+    e, c = rng.normal(size=a.shape), rng.normal(size=a.shape)
+    value, tangent = jax.jvp(exponential, (jnp.asarray(a),), (jnp.asarray(e),))
+    (adjoint,) = jax.vjp(exponential, jnp.asarray(a))[1](jnp.asarray(c))
+    for k in range(a.shape[-1]):
+        want_value, want_tangent = scipy_linalg.expm_frechet(a[..., k], e[..., k])
+        _, want_adjoint = scipy_linalg.expm_frechet(a[..., k].T, c[..., k])
+        for got, want in ((value, want_value), (tangent, want_tangent), (adjoint, want_adjoint)):
+            np.testing.assert_allclose(np.asarray(got[..., k]), want, rtol=0, atol=tolerance * np.abs(want).max())
