@@ -9,7 +9,18 @@ pidjax includes the sampled indices' own error. Throughput counts every
 (controller, delay) pair. ``--conventions-only`` times only the integral
 convention against the sampled one.
 
-    python experiments/bench_evaluator.py [--quick] [--float32] [--conventions-only]
+A plain C loop of the same indices (``experiments/c/pid_loop.c``: classical
+Runge-Kutta at ``dt / substeps``, the indices integrated along with the
+state, one controller after another) is compiled by the benchmark with the
+system's C compiler, ``-O3 -std=c99 -fPIC -shared`` (see ``_c_loop.py``),
+and called through ctypes, the whole batch in one call on one core. On
+dfr2 at L = 0.1 and the true dead time at L = 0.1 and 0.01 it runs at the
+fewest substeps whose worst relative index error against a fine reference
+is at most pidjax's own against the same reference, and pidjax's
+throughput per core (on every core, divided by their number) is compared
+with the C loop's on one. ``--c-only`` runs only that comparison.
+
+    python experiments/bench_evaluator.py [--quick] [--float32] [--conventions-only | --c-only]
 """
 
 from __future__ import annotations
@@ -20,6 +31,7 @@ import statistics
 import sys
 from functools import partial
 
+import _c_loop
 import control
 import jax
 import numpy as np
@@ -58,6 +70,15 @@ RATIO_TARGETS = {"python-control": 1000, "numpy": 10}
 # Rounds of the alternating pidjax / python-control / numpy calls behind the target ratios.
 ALTERNATING_ROUNDS = 5
 DELAY_MODELS = {"dfr2": pidjax.DFR2(), "exact": pidjax.Exact()}
+# The C loop's cases and the substeps per sample it tries, fewest first.
+C_CASES = (("dfr2", "L=0.1"), ("exact", "L=0.1"), ("exact", "L=0.01"))
+C_SUBSTEPS = (1, 2, 4, 8, 16, 32)
+# The C loop's own reference, at these substeps and twice as many
+# (Richardson), over the first C_MATCH controllers, where the tests' would
+# take minutes; it is checked against theirs on the first controllers.
+C_FINE_SUBSTEPS = 64
+C_MATCH = 1000
+NO_COMPILER = "no C compiler ($CC, cc, gcc or clang)"
 
 
 def plant(setting):
@@ -321,18 +342,204 @@ def reference_integrals(g, delay, nodes_per_delay):
     return out | {"mse": out["ise"] / HORIZON}
 
 
-def exact_accuracy(results, n_pidjax, n_controllers, fine_nodes):
+def exact_accuracy(results, n_pidjax, integrals, fine_nodes):
     """Errors of pidjax's default exact model (the integrals) against the
-    reference's integrals, and of the numpy reference's sampled indices
-    against the same reference much finer: each against its own quantity."""
+    reference's ``integrals`` (of the first controllers, see
+    :func:`reference_integrals`), and of the numpy reference's sampled
+    indices against the same reference much finer: each against its own
+    quantity."""
+    n_controllers = len(integrals["ise"])
     g = gains("L=0.1", n_pidjax)[:n_controllers]
     ours = {k: v[:n_controllers] for k, v in results["exact", "L=0.1", n_pidjax].items()}
-    integrals = reference_integrals(g, SETTINGS["L=0.1"], INTEGRAL_NODES) | {"stable": ours["stable"]}
+    integrals = integrals | {"stable": ours["stable"]}
     fine = numpy_exact_indices(g, SETTINGS["L=0.1"], fine_nodes) | {"stable": ours["stable"]}
     errors = {"pidjax default (integrals)": agreement(ours, integrals)}
     for nodes in sorted({1, MATCHED_NODES, REFERENCE_NODES}):
         errors[f"reference, {nodes} node(s)/sample"] = agreement(numpy_exact_indices(g, SETTINGS["L=0.1"], nodes), fine)
     return {"controllers": n_controllers, "fine_nodes_per_sample": fine_nodes, "errors": errors}
+
+
+# ------------------------------------------------------------------ C loop
+
+
+def rational_reference(g, delay):
+    """The dfr2 loop's integrals by the tests' closed-form reference (the
+    step response from the loop's eigenvalues, Gauss-Legendre between the
+    roots of ``e``), one controller at a time."""
+    reference = tests_reference()
+    a2, a1 = DFR2
+    rows = []
+    for kp, ki, kd in g:
+        # T = C G D / (1 + C G D), descending powers, as in dfr2_discretised.
+        numerator = np.convolve([kd, kp, ki], [a2 * delay**2, -a1 * delay, 1.0])
+        denominator = np.convolve([1.0, 1.0, 0.0], [a2 * delay**2, a1 * delay, 1.0]) + numerator
+        rows.append(reference.rational_integrals(numerator, denominator, HORIZON))
+    out = {k: np.array([r[k] for r in rows]) for k in rows[0]}
+    return out | {"mse": out["ise"] / HORIZON}
+
+
+def c_extrapolated(c_loop, model, g, delay, substeps):
+    """The C loop at ``substeps`` and twice as many, Richardson-extrapolated (it is fourth order)."""
+    coarse, fine = (c_loop.indices(model, g, delay, DT, N_SAMPLES, k) for k in (substeps, 2 * substeps))
+    return {k: (16.0 * fine[k] - coarse[k]) / 15.0 for k in coarse}
+
+
+def c_references(c_loop, n_match, integrals):
+    """Per C case, the C loop's own fine reference (:func:`c_extrapolated` at
+    ``C_FINE_SUBSTEPS``) for the first ``n_match`` controllers, and the
+    checks of that reference against the tests' independent ones on the
+    first controllers at L = 0.1: the true dead time's ``integrals`` (see
+    :func:`reference_integrals`) and dfr2's closed form."""
+    references = {
+        case: c_extrapolated(c_loop, case[0], gains(case[1], n_match), SETTINGS[case[1]], C_FINE_SUBSTEPS)
+        for case in C_CASES
+    }
+    few = len(integrals["ise"])
+    g, delay = gains("L=0.1", few), SETTINGS["L=0.1"]
+    independent = {
+        "exact": (f"tests/reference.py, {INTEGRAL_NODES} and {2 * INTEGRAL_NODES} nodes/delay, Richardson", integrals),
+        "dfr2": ("tests/reference.py rational_integrals (closed form)", rational_reference(g, delay)),
+    }
+    checks = []
+    for model, (name, theirs) in independent.items():
+        ours = {k: v[:few] for k, v in references[model, "L=0.1"].items()}
+        a = agreement(ours, theirs | {"stable": np.ones(few, bool)})
+        checks.append({"model": model, "setting": "L=0.1", "against": name, "controllers": few, **a})
+    return references, checks
+
+
+def worst_error(a):
+    """The largest relative difference in an :func:`agreement`."""
+    return a["max_rel_diff"][a["worst_index"]]
+
+
+def bench_c(c_loop, n, n_match, integrals, rounds):
+    """pidjax against the C loop on ``C_CASES``, ``n`` controllers.
+
+    The C loop's worst relative index error over the first ``n_match``
+    controllers (those pidjax judges stable) against each case's fine
+    reference (see :func:`c_references`), at every one of ``C_SUBSTEPS``;
+    it is timed at the fewest whose error is at most pidjax's own against
+    the same reference (the most where none is). The worst error needs
+    many controllers: over the first 20 at L = 0.1 pidjax's is 30 times
+    smaller than over 10 000, the worst at large derivative gains. pidjax (every core) and the C loop (one) then
+    alternate call by call, after a warm-up call each, so that the drift of
+    this shared machine's speed hits both alike; the per-core ratio is the
+    median over ``rounds`` of the per-round ratios of rates per core.
+    """
+    cores = pidjax.available_cores()
+    references, checks = c_references(c_loop, n_match, integrals)
+    out = {"compiler": c_loop.version, "command": c_loop.command, "cores": cores, "reference_checks": checks}
+    for model, setting in C_CASES:
+        g, delay = gains(setting, n), SETTINGS[setting]
+        ours = evaluator(g, plant(setting), model)
+        indices = as_flat(ours())
+        stable = indices["stable"][:n_match]
+        reference = references[model, setting] | {"stable": stable}
+        pidjax_error = agreement({k: v[:n_match] for k, v in indices.items()}, reference)
+        c_errors = {
+            k: agreement(c_loop.indices(model, g[:n_match], delay, DT, N_SAMPLES, k), reference) for k in C_SUBSTEPS
+        }
+        substeps = next(
+            (k for k in C_SUBSTEPS if worst_error(c_errors[k]) <= worst_error(pidjax_error)), C_SUBSTEPS[-1]
+        )
+        theirs = partial(c_loop.indices, model, g, delay, DT, N_SAMPLES, substeps)
+        c_indices, c_first_s = timed_once(theirs)
+        times = alternated((ours, theirs), rounds)
+        ours_s, theirs_s = (statistics.median(t) for t in zip(*times, strict=True))
+        row = {
+            "model": model,
+            "setting": setting,
+            "n": n,
+            "reference": f"the C loop at {C_FINE_SUBSTEPS} and {2 * C_FINE_SUBSTEPS} substeps, Richardson",
+            "match_controllers": n_match,
+            "excluded_unstable": int(np.sum(~stable)),
+            "pidjax_error": pidjax_error,
+            "c_errors": c_errors,
+            "substeps": substeps,
+            "matched": worst_error(c_errors[substeps]) <= worst_error(pidjax_error),
+            "c_agreement_with_pidjax": agreement(c_indices, indices),
+            "c_first_s": c_first_s,
+            "times_s": times,
+            "pidjax_ctrl_per_s": n / ours_s,
+            "pidjax_ctrl_per_s_per_core": n / ours_s / cores,
+            "c_ctrl_per_s": n / theirs_s,
+            "ratio_per_core": statistics.median(b / (a * cores) for a, b in times),
+        }
+        out[f"{model} {setting}"] = row
+        print(
+            f"  C {model:5} {setting:8} N={n}: {substeps} substeps, {row['c_ctrl_per_s']:,.0f} ctrl/s on one core; "
+            f"pidjax {row['pidjax_ctrl_per_s_per_core']:,.0f} ctrl/s per core, x{row['ratio_per_core']:.2f}"
+        )
+    return out
+
+
+def c_comparison(n, integrals, rounds):
+    """:func:`bench_c` on the first ``C_MATCH`` controllers (or all ``n``)
+    where a C compiler is found, else a section that says there is none."""
+    c_loop = _c_loop.build()
+    if c_loop is None:
+        return {"compiler": None, "note": NO_COMPILER}
+    return bench_c(c_loop, n, min(n, C_MATCH), integrals, rounds)
+
+
+def print_c(c_section):
+    """The C loop's table: accuracy at every substep count, and throughput per core at the chosen one."""
+    if "command" not in c_section:
+        print(f"\nC loop: {NO_COMPILER}; not run")
+        return
+    rows = [v for v in c_section.values() if isinstance(v, dict) and "substeps" in v]
+    print(
+        f"\nC loop (experiments/c/pid_loop.c, {c_section['command']}; {c_section['compiler']}), one core, against "
+        f"pidjax on every one of {c_section['cores']} cores, alternating call by call"
+    )
+    print(
+        table(
+            [
+                "model",
+                "setting",
+                "N",
+                "substeps",
+                "C worst error",
+                "pidjax worst error",
+                "pidjax ctrl/s",
+                "pidjax ctrl/s per core",
+                "C ctrl/s",
+                "pidjax/C per core",
+            ],
+            [
+                [
+                    r["model"],
+                    r["setting"],
+                    r["n"],
+                    r["substeps"] if r["matched"] else f"{r['substeps']} (not matched)",
+                    f"{worst_error(r['c_errors'][r['substeps']]):.1e} ({r['c_errors'][r['substeps']]['worst_index']})",
+                    f"{worst_error(r['pidjax_error']):.1e} ({r['pidjax_error']['worst_index']})",
+                    f"{r['pidjax_ctrl_per_s']:,.0f}",
+                    f"{r['pidjax_ctrl_per_s_per_core']:,.0f}",
+                    f"{r['c_ctrl_per_s']:,.0f}",
+                    f"{r['ratio_per_core']:.2f}",
+                ]
+                for r in rows
+            ],
+        )
+    )
+    first = rows[0]
+    print(
+        f"Worst relative index error over the first {first['match_controllers']} controllers (pidjax-stable ones) "
+        f"against {first['reference']}, by substeps:"
+    )
+    for r in rows:
+        ladder = ", ".join(f"{k}: {worst_error(a):.1e}" for k, a in r["c_errors"].items())
+        print(
+            f"  {r['model']:5} {r['setting']:8}: C at {ladder}; pidjax {worst_error(r['pidjax_error']):.1e}; "
+            f"C against pidjax at N={r['n']}: {worst_error(r['c_agreement_with_pidjax']):.1e}"
+        )
+    for check in c_section["reference_checks"]:
+        print(
+            f"  that reference against {check['against']}, {check['model']} {check['setting']}, "
+            f"{check['controllers']} controllers: worst {worst_error(check):.1e} ({check['worst_index']})"
+        )
 
 
 # ------------------------------------------------------------------ threads
@@ -475,7 +682,8 @@ def find(rows, **keys):
     return None
 
 
-def summary_rows(pj_rows, pc_rows, np_rows):
+def summary_rows(pj_rows, pc_rows, np_rows, c_section):
+    """The main table; the C loop's columns where it ran that case at that size, or why not."""
     rows = []
     for row in pj_rows:
         model, setting, n = row["model"], row["setting"], row["n"]
@@ -485,6 +693,9 @@ def summary_rows(pj_rows, pc_rows, np_rows):
         rate = row.get("ctrl_per_s")
         pc_rate = pc and pc["ctrl_per_s"]
         np_rate = nu and nu["ctrl_per_s"]
+        c_row = c_section.get(f"{model} {setting}")
+        c_rate = c_row["c_ctrl_per_s"] if c_row and c_row["n"] == n else None
+        per_core = rate / pidjax.available_cores() if rate else None
         rows.append(
             {
                 "model": model,
@@ -497,6 +708,10 @@ def summary_rows(pj_rows, pc_rows, np_rows):
                 "numpy_ctrl_per_s": np_rate,
                 "ratio_python_control": rate / pc_rate if rate and pc_rate else None,
                 "ratio_numpy": rate / np_rate if rate and np_rate else None,
+                "pidjax_ctrl_per_s_per_core": per_core,
+                "c_ctrl_per_s": c_rate,
+                "c_substeps": c_row["substeps"] if c_rate else None,
+                "ratio_c_per_core": per_core / c_rate if per_core and c_rate else None,
             }
         )
     return rows
@@ -544,7 +759,14 @@ def targets(summary, np_rows, alternating, quick):
     return checks
 
 
-def print_report(summary, pc_rows, np_rows, accuracy, checks, float32, threads, counts):
+def c_cell(row, c_section):
+    """The main table's C rate, with its substeps, or that no compiler was found."""
+    if "command" not in c_section:
+        return NO_COMPILER
+    return fmt(row["c_ctrl_per_s"], ",.0f") + (f" ({row['c_substeps']} substeps)" if row["c_ctrl_per_s"] else "")
+
+
+def print_report(summary, pc_rows, np_rows, accuracy, checks, float32, threads, c_section, counts):
     print()
     print(
         table(
@@ -559,6 +781,9 @@ def print_report(summary, pc_rows, np_rows, accuracy, checks, float32, threads, 
                 "numpy ctrl/s",
                 "pidjax/python-control",
                 "pidjax/numpy",
+                "pidjax ctrl/s per core",
+                "C ctrl/s, one core",
+                "pidjax/C per core",
             ],
             [
                 [
@@ -572,6 +797,9 @@ def print_report(summary, pc_rows, np_rows, accuracy, checks, float32, threads, 
                     fmt(r["numpy_ctrl_per_s"], ",.0f"),
                     fmt(r["ratio_python_control"], ",.0f"),
                     fmt(r["ratio_numpy"], ".1f"),
+                    fmt(r["pidjax_ctrl_per_s_per_core"], ",.0f"),
+                    c_cell(r, c_section),
+                    fmt(r["ratio_c_per_core"], ".2f"),
                 ]
                 for r in summary
             ],
@@ -581,7 +809,9 @@ def print_report(summary, pc_rows, np_rows, accuracy, checks, float32, threads, 
         f"python-control: {counts['n_control']} controllers one at a time; the exact model uses pade(L, {PADE_ORDER}) "
         "as its delay. numpy: dfr2 by expm + einsum loop; exact by tests/reference.py with "
         f"{REFERENCE_NODES} trapezoidal nodes per sample at N = {counts['n_reference']}, and in the alternating "
-        f"ratios with {MATCHED_NODES} (the fewest within the exact model's 0.5 %)."
+        f"ratios with {MATCHED_NODES} (the fewest within the exact model's 0.5 %). pidjax per core: its rate on "
+        f"every one of {pidjax.available_cores()} cores divided by their number; C: experiments/c/pid_loop.c on one "
+        "core at the substeps that match pidjax's accuracy (the C loop section)."
     )
     print("Agreement of the baselines' indices with pidjax's on the same controllers (pidjax-stable ones):")
     labelled = [(f"python-control {r['model']:5} {r['setting']:8} ({r['delay_model']})", r) for r in pc_rows]
@@ -609,6 +839,8 @@ def print_report(summary, pc_rows, np_rows, accuracy, checks, float32, threads, 
         print(
             f"  {label:32}: ISE rel. error {a['max_rel_diff']['ise']:.1e}, worst {worst} {a['max_rel_diff'][worst]:.1e}"
         )
+
+    print_c(c_section)
 
     print("\nTargets (L=0.1)")
     print(
@@ -670,6 +902,14 @@ def print_report(summary, pc_rows, np_rows, accuracy, checks, float32, threads, 
     )
 
 
+def _write_part(args, part, load, config, **sections):
+    """The report of one part of the benchmark (``--conventions-only``,
+    ``--c-only``), beside the full run's, named after the part."""
+    output = args.output.with_name(f"{NAME}_{part}.json")
+    precision = "float32" if args.float32 else "float64"
+    write_report(argparse.Namespace(**{**vars(args), "output": output}), NAME, load, precision, config, **sections)
+
+
 def main():
     p = parser(__doc__.split("\n\n")[0], NAME)
     p.add_argument("--case-budget", type=float, default=60.0, help="skip a size whose estimated cost exceeds this (s)")
@@ -678,7 +918,14 @@ def main():
         action="store_true",
         help="only the cost of the integral convention against the sampled one, at N=10000 (or 20 with --quick)",
     )
+    p.add_argument(
+        "--c-only",
+        action="store_true",
+        help="only pidjax per core against the C loop on one, at N=10000 (or 20 with --quick)",
+    )
     args = p.parse_args()
+    if args.conventions_only and args.c_only:
+        p.error("--conventions-only and --c-only exclude each other")
     check_repeats(p, args)
     if not args.float32:
         jax.config.update("jax_enable_x64", True)
@@ -687,16 +934,30 @@ def main():
         n = 20 if args.quick else 10_000
         print(f"load average at start (1, 5, 15 min): {load}")
         conventions = bench_conventions(n, ALTERNATING_ROUNDS)
-        output = args.output.with_name(f"{NAME}_conventions.json")
-        write_report(
-            argparse.Namespace(**{**vars(args), "output": output}),
-            NAME,
+        _write_part(
+            args,
+            "conventions",
             load,
-            "float32" if args.float32 else "float64",
             {"dt": DT, "horizon": HORIZON, "n": n, "rounds": ALTERNATING_ROUNDS},
             conventions=conventions,
             targets={m: {"goal": goal, **conventions[f"{m} L=0.1"]} for m, goal in TARGETS.items()},
         )
+        return
+    c_config = {
+        "c_cases": [" ".join(c) for c in C_CASES],
+        "c_substeps": C_SUBSTEPS,
+        "c_fine_substeps": C_FINE_SUBSTEPS,
+        "c_match_controllers": C_MATCH,
+    }
+    if args.c_only:
+        load = load_average()
+        n, n_accuracy = (20, 5) if args.quick else (10_000, 20)
+        print(f"load average at start (1, 5, 15 min): {load}")
+        integrals = reference_integrals(gains("L=0.1", n_accuracy), SETTINGS["L=0.1"], INTEGRAL_NODES)
+        c_section = c_comparison(n, integrals, args.repeats)
+        print_c(c_section)
+        config = {"dt": DT, "horizon": HORIZON, "n": n, "n_accuracy": n_accuracy, **c_config}
+        _write_part(args, "c", load, config, c_loop=c_section)
         return
     if args.quick:
         sizes, dfr2_numpy, exact_numpy, n_control = (20,), (20,), 20, 2
@@ -717,8 +978,10 @@ def main():
     float32 = bench_float32(n_error, n_time, args.repeats)
     threads = bench_threads(n_time, args.repeats)
     alternating = bench_alternating(n_time, n_control, ALTERNATING_ROUNDS)
-    summary = summary_rows(pj_rows, pc_rows, np_rows)
-    accuracy = exact_accuracy(results, sizes[0], n_accuracy, fine_nodes)
+    integrals = reference_integrals(gains("L=0.1", n_accuracy), SETTINGS["L=0.1"], INTEGRAL_NODES)
+    c_section = c_comparison(n_time, integrals, args.repeats)
+    summary = summary_rows(pj_rows, pc_rows, np_rows, c_section)
+    accuracy = exact_accuracy(results, sizes[0], integrals, fine_nodes)
     checks = targets(summary, np_rows, alternating, args.quick)
     counts = {
         "n_control": n_control,
@@ -729,7 +992,7 @@ def main():
         "n_time": n_time,
     }
 
-    print_report(summary, pc_rows, np_rows, accuracy, checks, float32, threads, counts)
+    print_report(summary, pc_rows, np_rows, accuracy, checks, float32, threads, c_section, counts)
 
     write_report(
         args,
@@ -747,6 +1010,7 @@ def main():
             "pade_order": PADE_ORDER,
             "reference_nodes_per_sample": [REFERENCE_NODES, MATCHED_NODES],
             "fine_nodes_per_sample": fine_nodes,
+            **c_config,
         },
         summary=summary,
         pidjax=pj_rows,
@@ -757,6 +1021,7 @@ def main():
         float32=float32,
         threads=threads,
         alternating=alternating,
+        c_loop=c_section,
     )
 
 

@@ -99,8 +99,8 @@ def main():
     _, steady = run(False)
     refined, with_refinement = run(True)
     published = paper.table2_ga()
-    ratios = [r["ga_value"] / published[(r["delay"], r["index"])] for r in table.rows]
-    refined_ratios = [r["value"] / published[(r["delay"], r["index"])] for r in refined.rows]
+    ratios = [r.ga_value / published[(r.delay, r.index)] for r in table.results]
+    refined_ratios = [r.value / published[(r.delay, r.index)] for r in refined.results]
     evaluations = cells * 100 * generations
     pidjax_row = {
         "wall_s_including_compile": first,

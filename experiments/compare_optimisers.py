@@ -47,7 +47,7 @@ def ga_values(grid, seeds, generations, warm):
         loop=paper.LOOP,
         search=pidjax.GA(population=100, generations=generations, warm_start=warm),
     )
-    return np.array([r["ga_value"] for r in table.rows]).reshape(len(grid), seeds)
+    return np.array([r.ga_value for r in table.results]).reshape(len(grid), seeds)
 
 
 def cma_values(grid, seeds, generations, warm):

@@ -45,8 +45,8 @@ def main():
     rows = table.rows
     cells = [(d, n.upper()) for d in paper.DELAYS for n in pidjax.INDEX_NAMES]
     target = np.array([published[c] for c in cells])
-    ga = np.array([r["ga_value"] for r in rows]).reshape(len(cells), args.seeds) / target[:, None]
-    refined = np.array([r["value"] for r in rows]).reshape(len(cells), args.seeds) / target[:, None]
+    ga = np.array([r.ga_value for r in table.results]).reshape(len(cells), args.seeds) / target[:, None]
+    refined = np.array([r.value for r in table.results]).reshape(len(cells), args.seeds) / target[:, None]
     unstable = sum(r["status"] != "ok" for r in rows)
     warm = "warm start" if not args.no_warm_start else "uniform initial population"
     print(f"{len(rows)} runs ({len(cells)} cells x {args.seeds} seeds) in one sweep: {seconds:.1f} s")

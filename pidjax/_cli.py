@@ -7,6 +7,7 @@ import json
 import math
 import os
 import sys
+import warnings
 
 import jax
 import numpy as np
@@ -30,7 +31,10 @@ def _loop(args, dt=None, horizon=None, options=None):
 
 
 def _report(gains, plant, loop):
-    """Indices, step measures and margins of one batch, as plain Python rows."""
+    """Indices, step measures and margins of one batch, as plain Python rows;
+    an unstable loop's measures are None (JSON null, "-" in a table): its
+    indices are the penalty and its step measures those of a response held
+    at the divergence bound, numbers that would read as a controller's."""
     from pidjax.tuning.tune import measure
 
     indices, steps, margin = measure(np.asarray(gains), plant, loop)
@@ -38,10 +42,16 @@ def _report(gains, plant, loop):
     for i in range(np.shape(gains)[0]):
         row = {"delay": float(np.broadcast_to(plant.delay, np.shape(gains)[:1])[i])}
         row.update(dict(zip(("kp", "ki", "kd"), map(float, np.asarray(gains)[i]), strict=False)))
+        row["stable"] = bool(np.asarray(indices.stable)[i])
         for group in (indices, steps, margin):
             for name, values in group._asdict().items():
+                if name == "stable":
+                    continue
                 value = np.asarray(values)[i]
-                row[name] = bool(value) if value.dtype == bool else _finite_or_none(value)
+                if not row["stable"]:
+                    row[name] = None
+                else:
+                    row[name] = bool(value) if value.dtype == bool else _finite_or_none(value)
         rows.append(row)
     return rows
 
@@ -89,7 +99,9 @@ def _demo(args):
     for row in rows:
         if compare:
             row["paper_itae"] = published[row["delay"]]["ITAE"]
-            row["itae_difference_percent"] = 100 * (row["itae"] / row["paper_itae"] - 1)
+            # An unstable row has no index to set against the paper's.
+            itae = row["itae"]
+            row["itae_difference_percent"] = None if itae is None else 100 * (itae / row["paper_itae"] - 1)
     if args.json:
         print(json.dumps({"delay_model": args.delay_model, "convention": args.convention, "rows": rows}, indent=2))
         return
@@ -170,9 +182,45 @@ class ProgressBar:
         self.stream.flush()
 
 
+class ProgressLines:
+    """Progress as whole lines on stderr, for a log or a pipe, where a bar's
+    carriage returns would pile up: each stage at every quarter of its count."""
+
+    def __init__(self, stream=None, parts=4):
+        self.stream = stream or sys.stderr
+        self.parts = parts
+        self.stage, self.done, self.part = None, 0, 0
+
+    def __call__(self, stage, done, total):
+        # A sweep's next chunk counts its stage again from the start.
+        if stage != self.stage or done <= self.done:
+            self.stage, self.part = stage, 0
+        self.done = done
+        part = self.parts * done // max(total, 1)
+        if part > self.part:
+            self.part = part
+            self.stream.write(f"pidjax: {stage} {done}/{total}\n")
+            self.stream.flush()
+
+
 def _progress(args):
-    wanted = args.progress if args.progress is not None else sys.stderr.isatty()
-    return ProgressBar() if wanted else None
+    """A bar on a terminal (or with --progress), whole lines elsewhere,
+    nothing with --no-progress."""
+    if args.progress is False:
+        return None
+    return ProgressBar() if args.progress or sys.stderr.isatty() else ProgressLines()
+
+
+def _announce(args, what, search):
+    """A line on stderr, unless --no-progress, saying what ``search`` is
+    about to do: the first progress report waits for the first slice of
+    generations, compiling included (tens of seconds the first time)."""
+    if args.progress is False:
+        return
+    stages = search if isinstance(search, tuple) else (search,)
+    steps = f", then {stages[1].steps} refinement steps" if len(stages) > 1 else ""
+    line = f"pidjax: {what}: GA of {stages[0].population} x {stages[0].generations}{steps}"
+    print(line, file=sys.stderr, flush=True)
 
 
 def _options(args):
@@ -224,7 +272,9 @@ def _tune(args):
     from pidjax.tuning.results import plain
 
     plant, described = _plant(args)
-    result = tune(plant, args.index, seed=args.seed, **_ga_settings(args))
+    settings = _ga_settings(args)
+    _announce(args, f"tuning {args.index} on {described}", settings["search"])
+    result = tune(plant, args.index, seed=args.seed, **settings)
     row = result.row()
     if args.json:
         row.update(lower=list(result.lower), upper=list(result.upper), encoding=result.encoding)
@@ -271,6 +321,7 @@ def _rules(args):
         from pidjax.models.controller import PIDOptions
 
         settings = _ga_settings(args)
+        _announce(args, f"tuning {args.index} on {described}", settings["search"])
         result = tune(plant, args.index, **settings)
         label = f"ga_{args.index.lower()}"
         if result.gains is None:
@@ -289,6 +340,32 @@ def _rules(args):
             print(f"{row['rule']}: {row['error']}")
 
 
+def _table1_mean(row):
+    """pidjax's mean in a Table 1 row, and over how many delays where the
+    study left some out (a time that did not happen within the horizon)."""
+    from pidjax import paper
+
+    total = len(paper.DELAYS)
+    mean = "-" if row["pidjax"] is None else f"{row['pidjax']:.3g}"
+    counted = row.get("delays_averaged", total)
+    return mean if counted == total else f"{mean} ({counted} of {total})"
+
+
+def _table1_text(table1):
+    """The paper study's Table 1 rows as console lines: a measure a line, its
+    label whole, a column per method of cells "pidjax / paper"."""
+    methods = list(dict.fromkeys(r["method"] for r in table1))
+    cells = [["measure", *methods]]
+    for measure in dict.fromkeys(r["measure"] for r in table1):
+        values = [f"{_table1_mean(r)} / {r['paper']:.3g}" for r in table1 if r["measure"] == measure]
+        cells.append([measure, *values])
+    widths = [max(len(row[i]) for row in cells) for i in range(len(cells[0]))]
+    lines = [
+        [row[0].ljust(widths[0])] + [c.rjust(w) for c, w in zip(row[1:], widths[1:], strict=True)] for row in cells
+    ]
+    return "\n".join("  " + "  ".join(line) for line in lines)
+
+
 def _paper(args):
     from pidjax.studies.paper_study import run_paper_study
 
@@ -301,11 +378,7 @@ def _paper(args):
         return
     print(f"The paper's study in paper mode, {args.seeds} seed(s): {summary['seconds']:.1f} s; wrote {args.out}/")
     print("Table 1, averages over the nine delays (pidjax / paper):")
-    methods = list(dict.fromkeys(r["method"] for r in summary["table1"]))
-    print("  " + " ".join(f"{m:>19}" for m in ["measure", *methods]))
-    for measure in dict.fromkeys(r["measure"] for r in summary["table1"]):
-        cells = [f"{r['pidjax']:.3g} / {r['paper']:.3g}" for r in summary["table1"] if r["measure"] == measure]
-        print("  " + " ".join(f"{c:>19}" for c in [measure[:19], *cells]))
+    print(_table1_text(summary["table1"]))
     residual = summary["iterative_method_fit_residual"]
     low, high = min(residual), max(residual)
     print(f"Iterative Method, reconstructed from its Table 2 indices: log residual {low:.3g} to {high:.3g}")
@@ -327,6 +400,9 @@ def _sweep(args):
     from pidjax import paper, sweep
 
     delays = args.delays if args.delays else list(paper.DELAYS)
+    settings = _ga_settings(args)
+    grid = f"{len(delays)} delays x {len(args.indices)} indices x {args.seeds} seeds"
+    _announce(args, f"sweeping {grid}", settings["search"])
     table = sweep(
         delays,
         args.indices,
@@ -334,7 +410,7 @@ def _sweep(args):
         plant=_plant(args, 0.0)[0],
         chunk=args.chunk,
         checkpoint=args.checkpoint,
-        **_ga_settings(args),
+        **settings,
     )
     if args.out:
         os.makedirs(args.out, exist_ok=True)
@@ -393,7 +469,10 @@ def _tuning_flags(p):
     p.add_argument("--dt", type=float, default=0.01)
     p.add_argument("--horizon", type=float, default=15.0)
     p.add_argument(
-        "--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bar (default: on a tty)"
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="a progress bar (default: on a terminal; elsewhere progress lines)",
     )
 
 
@@ -416,7 +495,10 @@ def _paper_command(sub):
     )
     pa.add_argument("--json", action="store_true", help="print the summary's tables as JSON")
     pa.add_argument(
-        "--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bar (default: on a tty)"
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="a progress bar (default: on a terminal; elsewhere progress lines)",
     )
     pa.set_defaults(run=_paper)
 
@@ -496,6 +578,22 @@ def _parser():
     return parser
 
 
+class _Notes:
+    """The warnings raised while a command runs (the library's own, such as
+    a rule outside its fitted range, and any of JAX's or numpy's) as notes,
+    one line each on stderr: what they say, not the source line that raised
+    them; each once, however many rules or runs raise it."""
+
+    def __init__(self):
+        self.seen = set()
+
+    def __call__(self, message, category, filename, lineno, file=None, line=None):
+        text = str(message)
+        if text not in self.seen:
+            self.seen.add(text)
+            print(f"pidjax: note: {text}", file=sys.stderr)
+
+
 def main(argv=None):
     jax.config.update("jax_enable_x64", True)
     args = _parser().parse_args(argv)
@@ -511,11 +609,13 @@ def main(argv=None):
                 enable_compilation_cache()
             except (OSError, RuntimeError) as error:
                 print(f"pidjax: compiling without the on-disk cache ({error})", file=sys.stderr)
-    try:
-        args.run(args)
-    except ValueError as error:
-        print(f"pidjax: error: {error}", file=sys.stderr)
-        return 2
+    with warnings.catch_warnings():
+        warnings.showwarning = _Notes()
+        try:
+            args.run(args)
+        except ValueError as error:
+            print(f"pidjax: error: {error}", file=sys.stderr)
+            return 2
     return 0
 
 

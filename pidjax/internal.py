@@ -20,14 +20,15 @@ change in any release; every other name outside :mod:`pidjax` is private.
   line's name and order), :func:`indices_from_response` (the indices of
   sampled errors), :func:`sincos` (the frequency analysis' cosine and sine),
   the command line's :func:`cli` (``pidjax ...`` with a list of arguments)
-  and its :class:`ProgressBar`.
+  and its progress reports, :class:`ProgressBar` on a terminal and
+  :class:`ProgressLines` elsewhere.
 
 White-box tests also patch constants of ``pidjax.analysis.evaluation`` (its
 block, group and thread sizes) and the kernels of ``pidjax.sim``; those
 are no interface at all.
 """
 
-from pidjax._cli import ProgressBar
+from pidjax._cli import ProgressBar, ProgressLines
 from pidjax._cli import main as cli
 from pidjax.analysis.constraints import penalised
 from pidjax.analysis.evaluation import checked_batch, delay_groups, flat_batch, loop_config, rational_phases
@@ -64,6 +65,7 @@ __all__ = [
     "CROSSOVERS",
     "MUTATIONS",
     "ProgressBar",
+    "ProgressLines",
     "SETPOINT_TARGET",
     "TRUE_LOOP",
     "absolute_integrals",

@@ -29,7 +29,7 @@ def event(name, **kwargs):
         counts["hits"] += 1
 jax.monitoring.register_event_duration_secs_listener(duration)
 jax.monitoring.register_event_listener(event)
-indices = pidjax.evaluate([1.2, 1.0, 0.3], pidjax.FOPDT(1.0, 1.0, 0.1), loop=pidjax.Loop(pidjax.DFR2()))
+indices = pidjax.evaluate([1.2, 1.0, 0.3], pidjax.FOPDT(1.0, 1.0, 0.1))
 print(json.dumps({"itae": float(indices.itae).hex(), "iae": float(indices.iae).hex(), **counts}))
 """
 
@@ -69,7 +69,7 @@ def _cli(*argv, env):
 
 
 def test_the_command_line_keeps_a_cache_unless_told_not_to(tmp_path):
-    argv = ("evaluate", "--delay", "0.1", "--gains", "1.2,1,0.3", "--delay-model", "dfr2", "--json")
+    argv = ("evaluate", "--delay", "0.1", "--gains", "1.2,1,0.3", "--json")
     off = tmp_path / "off"
     assert _cli("--no-cache", *argv, env=_environment(PIDJAX_CACHE_DIR=str(off)))
     assert cache_size(off) == (0, 0)

@@ -15,6 +15,22 @@ def test_evaluate_json(capsys):
         assert isinstance(row[key], float)
 
 
+def test_unstable_loop_shows_no_measures(capsys):
+    """An unstable loop's indices (the penalty), step measures and margins
+    are absent: "-" in the table beside stable False, null in JSON."""
+    argv = ["evaluate", "--gains", "100,1,1", "--delay", "0.1"]
+    assert main(argv) == 0
+    head, row = capsys.readouterr().out.splitlines()
+    assert head.split()[-1] == "stable" and head.count("ITAE") == 1
+    # L, the gains, 13 measures from MSE to Kp x GM, the verdict.
+    assert row.split() == ["0.1", "100", "1", "1", *["-"] * 13, "False"]
+    assert main([*argv, "--json"]) == 0
+    row = json.loads(capsys.readouterr().out)
+    assert row.pop("stable") is False
+    assert [row.pop(k) for k in ("delay", "kp", "ki", "kd")] == [0.1, 100.0, 1.0, 1.0]
+    assert set(row.values()) == {None} and {"itae", "overshoot_percent", "ms", "critical_kp"} <= set(row)
+
+
 def test_evaluate_paper_mode_table(capsys):
     assert (
         main(
@@ -46,7 +62,9 @@ GA_ARGS += ["--refine-steps", "4", "--no-progress"]
 
 def test_tune_json(capsys):
     assert main(["tune", "--delay", "0.25", "--index", "itae", *GA_ARGS, "--json"]) == 0
-    row = json.loads(capsys.readouterr().out)
+    out, err = capsys.readouterr()
+    assert err == ""  # --no-progress
+    row = json.loads(out)
     assert row["index"] == "ITAE" and row["status"] == "ok"
     # The report evaluates the gains in another batch than the optimiser: round-off apart.
     assert row["value"] <= row["ga_value"] and row["itae"] == pytest.approx(row["value"], rel=1e-9)
@@ -82,6 +100,44 @@ def test_progress_bar_reaches_the_end(capsys):
     assert err.endswith("[##########] 3/3\n")
 
 
+def test_tune_reports_progress_lines_off_a_terminal(capsys):
+    """Off a terminal (stderr captured) tune says what it starts, then
+    reports each stage in whole lines, the last at its end."""
+    assert main(["tune", "--delay", "0.25", "--index", "itae", *GA_ARGS[:-1], "--json"]) == 0
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[0] == "pidjax: tuning ITAE on 1.0 exp(-0.25 s) / (1.0 s + 1): GA of 12 x 6, then 4 refinement steps"
+    assert "pidjax: GA 6/6" in lines and lines[-1] == "pidjax: refinement 4/4"
+    assert all(line.startswith("pidjax: ") and "\r" not in line for line in lines)
+
+
+def test_progress_lines_mark_each_quarter_of_each_stage(capsys):
+    from pidjax.internal import ProgressLines
+
+    lines = ProgressLines()
+    for stage, total in (("GA", 8), ("GA", 8), ("refinement", 3)):
+        for done in range(1, total + 1):
+            lines(stage, done, total)
+    quarters = [f"pidjax: GA {done}/8" for done in (2, 4, 6, 8)]
+    expected = quarters * 2 + [f"pidjax: refinement {done}/3" for done in (1, 2, 3)]
+    assert capsys.readouterr().err.splitlines() == expected
+
+
+def test_paper_table1_keeps_whole_labels():
+    from pidjax._cli import _table1_text
+
+    labels = ("rise time, 0-95 % (s)", "stability margin SM = Kp x GM")
+    table1 = [
+        {"measure": label, "method": method, "pidjax": 1.234, "paper": 12.5}
+        for label in labels
+        for method in ("ZN", "IM (reconstructed)")
+    ]
+    head, *rows = _table1_text(table1).splitlines()
+    assert head.split() == ["measure", "ZN", "IM", "(reconstructed)"]
+    for label, row in zip(labels, rows, strict=True):
+        assert row.strip().startswith(label) and row.split(label)[1].split() == ["1.23", "/", "12.5"] * 2
+    assert len({len(line) for line in (head, *rows)}) == 1
+
+
 def test_tune_bad_input_exits_with_message(capsys):
     assert main(["tune", "--delay", "0.1", *GA_ARGS[:-3], "--refine-steps", "0"]) == 2
     assert "Refine.steps" in capsys.readouterr().err
@@ -97,6 +153,14 @@ def test_rules_json_lists_every_rule_and_the_ga_last(capsys):
     # The GA starts from the Ziegler-Nichols and IMC controllers, among others.
     seeds = [r["itae"] for r in rows if r["rule"] in ("ziegler_nichols_closed_loop", "imc")]
     assert rows[-1]["itae"] <= min(seeds)
+
+
+def test_rules_print_a_library_warning_as_one_note(capsys):
+    """Six Zhuang-Atherton rules outside their fitted range warn alike: one
+    note on stderr, without the warning's class or source line."""
+    assert main(["rules", "--delay", "0.05", "--json"]) == 0
+    err = capsys.readouterr().err
+    assert err == "pidjax: note: zhuang_atherton: L / T = [0.05] is outside 0.1 to 2, where the rule was fitted\n"
 
 
 def test_rules_report_a_rule_outside_its_domain(capsys):

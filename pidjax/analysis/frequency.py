@@ -238,6 +238,12 @@ class Margins(NamedTuple):
         gain_crossover_frequency: rad/s, 0 when there is none.
         phase_crossover_frequency: rad/s, 0 when there is none.
         stable: closed-loop stability verdict.
+
+    A loop the verdict calls unstable has no margin left: its
+    ``gain_margin``, ``phase_margin``, ``delay_margin`` and ``critical_kp``
+    are 0, and ``ms``, ``mt`` and ``mks`` are ``inf`` (an unstable closed
+    loop's sensitivities are unbounded); its crossover frequencies are still
+    those of ``L``.
     """
 
     gain_margin: jnp.ndarray
@@ -355,15 +361,20 @@ def margins(gains, plant, opts, *, delay_model, pade_order, has_filter, n_points
     ms = jnp.maximum(ms, 1.0 / jnp.maximum(at_infinity, 1e-300))
     ms = jnp.where(jnp.isfinite(ms), ms, MS_CAP)
 
+    # An unstable loop has no margin left, and its closed-loop sensitivities
+    # are unbounded in the right half plane: read off L's crossings and peaks
+    # on the imaginary axis, its margins would look like a stable loop's (a
+    # positive delay margin beside a negative phase margin, a finite Ms).
     mt = mks = jnp.asarray(jnp.nan, omega.dtype)
     if peaks:
         mt, mks = _robustness_peaks(gains, opts, loop, omega, response, echo, limit, n_points, has_filter)
-
+        mt, mks = jnp.where(stable, mt, inf), jnp.where(stable, mks, inf)
+    gain_margin = jnp.where(stable, gain_margin, 0.0)
     return Margins(
         gain_margin=gain_margin,
-        phase_margin=phase_margin,
-        delay_margin=delay_margin,
-        ms=ms,
+        phase_margin=jnp.where(stable, phase_margin, 0.0),
+        delay_margin=jnp.where(stable, delay_margin, 0.0),
+        ms=jnp.where(stable, ms, inf),
         critical_kp=jnp.where(gains[0] == 0, 0.0, gains[0] * gain_margin),
         mt=mt,
         mks=mks,

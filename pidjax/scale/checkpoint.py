@@ -24,8 +24,8 @@ def tuning_record(result) -> dict:
     for name, value in vars(result).items():
         if name == "trace":
             value = {field: np.asarray(v, float).tolist() for field, v in value._asdict().items()}
-        elif isinstance(value, tuple):
-            value = list(value)
+        elif isinstance(value, (tuple, np.ndarray)):
+            value = [float(v) for v in value]
         record[name] = value
     return record
 
@@ -34,7 +34,8 @@ def tuning_from_record(record: dict):
     """The :class:`pidjax.Tuning` of :func:`tuning_record`."""
     values = dict(record)
     values["trace"] = GATrace(*(np.asarray(values["trace"][f], float) for f in GATrace._fields))
-    for name in ("gains", "lower", "upper"):
+    # Tuning makes its gains an array.
+    for name in ("lower", "upper"):
         if values[name] is not None:
             values[name] = tuple(values[name])
     return Tuning(**values)

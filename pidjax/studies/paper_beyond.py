@@ -4,7 +4,6 @@ re-run there, and its Conclusion 3 (convergence) with paper-style boxes."""
 from __future__ import annotations
 
 import dataclasses
-import os
 
 import numpy as np
 
@@ -15,6 +14,7 @@ from pidjax.analysis.settings import Loop
 from pidjax.models.delay import DFR2, Exact
 from pidjax.models.plants import FOPDT
 from pidjax.scale.sweep import sweep
+from pidjax.studies import plots
 from pidjax.tuning.settings import GA
 
 # The same loop with a true dead time (indices as textbook integrals), and
@@ -33,10 +33,73 @@ ARMS = (
     ("pidjax default", "bounds='auto', encoding='log-time', warm_start=True"),
 )
 _STEP_FIELDS = ("overshoot_percent", "settling_time", "rise_time", "peak_time")
+# The step measures that are times of an event (the 5 % settling, the 95 %
+# rise, the peak). One that did not happen within the horizon reports the
+# horizon itself (a peak at the last sample: the response still rises),
+# which is no time: the tables leave it blank (None) and means leave it out.
+EVENT_TIMES = ("settling_time", "rise_time", "peak_time")
+_TOLERANCE = f"at most {100 * (REACHED - 1):g} % above it"
+_BLANK = (
+    f"Blank: an unstable loop, or a time whose event did not happen within the {paper.HORIZON:g} s horizon "
+    "(the response never settles, reaches 95 % or peaks in it)."
+)
+CAPTIONS = {
+    "true_delay_measures": (
+        "**True dead time: measures.** The seven controllers, tuned in the paper's DFR model, in that model "
+        "(`_dfr`) and on the true dead time (`_true`), per delay: the gains, the DFR's jump y(0+) at t = 0+ "
+        "(Kd / (1 + Kd); a true dead time has none), stability, the step measures (overshoot in %; 5 % settling, "
+        "0-95 % rise and peak times in s), the maximum sensitivity Ms and the critical Kp (the paper's SM). "
+        f"Unit setpoint step, sampled every {paper.DT:g} s up to {paper.HORIZON:g} s. {_BLANK}"
+    ),
+    "true_delay_indices": (
+        "**True dead time: indices.** Every index of every controller at every delay as the integral of the "
+        "continuous error (ISE = integral of e^2 dt and so on, MSE = ISE / 15 s), in the DFR model and on the true "
+        "dead time, and their ratio; not Table 2's plain sums of the samples, which are about 100 times larger. "
+        "Blank: an unstable loop."
+    ),
+    "true_delay_ranking": (
+        "**True dead time: ranking.** Per delay and index, the seven controllers from best to worst (`<`) in the "
+        "DFR model and on the true dead time, by the integrals of true_delay_indices (unstable ones last), whether "
+        "the best is the same, and Kendall's tau between the two orders (1: the same order)."
+    ),
+    "true_delay_ga": (
+        "**The GA on the true dead time.** Per delay and index, the GA-optimal gains in the DFR model (`_dfr`) and "
+        "on the true dead time (`_true`, integral indices, population 100, no refinement); the DFR optimum's index on "
+        "the true dead time, the true optimum's, and how much worse the first is (%); the true optimum's step "
+        f"measures (overshoot in %, times in s) and Ms. {_BLANK}"
+    ),
+    "bounds_study": (
+        "**Conclusion 3, measured.** Per delay, index and arm (how the GA's box and start are chosen, see "
+        "bounds_study_totals), over {seeds} runs: how many reach the paper's value and the best value any run "
+        f"found in the cell (reaching: {_TOLERANCE}), the best, median and worst run over that best, the runs "
+        "without a stable candidate, the best over the paper's value, and whether the best lies in the paper-style "
+        "box."
+    ),
+    "bounds_study_totals": (
+        "**Conclusion 3, per arm.** Over all cells and {seeds} runs each: the share of runs reaching the best value "
+        f"found in their cell and the paper's value (reaching: {_TOLERANCE}), the cells where no run or every run "
+        "reaches the best, and the largest worst run over the best."
+    ),
+}
+
+
+def within_horizon(times):
+    """Where event times (see :data:`EVENT_TIMES`) are before the horizon's
+    last sample, that is where the event happened within it."""
+    return np.asarray(times, float) < paper.HORIZON - paper.DT / 2
 
 
 def _value(value, stable):
     return float(value) if stable else None
+
+
+def _step_value(name, value, stable):
+    """A step measure for the tables: None when unstable or, for an event
+    time, when the event did not happen within the horizon."""
+    value = _value(value, stable)
+    if value is None or (name in EVENT_TIMES and not within_horizon(value)):
+        return None
+    return value
 
 
 def _order(values, labels):
@@ -139,7 +202,7 @@ def true_delay_check(gains: dict, labels: dict, dfr_margins=None) -> dict:
             row["stable_true"] = bool(stable["true"][k, j])
             for name in _STEP_FIELDS:
                 for model in ("dfr", "true"):
-                    row[f"{name}_{model}"] = _value(reports[model][1][name][k, j], stable[model][k, j])
+                    row[f"{name}_{model}"] = _step_value(name, reports[model][1][name][k, j], stable[model][k, j])
             for name in ("ms", "critical_kp"):
                 for model in ("dfr", "true"):
                     row[f"{name}_{model}"] = _value(reports[model][2][name][k, j], stable[model][k, j])
@@ -217,7 +280,9 @@ def true_delay_reoptimised(check: dict, seeds: int, generations: int, progress=N
             row.update(dfr_optimum_on_true=theirs, true_optimum=mine)
             row["dfr_optimum_excess_percent"] = None if mine is None or theirs is None else 100 * (theirs / mine - 1)
             for step_name in _STEP_FIELDS:
-                row[f"{step_name}_true"] = None if found is None else found.step_metrics[step_name]
+                row[f"{step_name}_true"] = (
+                    None if found is None else _step_value(step_name, found.step_metrics[step_name], True)
+                )
             row["ms_true"] = None if found is None else found.margins["ms"]
             rows.append(row)
     return {"rows": rows, "results": table.results}
@@ -264,7 +329,7 @@ def bounds_study(default_runs: dict, box, seeds: int, generations: int, progress
             everything = [r for arm, _ in ARMS for r in runs[arm][cell]]
             best = min(everything, key=lambda r: r.ga_value)
             best_values[cell] = best.ga_value
-            inside = bool(np.all((box[j, 0] <= best.gains) & (best.gains <= box[j, 1]))) if best.gains else False
+            inside = best.gains is not None and bool(np.all((box[j, 0] <= best.gains) & (best.gains <= box[j, 1])))
             for arm, _ in ARMS:
                 values = np.array([r.ga_value for r in runs[arm][cell]])
                 found = values < UNSTABLE_PENALTY
@@ -303,109 +368,153 @@ def bounds_study(default_runs: dict, box, seeds: int, generations: int, progress
     return {"rows": rows, "totals": totals, "runs": runs, "best": best_values}
 
 
-def true_delay_figures(out, check, labels, reoptimised=None) -> list[str]:
+def true_delay_figures(check, labels, reoptimised=None) -> dict:
     """``true_delay_steps.png``, ``true_delay_indices.png`` and, with the
-    re-optimised study, ``true_delay_gains.png``."""
-    import matplotlib
+    re-optimised study, ``true_delay_gains.png``: ``{file name: Figure}``,
+    unsaved (see :func:`~pidjax.studies.plots.save_figures`)."""
+    figures = {
+        "true_delay_steps.png": _steps_figure(check, labels),
+        "true_delay_indices.png": _indices_figure(check, labels),
+    }
+    if reoptimised is not None:
+        figures["true_delay_gains.png"] = _gains_figure(reoptimised["rows"])
+    return figures
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+
+def _model_handles():
+    from matplotlib.lines import Line2D
+
+    return [
+        Line2D([], [], color="0.3", ls="--", label="DFR model (the paper's)"),
+        Line2D([], [], color="0.3", ls="-", label="true dead time"),
+    ]
+
+
+def _steps_figure(check, labels):
+    from matplotlib.lines import Line2D
 
     delays = np.asarray(paper.DELAYS)
     methods = list(labels)
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    written = []
-
-    def save(fig, name):
-        fig.savefig(os.path.join(out, name), dpi=110, bbox_inches="tight")
-        plt.close(fig)
-        written.append(name)
-
     shown = [m for m in ("ziegler_nichols", "ga_ISE", "ga_ITAE") if m in methods]
     time_axis = np.asarray(check["trajectories"]["dfr"].time)
     dfr = np.asarray(check["trajectories"]["dfr"].output)
     true = np.asarray(check["trajectories"]["true"].output)
-    fig, axes = plt.subplots(3, 3, figsize=(12, 9))
-    for j, ax in enumerate(axes.ravel()):
+    fig = plots.new_figure(figsize=(13, 10.5))
+    for j, ax in enumerate(fig.subplots(3, 3).ravel()):
         for method in shown:
-            k, color = methods.index(method), colors[methods.index(method) % len(colors)]
-            ax.plot(time_axis, dfr[k, j], "--", lw=1, color=color, label=f"{labels[method]}, DFR")
-            ax.plot(
-                time_axis, np.clip(true[k, j], -1, 3), "-", lw=1, color=color, label=f"{labels[method]}, true delay"
-            )
+            k = methods.index(method)
+            color = plots.method_style(method, k)["color"]
+            ax.plot(time_axis, dfr[k, j], "--", lw=1.2, color=color)
+            # An unstable true-delay response would take the axis away.
+            ax.plot(time_axis, np.clip(true[k, j], -1, 3), "-", lw=1.2, color=color)
         ax.set_xlim(0, min(3.0, 0.3 + 10 * delays[j]))
         ax.set_ylim(-0.2, 2.2)
-        ax.axhline(1.0, color="k", lw=0.5)
-        ax.set_title(f"L = {delays[j]} s")
-        ax.set_xlabel("t (s)")
-    axes[0, 0].legend(fontsize=6)
-    fig.subplots_adjust(hspace=0.45)
-    fig.suptitle("The paper's controllers: DFR model (dashed) against the true dead time (solid)")
-    save(fig, "true_delay_steps.png")
+        ax.axhline(1.0, color="k", lw=0.6)
+        ax.set_title(f"L = {delays[j]:g} s")
+        ax.set_xlabel("time t (s)")
+        ax.set_ylabel("output y")
+    handles = [Line2D([], [], color=plots.method_style(m, methods.index(m))["color"], label=labels[m]) for m in shown]
+    handles += _model_handles() + [Line2D([], [], color="k", lw=0.6, label="setpoint")]
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=plots.LEGEND_SIZE)
+    fig.suptitle(
+        "The paper's controllers in its DFR model (dashed) and on the true dead time (solid):\n"
+        "the DFR jumps at t = 0+ and undershoots, a dead time holds y at 0 for L seconds"
+    )
+    return fig
 
+
+def _indices_figure(check, labels):
+    delays = np.asarray(paper.DELAYS)
+    methods = list(labels)
     ratio = {(r["method"], r["delay"], r["index"]): r["ratio_true_to_dfr"] for r in check["indices"]}
-    fig, axes = plt.subplots(1, 5, figsize=(18, 3.6), sharey=True)
-    for ax, name in zip(axes, INDEX_NAMES, strict=True):
+    fig = plots.new_figure(figsize=(13, 7.5))
+    axes = fig.subplots(2, 3, sharex=True, sharey=True).ravel()
+    handles = []
+    unstable = False
+    for ax, name in zip(axes[:-1], INDEX_NAMES, strict=True):
+        values = {m: [ratio[(labels[m], float(d), name.upper())] for d in delays] for m in methods}
+        change = {m: np.array([np.nan if v is None else 100 * (v - 1) for v in values[m]]) for m in methods}
         for k, method in enumerate(methods):
-            values = [ratio[(labels[method], float(d), name.upper())] for d in delays]
-            shown_values = [np.nan if v is None else v for v in values]
-            color = colors[k % len(colors)]
-            ax.plot(delays, shown_values, "-o", ms=3, color=color, label=labels[method])
-            lost = [d for d, v in zip(delays, values, strict=True) if v is None]
-            ax.plot(lost, [1.0] * len(lost), "x", ms=8, color=color)
-        ax.axhline(1.0, color="k", lw=0.5)
+            style = plots.method_style(method, k)
+            label = plots.method_label(method, labels[method], change)
+            (line,) = ax.plot(delays, change[method], ms=5, label=label, **style)
+            if name == INDEX_NAMES[0]:
+                handles.append(line)
+            lost = [d for d, v in zip(delays, values[method], strict=True) if v is None]
+            plots.mark_missing(ax, lost, style["color"])
+            unstable |= bool(lost)
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_xscale("log")
+        ax.set_title(name.upper() + (" (= ISE / 15 s: the same change)" if name == "mse" else ""))
+        ax.set_xlabel("delay L (s)")
+        ax.set_ylabel("true delay against DFR (%)")
+        ax.xaxis.set_tick_params(labelbottom=True)
+        ax.yaxis.set_tick_params(labelleft=True)
+    plots.plain_log(axes[0], "x")
+    if unstable:
+        handles.append(plots.missing_handle("unstable on the true delay (drawn at the top)"))
+    plots.legend_axes(axes[-1], handles, title="controller (tuned in the DFR model)")
+    fig.suptitle("Each index on the true dead time against the DFR model, 100 (true / DFR - 1) %, both as integrals")
+    return fig
+
+
+def _gains_figure(rows):
+    from matplotlib.lines import Line2D
+
+    delays = np.asarray(paper.DELAYS)
+    units = {"kp": "Kp", "ki": "Ki (1/s)", "kd": "Kd (s)"}
+    fig = plots.new_figure(figsize=(15, 4.8))
+    axes = fig.subplots(1, 3, sharex=True)
+    for ax, gain in zip(axes, ("kp", "ki", "kd"), strict=True):
+        for k, name in enumerate(INDEX_NAMES):
+            mine = [r for r in rows if r["index"] == name.upper()]
+            color = f"C{k + 2}"  # each GA's colour in the study's order
+            ax.plot(delays, [r[f"{gain}_dfr"] for r in mine], "--", color=color)
+            true_values = [np.nan if r[f"{gain}_true"] is None else r[f"{gain}_true"] for r in mine]
+            ax.plot(delays, true_values, "-o", ms=4, color=color)
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("delay L (s)")
-        ax.set_title(f"{name.upper()}: true delay / DFR (x: unstable)")
-    axes[0].legend(fontsize=6)
-    save(fig, "true_delay_indices.png")
-
-    if reoptimised is not None:
-        rows = reoptimised["rows"]
-        fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-        for ax, gain in zip(axes, ("kp", "ki", "kd"), strict=True):
-            for k, name in enumerate(INDEX_NAMES):
-                mine = [r for r in rows if r["index"] == name.upper()]
-                color = colors[k % len(colors)]
-                ax.plot(delays, [r[f"{gain}_dfr"] for r in mine], "--", color=color, label=f"{name.upper()}, DFR")
-                true_values = [np.nan if r[f"{gain}_true"] is None else r[f"{gain}_true"] for r in mine]
-                ax.plot(delays, true_values, "-o", ms=3, color=color, label=f"{name.upper()}, true delay")
-            ax.set_xscale("log")
-            ax.set_yscale("log")
-            ax.set_xlabel("delay L (s)")
-            ax.set_title(f"GA-optimal {gain.capitalize()}")
-        axes[0].legend(fontsize=6)
-        save(fig, "true_delay_gains.png")
-    return written
+        ax.set_ylabel(units[gain])
+        ax.set_title(f"GA-optimal {units[gain].split()[0]}")
+        plots.plain_log(ax)
+    handles = [Line2D([], [], color=f"C{k + 2}", label=f"GA {n.upper()}") for k, n in enumerate(INDEX_NAMES)]
+    handles += _model_handles()
+    fig.legend(handles=handles, loc="outside right upper", fontsize=plots.LEGEND_SIZE)
+    fig.suptitle("The GA's optimal gains in the DFR model (dashed) and on the true dead time (solid)")
+    return fig
 
 
-def bounds_figure(out, study) -> str:
-    """``bounds_study.png``: every run's value over the best any run found, per cell and arm."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def bounds_figures(study) -> dict:
+    """``{"bounds_study.png": Figure}``, unsaved: every run's value above the
+    best any run found, per cell and arm."""
+    from matplotlib.lines import Line2D
 
     delays = np.asarray(paper.DELAYS)
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    fig, axes = plt.subplots(1, 5, figsize=(18, 3.8), sharey=True)
+    fig = plots.new_figure(figsize=(13, 7.5))
+    axes = fig.subplots(2, 3, sharex=True, sharey=True).ravel()
+    # The arms side by side at each delay, so that their runs do not hide each other.
     offsets = dict(zip((a for a, _ in ARMS), (0.93, 1.0, 1.07), strict=True))
-    for ax, name in zip(axes, INDEX_NAMES, strict=True):
+    for ax, name in zip(axes[:-1], INDEX_NAMES, strict=True):
         for k, (arm, _) in enumerate(ARMS):
             xs, ys = [], []
             for delay in delays:
                 cell = (float(delay), name.upper())
                 xs += [delay * offsets[arm]] * len(study["runs"][arm][cell])
-                ys += [r.ga_value / study["best"][cell] for r in study["runs"][arm][cell]]
-            ax.plot(xs, ys, "o", ms=3, alpha=0.5, color=colors[k], label=arm)
-        ax.axhline(REACHED, color="k", lw=0.5)
+                ys += [100 * (r.ga_value / study["best"][cell] - 1) for r in study["runs"][arm][cell]]
+            ax.plot(xs, ys, "o", ms=4, alpha=0.5, color=f"C{k}")
+        ax.axhline(100 * (REACHED - 1), color="k", lw=0.6)
         ax.set_xscale("log")
-        ax.set_yscale("log")
+        ax.set_title(f"GA {name.upper()}")
         ax.set_xlabel("delay L (s)")
-        ax.set_title(f"GA {name.upper()}: run / best found")
-    axes[0].legend(fontsize=7)
-    path = "bounds_study.png"
-    fig.savefig(os.path.join(out, path), dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return path
+        ax.set_ylabel("run above the best found (%)")
+        ax.xaxis.set_tick_params(labelbottom=True)
+        ax.yaxis.set_tick_params(labelleft=True)
+    plots.percent_above(axes[0], linear_below=0.01)
+    plots.plain_log(axes[0], "x")
+    handles = [Line2D([], [], marker="o", ls="none", color=f"C{k}", label=arm) for k, (arm, _) in enumerate(ARMS)]
+    tolerance = 100 * (REACHED - 1)
+    handles.append(Line2D([], [], color="k", lw=0.6, label=f"{tolerance:g} %: at or below counts as reaching it"))
+    plots.legend_axes(axes[-1], handles, title="arm (how the GA's box and start are chosen)")
+    fig.suptitle("Conclusion 3: every GA run's value above the best any run found in its cell")
+    return {"bounds_study.png": fig}

@@ -69,7 +69,7 @@ class ParetoFront:
             if result is not None:
                 reached = (result.margins if source == "margins" else result.step_metrics)[measure]
                 row.update({measure: reached, "value": result.value})
-                row.update(dict(zip(("kp", "ki", "kd"), result.gains, strict=True)))
+                row.update(dict(zip(("kp", "ki", "kd"), map(float, result.gains), strict=True)))
                 row["setpoint_weight"] = result.setpoint_weight
             self.rows.append({name: row.get(name) for name in self.columns})
         points = [(r[measure], r["value"]) for r in self.rows if r["value"] is not None]

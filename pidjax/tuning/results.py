@@ -22,12 +22,15 @@ class Tuning:
     """One tuned controller.
 
     Attributes:
-        gains: ``(Kp, Ki, Kd)``, or None when no candidate the GA met was
-            stable (``status = "no stable candidate"``).
+        gains: ``(Kp, Ki, Kd)``, a read-only float64 numpy array of shape
+            ``(3,)`` (``kp, ki, kd = result.gains`` unpacks it), or None
+            when no candidate the GA met was stable (``status = "no stable
+            candidate"``).
         index: the index minimised. value: its value at ``gains`` (after the
             refinement when on). ga_value: the GA's best value.
         improvement: relative decrease by the refinement, ``1 - value /
-            ga_value`` (0 without it).
+            ga_value``: 0 without it, and 0 when it found nothing better
+            than the GA's best, whose gains and value are then reported.
         indices, step_metrics, margins: every index, the step measures and the margins
             of ``gains`` (see :class:`Indices`, :class:`StepMetrics`,
             :class:`Margins`), as floats; None without gains.
@@ -53,7 +56,7 @@ class Tuning:
             ``"combined"``; None otherwise or without gains.
     """
 
-    gains: tuple | None
+    gains: np.ndarray | None
     index: str
     value: float
     ga_value: float
@@ -74,14 +77,28 @@ class Tuning:
     load: dict | None = None
     plant: str | None = None
 
+    def __post_init__(self):
+        # An array for arithmetic (gains * 2, gains @ x), read-only as the
+        # frozen result that holds it.
+        if self.gains is not None:
+            gains = np.array(self.gains, dtype=np.float64)
+            gains.flags.writeable = False
+            object.__setattr__(self, "gains", gains)
+
     def row(self) -> dict:
-        """The flat record a :class:`SweepTable` holds."""
+        """The flat record a :class:`SweepTable` holds. Without gains (no
+        stable candidate) ``ga_value``, ``value`` and ``improvement_percent``
+        are None, not the unstable loop's penalty."""
         row = {} if self.plant is None else {"plant": self.plant}
         row.update({"delay": self.delay, "index": self.index, "seed": self.seed, "status": self.status})
         row.update(objective=self.objective, setpoint_weight=self.setpoint_weight)
         row.update({f"load_{k}": v for k, v in (self.load or {}).items()})
-        row.update(dict(zip(("kp", "ki", "kd"), self.gains or (None,) * 3, strict=True)))
-        row.update(ga_value=self.ga_value, value=self.value, improvement_percent=100 * self.improvement)
+        found = self.gains is not None
+        row.update(dict(zip(("kp", "ki", "kd"), map(float, self.gains) if found else (None,) * 3, strict=True)))
+        if found:
+            row.update(ga_value=self.ga_value, value=self.value, improvement_percent=100 * self.improvement)
+        else:
+            row.update(ga_value=None, value=None, improvement_percent=None)
         for group in (self.indices, self.step_metrics, self.margins):
             row.update(group or {})
         if self.constraints is not None:
@@ -107,7 +124,8 @@ class SweepTable:
     """One row per delay (or plant) x index x seed (see :data:`COLUMNS`,
     led by a ``plant`` column in a sweep over plants); ``results`` holds the
     :class:`Tuning` objects, traces included. Infinite margins and missing
-    values are written as empty CSV cells, ``null`` in JSON."""
+    values are written as empty CSV cells, ``null`` in JSON; a run with no
+    stable candidate has no gains and no values (see :meth:`Tuning.row`)."""
 
     columns = COLUMNS
 

@@ -446,8 +446,9 @@ def _prepare(plant, names, seeds, study: Study) -> _Prepared:
 
 def _search(prepared: _Prepared, structure, study: Study, reporter: Reporter, device):
     """The GA and the refinement of a prepared batch on ``device`` (the
-    default one for None), in the precision asked for: the best genes, the
-    refined and the GA's values, and the GA's trace."""
+    default one for None), in the precision asked for: the best genes (the
+    GA's where the refinement found nothing lower), the GA's value and
+    theirs, and the GA's trace."""
     with jax.enable_x64(study.ga.precision != "float32"):
         dtype = jnp.result_type(float)
         runs = prepared.picks.size
@@ -488,7 +489,14 @@ def _search(prepared: _Prepared, structure, study: Study, reporter: Reporter, de
                 carry, slice_values, final = programs.polish(carry, numbers, k == len(slices) - 1, box, *fitness_args)
                 values.append(slice_values)
                 _report_progress(reporter, "refinement", carry.u, stop, study.refine.steps)
-            best, value = programs.polish_end(carry, tuple(values), box, final)
+            refined, refined_value = programs.polish_end(carry, tuple(values), box, final)
+            # The refinement starts at the GA's best and evaluates it again, in
+            # box coordinates and a batch of its own: finding nothing better,
+            # it returns that point at a value that may be a round-off above
+            # the GA's, and the GA's point and value stand.
+            better = np.asarray(refined_value) < np.asarray(ga_value)
+            best = np.where(better[:, None], refined, best)
+            value = np.where(better, refined_value, ga_value)
         return best, ga_value, value, trace
 
 

@@ -156,7 +156,10 @@ def test_delay_groups_match_single_delay_calls():
 
 def test_threads_match_one_thread(monkeypatch):
     """A batch split over threads (unevenly, across delay groups) gives each
-    member the result it gets in one part; a repeat does not recompile."""
+    member the result it gets in one part; a repeat does not recompile.
+    The indices and responses come from one simulation (``simulate`` with
+    ``indices=True``), which goes through the same dispatch as ``evaluate``
+    and ``simulate`` alone."""
     monkeypatch.setattr(_api, "MIN_THREAD_BATCH", 2)
     rng = np.random.default_rng(3)
     gains = np.array([3.0, 4.0, 0.2]) * rng.uniform(0.5, 1.2, size=(7, 1, 3))
@@ -165,20 +168,18 @@ def test_threads_match_one_thread(monkeypatch):
         (pidjax.FOPDT(1.0, 1.0, 0.1), pidjax.Exact()),
         (pidjax.FOPDT(1.0, 1.0, np.array([0.05, 0.2])), pidjax.DFR2()),
     ]:
-        one = pidjax.evaluate(gains, plant, loop=pidjax.Loop(model), threads=1)
-        three = pidjax.evaluate(gains, plant, loop=pidjax.Loop(model), threads=3)
-        for name in pidjax.INDEX_NAMES:
-            np.testing.assert_allclose(getattr(three, name), getattr(one, name), rtol=1e-12)
-        np.testing.assert_array_equal(three.stable, one.stable)
-        np.testing.assert_allclose(
-            pidjax.simulate(gains, plant, loop=pidjax.Loop(model), threads=3).output,
-            pidjax.simulate(gains, plant, loop=pidjax.Loop(model), threads=1).output,
-            rtol=1e-12,
-            atol=1e-14,
+        one, three = (
+            pidjax.simulate(gains, plant, loop=pidjax.Loop(model), indices=True, threads=threads) for threads in (1, 3)
         )
+        for name in pidjax.INDEX_NAMES:
+            np.testing.assert_allclose(getattr(three.indices, name), getattr(one.indices, name), rtol=1e-12)
+        np.testing.assert_array_equal(three.stable, one.stable)
+        np.testing.assert_array_equal(three.indices.stable, one.indices.stable)
+        for signal in ("output", "control"):
+            np.testing.assert_allclose(getattr(three, signal), getattr(one, signal), rtol=1e-12, atol=1e-14)
     with compilations() as count:
-        pidjax.evaluate(gains * 1.1, plant, loop=pidjax.Loop(model), threads=3)
-        pidjax.evaluate(gains * 0.9, pidjax.FOPDT(1.0, 1.0, np.array([0.02, 0.1, 0.3])), threads=3)
+        pidjax.simulate(gains * 1.1, plant, loop=pidjax.Loop(model), indices=True, threads=3)
+        pidjax.simulate(gains * 0.9, pidjax.FOPDT(1.0, 1.0, np.array([0.02, 0.1, 0.3])), indices=True, threads=3)
     assert count[0] == 0
 
 

@@ -171,7 +171,7 @@ def test_combined_objective_with_the_setpoint_weight_tuned():
     assert row["setpoint_weight"] == b and row["load_iae"] == result.load["iae"] and row["objective"] == "combined"
     with compilations() as count:
         again = pidjax.tune(PLANT, "IAE", **settings)
-    assert again.gains == result.gains and again.setpoint_weight == b
+    assert np.array_equal(again.gains, result.gains) and again.setpoint_weight == b
     assert count[0] == 0
 
 

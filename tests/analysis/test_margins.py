@@ -81,3 +81,24 @@ def test_ms_of_neutral_loop_includes_the_echo_bound():
     plant = pidjax.FOPDT(1.0, 1.0, 0.1)
     g = np.array([1.0, 0.5, 0.8])
     assert float(pidjax.margins(g, plant).ms) >= 1 / (1 - 0.8) - 1e-9
+
+
+@pytest.mark.parametrize("model", [pidjax.Exact(), pidjax.DFR2()])
+def test_an_unstable_loop_has_no_margin_and_unbounded_peaks(model):
+    """Two loops the verdict calls unstable (one far past its ultimate
+    gain, one whose crossover's phase margin is negative) have no margin
+    (0) and no bounded sensitivity (inf), beside a stable loop's finite
+    values; with a derivative filter, so that the stable loop's Mks (the
+    noise-to-control gain) is finite too."""
+    plant = pidjax.FOPDT(1.0, 1.0, np.array([0.1, 0.5, 0.5]))
+    gains = np.array([[100.0, 1.0, 1.0], [5.0, 1.0, 0.5], [1.0, 1.0, 0.1]])
+    loop = pidjax.Loop(model, options=pidjax.PIDOptions(filter_time=0.02))
+    m = pidjax.margins(gains, plant, loop=loop)
+    assert list(np.asarray(m.stable)) == [False, False, True]
+    for name in ("gain_margin", "phase_margin", "delay_margin", "critical_kp"):
+        assert list(np.asarray(getattr(m, name))[:2]) == [0.0, 0.0], name
+        assert float(getattr(m, name)[2]) > 0, name
+    for name in ("ms", "mt", "mks"):
+        assert np.all(np.isinf(np.asarray(getattr(m, name))[:2])), name
+        assert np.isfinite(float(getattr(m, name)[2])), name
+    assert 1.0 < float(m.ms[2]) < 2.0 and float(m.mt[2]) < 2.0

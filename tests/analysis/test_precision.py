@@ -74,7 +74,7 @@ def test_tuning_is_float64_whatever_the_flag():
         retuned_off = pidjax.Retuner(
             PLANT, "ITAE", search=pidjax.GA(population=8, generations=20), first_generations=4, loop=DFR2_LOOP
         ).update(PLANT)
-    assert (off.gains, off.value, off.indices) == (on.gains, on.value, on.indices)
+    assert np.array_equal(off.gains, on.gains) and (off.value, off.indices) == (on.value, on.indices)
     retuned_on = pidjax.Retuner(
         PLANT, "ITAE", search=pidjax.GA(population=8, generations=20), first_generations=4, loop=DFR2_LOOP
     ).update(PLANT)

@@ -120,7 +120,7 @@ for model in {models}:
     resumed = pidjax.sweep(delays, ["IAE"], 2, chunk=3, checkpoint=folder, devices=1, **settings)
     assert resumed.to_csv() == four.to_csv(), model
     one = pidjax.sweep(delays, ["IAE"], 2, devices=1, **settings)
-    assert [r.gains for r in four.results] == [r.gains for r in one.results], model
+    assert all(np.array_equal(a.gains, b.gains) for a, b in zip(four.results, one.results, strict=True)), model
     np.testing.assert_allclose([r.value for r in four.results], [r.value for r in one.results], rtol=1e-12)
 print("identical")
 """

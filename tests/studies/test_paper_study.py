@@ -35,7 +35,11 @@ def test_paper_command_writes_tables_figures_and_summary(tmp_path, capsys):
     """``pidjax paper --quick``: Table 1 has 5 measures x 7 methods, Table 2
     every index of every method at every delay; the Ziegler-Nichols cells are
     within 2 % of the paper's and the reconstructed Iterative Method's within
-    3 %; the figures and the summary are written."""
+    3 %; the figures and the summary are written, every table's Markdown
+    under a caption, and an index names every file of the folder. The
+    Iterative Method never peaks within the 15 s horizon at L = 0.75: its
+    peak time there is blank (None in the summary) and Table 1 averages the
+    other eight delays, saying so."""
     assert main(["paper", "--quick", "--out", str(tmp_path), "--no-progress"]) == 0
     assert "Table 1" in capsys.readouterr().out
     table1 = list(csv.DictReader((tmp_path / "table1.csv").open()))
@@ -53,7 +57,16 @@ def test_paper_command_writes_tables_figures_and_summary(tmp_path, capsys):
     assert all(float(r["best_ratio_to_paper"]) == float(r["worst_ratio_to_paper"]) for r in spread)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["setting"]["generations"] == 30 and len(summary["gains"]["iterative_method"]) == 9
-    assert (tmp_path / "table1.md").read_text().count("\n") == 37
+    assert (tmp_path / "table1.md").read_text().count("\n") == 39
+    index = (tmp_path / "README.md").read_text()
+    for path in tmp_path.iterdir():
+        assert sum(f"`{path.name}`" in line for line in index.splitlines()) == 1, path.name
+        if path.suffix == ".md" and path.name != "README.md":
+            assert path.read_text().startswith("**"), path.name
+    im = [r for r in summary["gains_table"] if r["method"] == "IM (reconstructed)"]
+    assert [r["delay"] for r in im if r["peak_time_s"] is None] == [0.75]
+    peak = next(r for r in table1 if r["measure"] == "peak time (s)" and r["method"] == "IM (reconstructed)")
+    assert peak["delays_averaged"] == "8" and "(8 of 9)" in (tmp_path / "table1.md").read_text()
     _check_true_delay_tables(tmp_path)
 
 

@@ -12,6 +12,7 @@ import json
 
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 from conftest import compilations
 
@@ -67,10 +68,54 @@ def test_same_seed_same_result_other_seed_differs_and_no_recompile():
     first = pidjax.tune(PLANT, "ISE", seed=3, **SMALL)
     with compilations() as count:
         again = pidjax.tune(PLANT, "ISE", seed=3, **SMALL)
-        assert first.gains == again.gains and first.value == again.value
-        assert pidjax.tune(PLANT, "ISE", seed=4, **SMALL).gains != first.gains
+        assert np.array_equal(first.gains, again.gains) and first.value == again.value
+        assert not np.array_equal(pidjax.tune(PLANT, "ISE", seed=4, **SMALL).gains, first.gains)
         pidjax.tune(PLANT._replace(delay=0.6), "ISE", seed=3, **SMALL)
     assert count[0] == 0
+
+
+def test_a_refinement_that_finds_nothing_lower_reports_the_gas_point():
+    """A refinement that never moves (rate 0) evaluates the GA's best again,
+    in a batch of its own: a round-off above the GA's value or below it.
+    Never above: the result is at most the GA's value, its improvement never
+    negative, and where it is the GA's value its gains are the GA's point
+    (the evaluator gives them the GA's value, 1e-9)."""
+    search = (GA, pidjax.Refine(optax.sgd(0.0), steps=2))
+    table = pidjax.sweep([0.1], ["ITAE", "ISE"], 4, loop=LOOP, search=search)
+    plant = PLANT._replace(delay=0.1)
+    for result in table.results:
+        assert result.value <= result.ga_value and result.improvement >= 0
+        value = float(getattr(pidjax.evaluate(result.gains, plant, loop=LOOP), result.index.lower()))
+        np.testing.assert_allclose(value, result.ga_value, rtol=1e-9)
+        if result.value == result.ga_value:
+            assert result.improvement == 0.0
+
+
+def test_gains_are_a_read_only_array_that_unpacks():
+    """Tuning.gains: float64 (3,), arithmetic as an array, unpacked as a
+    triple, read-only, and the same array after a checkpoint's JSON."""
+    from pidjax.scale.checkpoint import tuning_from_record, tuning_record
+
+    trace = pidjax.GATrace(*(np.zeros(2) for _ in pidjax.GATrace._fields))
+    result = pidjax.Tuning(
+        gains=(2.0, 1.0, 0.5),
+        index="ISE",
+        value=1.0,
+        ga_value=1.0,
+        improvement=0.0,
+        indices=None,
+        step_metrics=None,
+        margins=None,
+        trace=trace,
+    )
+    assert result.gains.dtype == np.float64 and result.gains.shape == (3,)
+    kp, ki, kd = result.gains
+    assert (kp, ki, kd) == (2.0, 1.0, 0.5) and list(2 * result.gains) == [4.0, 2.0, 1.0]
+    with pytest.raises(ValueError, match="read-only"):
+        result.gains[0] = 3.0
+    again = tuning_from_record(json.loads(json.dumps(tuning_record(result))))
+    assert np.array_equal(again.gains, result.gains) and not again.gains.flags.writeable
+    assert result.row()["kp"] == 2.0 and type(result.row()["kp"]) is float
 
 
 def test_warm_start_members_enter_the_initial_population():
@@ -101,6 +146,8 @@ def test_no_stable_candidate_is_reported_not_hidden():
     assert result.indices is None and result.ga_value == pidjax.UNSTABLE_PENALTY
     row = result.row()
     assert row["kp"] is None and row["status"] == "no stable candidate"
+    # Not the penalty, which would read as a controller's value.
+    assert row["value"] is None and row["ga_value"] is None and row["improvement_percent"] is None
 
 
 def test_sweep_rows_match_independent_tunes_and_tables_round_trip():
@@ -171,5 +218,5 @@ def test_tune_with_the_exact_dead_time():
     np.testing.assert_allclose(result.value, float(pidjax.evaluate(np.array(result.gains), plant).ise), rtol=1e-9)
     assert result.value <= result.ga_value
     with compilations() as count:
-        assert pidjax.tune(plant, "ISE", **settings).gains == result.gains
+        assert np.array_equal(pidjax.tune(plant, "ISE", **settings).gains, result.gains)
     assert count[0] == 0
