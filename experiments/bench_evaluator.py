@@ -26,6 +26,7 @@ with the C loop's on one. ``--c-only`` runs only that comparison.
 from __future__ import annotations
 
 import argparse
+import importlib
 import pathlib
 import statistics
 import sys
@@ -209,16 +210,16 @@ def numpy_dfr2_indices(g, delays):
     }
 
 
-def tests_reference():
-    """The tests' independent reference module (``tests/reference.py``)."""
+def tests_module(name):
+    """One of the tests' independent references: ``tests/reference.py``
+    (the dead-time integration, the closed forms) or ``tests/loops.py``
+    (the rational loops' polynomials)."""
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
-    import reference
-
-    return reference
+    return importlib.import_module(name)
 
 
 def numpy_exact_indices(g, delay, nodes):
-    output = tests_reference().dead_time_reference(g, 1.0, 1.0, delay, DT, N_SAMPLES, nodes)
+    output = tests_module("reference").dead_time_reference(g, 1.0, 1.0, delay, DT, N_SAMPLES, nodes)
     return sampled_indices(1.0 - output, DT)
 
 
@@ -335,7 +336,7 @@ def bench_cases(sizes, jobs, n_controllers, repeats, budget):
 
 def reference_integrals(g, delay, nodes_per_delay):
     """The tests' fine-step integrals of the continuous error, Richardson-extrapolated over two steps."""
-    reference = tests_reference()
+    reference = tests_module("reference")
     nodes = (nodes_per_delay, 2 * nodes_per_delay)
     coarse, fine = (reference.dead_time_integrals(g, 1.0, 1.0, delay, HORIZON, k) for k in nodes)
     out = reference.extrapolated(coarse, fine)
@@ -366,14 +367,9 @@ def rational_reference(g, delay):
     """The dfr2 loop's integrals by the tests' closed-form reference (the
     step response from the loop's eigenvalues, Gauss-Legendre between the
     roots of ``e``), one controller at a time."""
-    reference = tests_reference()
-    a2, a1 = DFR2
-    rows = []
-    for kp, ki, kd in g:
-        # T = C G D / (1 + C G D), descending powers, as in dfr2_discretised.
-        numerator = np.convolve([kd, kp, ki], [a2 * delay**2, -a1 * delay, 1.0])
-        denominator = np.convolve([1.0, 1.0, 0.0], [a2 * delay**2, a1 * delay, 1.0]) + numerator
-        rows.append(reference.rational_integrals(numerator, denominator, HORIZON))
+    reference, loops = tests_module("reference"), tests_module("loops")
+    plant_poly, delay_poly = loops.plant_polynomials("fopdt"), loops.delay_polynomials("dfr2", delay)
+    rows = [reference.rational_integrals(*loops.closed_loop(k, plant_poly, delay_poly), HORIZON) for k in g]
     out = {k: np.array([r[k] for r in rows]) for k in rows[0]}
     return out | {"mse": out["ise"] / HORIZON}
 
@@ -421,8 +417,8 @@ def bench_c(c_loop, n, n_match, integrals, rounds):
     reference (see :func:`c_references`), at every one of ``C_SUBSTEPS``;
     it is timed at the fewest whose error is at most pidjax's own against
     the same reference (the most where none is). The worst error needs
-    many controllers: over the first 20 at L = 0.1 pidjax's is 30 times
-    smaller than over 10 000, the worst at large derivative gains. pidjax (every core) and the C loop (one) then
+    many controllers: pidjax's grows with the sample, the worst at large
+    derivative gains (docs/benchmarks.md#c-loop gives the figures). pidjax (every core) and the C loop (one) then
     alternate call by call, after a warm-up call each, so that the drift of
     this shared machine's speed hits both alike; the per-core ratio is the
     median over ``rounds`` of the per-round ratios of rates per core.

@@ -340,24 +340,15 @@ def _rules(args):
             print(f"{row['rule']}: {row['error']}")
 
 
-def _table1_mean(row):
-    """pidjax's mean in a Table 1 row, and over how many delays where the
-    study left some out (a time that did not happen within the horizon)."""
-    from pidjax import paper
-
-    total = len(paper.DELAYS)
-    mean = "-" if row["pidjax"] is None else f"{row['pidjax']:.3g}"
-    counted = row.get("delays_averaged", total)
-    return mean if counted == total else f"{mean} ({counted} of {total})"
-
-
 def _table1_text(table1):
     """The paper study's Table 1 rows as console lines: a measure a line, its
     label whole, a column per method of cells "pidjax / paper"."""
+    from pidjax.studies.paper_study import table1_mean
+
     methods = list(dict.fromkeys(r["method"] for r in table1))
     cells = [["measure", *methods]]
     for measure in dict.fromkeys(r["measure"] for r in table1):
-        values = [f"{_table1_mean(r)} / {r['paper']:.3g}" for r in table1 if r["measure"] == measure]
+        values = [f"{table1_mean(r, 3)} / {r['paper']:.3g}" for r in table1 if r["measure"] == measure]
         cells.append([measure, *values])
     widths = [max(len(row[i]) for row in cells) for i in range(len(cells[0]))]
     lines = [

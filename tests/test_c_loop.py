@@ -5,6 +5,7 @@ import sys
 
 import numpy as np
 import pytest
+from loops import closed_loop, delay_polynomials, plant_polynomials
 from reference import rational_integrals
 
 import pidjax
@@ -30,10 +31,9 @@ def test_c_loop_matches_pidjax_and_the_closed_form():
     theirs = c_loop.indices("exact", GAINS, 0.1, 0.01, 1501, 4)
     for name in pidjax.INDEX_NAMES:
         np.testing.assert_allclose(theirs[name], np.asarray(getattr(ours, name)), rtol=RTOL, err_msg=name)
-    # dfr2: T = C G D / (1 + C G D), descending powers; pidjax's dfr2 kernel would compile for longer than the rest.
-    kp, ki, kd = GAINS
-    numerator = np.convolve([kd, kp, ki], [0.0954e-2, -0.049, 1.0])
-    closed_form = rational_integrals(numerator, np.convolve([1.0, 1.0, 0.0], [0.0954e-2, 0.049, 1.0]) + numerator, 15.0)
+    # dfr2 against the closed form of its loop: pidjax's dfr2 kernel would compile for longer than the rest.
+    loop = closed_loop(GAINS, plant_polynomials("fopdt"), delay_polynomials("dfr2", 0.1))
+    closed_form = rational_integrals(*loop, 15.0)
     theirs = c_loop.indices("dfr2", GAINS, 0.1, 0.01, 1501, 16)
     for name in ("iae", "ise", "itae", "itse"):
         np.testing.assert_allclose(theirs[name], closed_form[name], rtol=RTOL, err_msg=f"dfr2 {name}")

@@ -406,16 +406,24 @@ def _table1(ours):
     return rows
 
 
+def table1_mean(row, digits: int = 6):
+    """pidjax's mean in a Table 1 row to ``digits`` significant digits,
+    saying over how many delays where some were left out, as ``0.83 (8 of
+    9)``; ``-`` where none counted."""
+    total = len(paper.DELAYS)
+    mean = "-" if row["pidjax"] is None else f"{row['pidjax']:.{digits}g}"
+    counted = row.get("delays_averaged", total)
+    return mean if counted == total else f"{mean} ({counted} of {total})"
+
+
 def _table1_cells(rows):
     """Table 1's Markdown rows: a mean over fewer than all the delays says
-    over how many in its cell, as ``0.83 (8 of 9)``."""
-    total = len(paper.DELAYS)
+    over how many in its cell (:func:`table1_mean`)."""
     cells = []
     for row in rows:
         cell = {k: v for k, v in row.items() if k != "delays_averaged"}
-        if row["delays_averaged"] < total:
-            mean = "-" if row["pidjax"] is None else f"{row['pidjax']:.6g}"
-            cell["pidjax"] = f"{mean} ({row['delays_averaged']} of {total})"
+        if row["delays_averaged"] < len(paper.DELAYS):
+            cell["pidjax"] = table1_mean(row)
         cells.append(cell)
     return cells
 

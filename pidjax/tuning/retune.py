@@ -87,12 +87,13 @@ class Retuner:
 
     ``search_model`` (``Pade(order)`` or ``DFR2()``, with the loop's
     ``Exact()`` delay) runs the GA on that rational surrogate of the dead
-    time, about ten times cheaper per generation, and hands back the best of
+    time, far cheaper per generation, and hands back the best of
     the surrogate's ``verified`` best members by the index on the true dead
     time: the value reported is always that of the loop's delay model. By
     default (``"auto"``) the true dead time is searched on ``Pade(4)`` and
     the other models on themselves; ``None`` searches the true dead time
-    itself (about 0.3 s an update).
+    itself (305 ms an update, median, warm, on a 2-core CPU: ``python
+    experiments/bench_retune.py --delay-model exact --search-model none``).
 
     Args:
         plant: the first plant (``FOPDT``, ``SOPDT``, ``IPDT`` with scalar

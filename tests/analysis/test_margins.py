@@ -6,7 +6,7 @@ import control
 import numpy as np
 import pytest
 import scipy.optimize
-from loops import delay_polynomials, exact_loop, open_loop, plant_polynomials
+from loops import _loop_polynomials, delay_polynomials, exact_loop, open_loop, plant_polynomials
 
 import pidjax
 from pidjax.internal import delay_model_of
@@ -95,6 +95,14 @@ def test_an_unstable_loop_has_no_margin_and_unbounded_peaks(model):
     loop = pidjax.Loop(model, options=pidjax.PIDOptions(filter_time=0.02))
     m = pidjax.margins(gains, plant, loop=loop)
     assert list(np.asarray(m.stable)) == [False, False, True]
+    # The verdict against the closed-loop roots, which share none of its
+    # sampling: of the DFR loop itself, and of a Pade(10) stand-in for the
+    # true dead time (its error at these delays far below the roots' margins).
+    delay_model, order = ("dfr2", 2) if isinstance(model, pidjax.DFR2) else ("pade", 10)
+    for g, delay, stable in zip(gains, plant.delay, np.asarray(m.stable), strict=True):
+        delay_poly = delay_polynomials(delay_model, delay, order)
+        characteristic = _loop_polynomials(g, plant_polynomials("fopdt"), delay_poly, 0.02)[2]
+        assert (np.max(np.roots(np.trim_zeros(characteristic, "f")).real) < 0) == stable
     for name in ("gain_margin", "phase_margin", "delay_margin", "critical_kp"):
         assert list(np.asarray(getattr(m, name))[:2]) == [0.0, 0.0], name
         assert float(getattr(m, name)[2]) > 0, name
