@@ -14,7 +14,8 @@ flip.
    sampling (dt 0.01 s, horizon 15 s), and one factor changed at a time
    (dt 0.001 s; horizon 100 s). The float32 speed-up is the ratio of the
    median wall times of repeated calls after compilation (a batch this
-   small runs on one core, below pidjax's thread split).
+   small runs on one core, below pidjax's thread split). Beside the worst
+   error over all stable controllers, the worst over those with Ms <= 3.
 2. ``evaluate`` on an SOPDT(1, 1, 0.5, 0.1) and an IPDT(1, 0.1), default sampling.
 3. ``evaluate(response="load")`` on FOPDT(1, 1, 0.1), exact delay.
 4. ``step_metrics`` (overshoot in percentage points, times in seconds and
@@ -58,7 +59,13 @@ TUNE_DELAYS = (0.01, 0.1, 0.5, 1.0)
 TUNE_INDICES = ("IAE", "ITAE")
 # Verdicts: relative error (overshoot: percentage points / 100, the error as
 # a fraction of the unit step), and for times the error in samples.
-SAFE, MARGINAL = 1e-3, 1e-2
+SAFE, MARGINAL = 1e-4, 1e-3
+# Near the edge of stability an index is ill-conditioned: its relative
+# change is its condition number times that of the inputs, which float32
+# rounds to 6e-8 (the plant's fields) before any arithmetic. The worst error
+# over the controllers with Ms <= WELL_CONDITIONED_MS (every tuned optimum of
+# the paper's study, and any robust design) is shown beside the worst over all.
+WELL_CONDITIONED_MS = 3.0
 SAFE_SAMPLES, MARGINAL_SAMPLES = 1, 10
 STEP_FIELDS = {
     "overshoot": "overshoot_percent",
@@ -78,7 +85,18 @@ TUNING_HEADERS = [
     "float32 seed 1 ratio",
     "gains",
 ]
-HEADERS = ["what", "setting", "n", "worst", "median", "worst at", "flips", "float32 speed-up", "verdict"]
+HEADERS = [
+    "what",
+    "setting",
+    "n",
+    "worst",
+    f"worst, Ms <= {WELL_CONDITIONED_MS:g} (n)",
+    "median",
+    "worst at",
+    "flips",
+    "float32 speed-up",
+    "verdict",
+]
 
 
 def cast(plant, dtype):
@@ -125,31 +143,44 @@ def verdict(worst, flips, safe=SAFE, marginal=MARGINAL):
     return "safe" if worst < safe else "marginal"
 
 
-def row(what, setting, n, worst, median, at, flips, speedup, judged):
-    return [what, setting, n, worst, median, at, flips, f"{speedup:.2f}", judged]
+def row(what, setting, n, worst, median, at, flips, speedup, judged, conditioned="-"):
+    return [what, setting, n, worst, conditioned, median, at, flips, f"{speedup:.2f}", judged]
 
 
-def compared(errors, at, flips, what, setting, speedup):
-    """A row from ``errors (n,)``, one per controller stable in both runs; ``at`` names the worst."""
+def compared(errors, at, flips, what, setting, speedup, well_conditioned=None):
+    """A row from ``errors (n,)``, one per controller stable in both runs; ``at``
+    names the worst; ``well_conditioned`` (n,) marks those with a small Ms."""
     worst = float(errors.max())
     median = f"{np.median(errors):.2g}"
-    return row(what, setting, errors.size, f"{worst:.2g}", median, at, flips, speedup, verdict(worst, flips))
+    conditioned = "-"
+    if well_conditioned is not None and well_conditioned.any():
+        conditioned = f"{float(errors[well_conditioned].max()):.2g} ({int(well_conditioned.sum())})"
+    judged = verdict(worst, flips)
+    return row(what, setting, errors.size, f"{worst:.2g}", median, at, flips, speedup, judged, conditioned)
 
 
 def index_row(what, setting, plant, model, rng, args, response="setpoint", **sampling):
     gains = controllers(plant, model, args.controllers, rng)
 
+    loop = pidjax.Loop(delay_model_of(model, PADE_ORDER), **sampling)
+
     def run(g, p):
-        loop = pidjax.Loop(delay_model_of(model, PADE_ORDER), **sampling)
         return pidjax.evaluate(g, p, loop=loop, response=response)
 
     r64, r32, speedup = both(run, gains, plant, args.repeats)
     stable64, stable32 = np.asarray(r64.stable), np.asarray(r32.stable)
+    both_stable = stable64 & stable32
     errors = np.stack([relative_error(getattr(r32, k), getattr(r64, k)) for k in pidjax.INDEX_NAMES])
-    errors = errors[:, stable64 & stable32]
+    errors = errors[:, both_stable]
     at = pidjax.INDEX_NAMES[int(np.argmax(errors.max(axis=1)))].upper()
     flips = int(np.sum(stable64 != stable32))
-    return compared(errors.max(axis=0), at, flips, what, setting, speedup)
+    # Ms does not depend on the sampling: one program per delay model.
+    ms = np.asarray(pidjax.margins(gains.astype(np.float64), plant, loop=pidjax.Loop(loop.delay_model)).ms)
+    ms = ms[both_stable]
+    # Each row's programs are its own: freed, as the hundreds of them had
+    # exhausted LLVM's code memory before the last rows.
+    jax.clear_caches()
+    return compared(errors.max(axis=0), at, flips, what, setting, speedup, ms <= WELL_CONDITIONED_MS)
 
 
 def index_rows(rng, args):
@@ -299,7 +330,9 @@ def main():
             "# float32 against float64",
             f"Controllers: Ziegler-Nichols gains scaled per gain by U{list(FACTORS)}, {args.controllers} drawn per "
             "setting, compared over those stable in both runs (n). Errors are relative (|f32 - f64| / |f64|, per "
-            "controller the largest over the row's quantities) unless a unit is given. Verdict: safe if the worst "
+            "controller the largest over the row's quantities) unless a unit is given; beside the worst, the worst "
+            f"over the controllers with Ms <= {WELL_CONDITIONED_MS:g} (Ms of the loop as simulated), whose indices "
+            "are well conditioned. Verdict, on the worst over all: safe if the worst "
             f"error < {SAFE:g}, marginal if < {MARGINAL:g}, else unsafe (overshoot: points / 100; times: safe within "
             f"{SAFE_SAMPLES} sample, marginal within {MARGINAL_SAMPLES}); any flip of the stability verdict is unsafe. "
             "float32 speed-up: median float64 time / median float32 time over repeated calls after compilation "

@@ -1,22 +1,35 @@
 """The notebooks run top to bottom (their code cells, in order, at a small GA
 size): explore.ipynb's tuned controller beats every classical rule on its
 index; robust.ipynb's constrained controller meets its bounds; evaluate.ipynb
-reproduces the paper's Ziegler-Nichols column."""
+reproduces the paper's Ziegler-Nichols column. Every figure they show is
+readable (``figures.assert_readable``)."""
 
 import json
 import pathlib
 
 import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+from figures import assert_readable
 
 NOTEBOOK = pathlib.Path(__file__).resolve().parents[1] / "notebooks" / "explore.ipynb"
 
 
-def _run(name, replacements):
+def _run(name, replacements, monkeypatch):
     """Execute the notebook's code cells in order, its first cell with
-    ``replacements`` (text -> text, each of which must occur)."""
+    ``replacements`` (text -> text, each of which must occur), checking
+    every figure it shows."""
     matplotlib.use("Agg")
+    shown = []
+
+    def show(*_, **__):
+        for number in plt.get_fignums():
+            shown.append(number)
+            assert_readable(f"{name} figure {len(shown)}", plt.figure(number))
+        plt.close("all")
+
+    monkeypatch.setattr(plt, "show", show)
     path = NOTEBOOK.with_name(name)
     cells = [c for c in json.loads(path.read_text())["cells"] if c["cell_type"] == "code"]
     namespace = {}
@@ -27,11 +40,14 @@ def _run(name, replacements):
                 assert old in source
                 source = source.replace(old, new)
         exec(compile(source, f"{name} cell {number}", "exec"), namespace)
+    assert shown, f"{name} shows no figure"
     return namespace
 
 
-def test_explore_notebook_runs():
-    namespace = _run("explore.ipynb", {"POPULATION, GENERATIONS = 100, 300": "POPULATION, GENERATIONS = 12, 6"})
+def test_explore_notebook_runs(monkeypatch):
+    namespace = _run(
+        "explore.ipynb", {"POPULATION, GENERATIONS = 100, 300": "POPULATION, GENERATIONS = 12, 6"}, monkeypatch
+    )
     assert namespace["GENERATIONS"] == 6
     result = namespace["result"]
     assert result.status == "ok" and result.value <= result.ga_value
@@ -42,7 +58,7 @@ def test_explore_notebook_runs():
 
 
 @pytest.mark.slow
-def test_robust_notebook_runs():
+def test_robust_notebook_runs(monkeypatch):
     """Slow: its parts (constraints, fronts, load, saturation, retuning) each
     have default tests of their own."""
     small = {
@@ -51,7 +67,7 @@ def test_robust_notebook_runs():
         "pidjax.GA(population=40, generations=20)": "pidjax.GA(population=40, generations=3)",
         "STEPS = 30": "STEPS = 4",
     }
-    namespace = _run("robust.ipynb", small)
+    namespace = _run("robust.ipynb", small, monkeypatch)
     robust = namespace["robust"]
     assert robust.status == "ok" and robust.constraints["ms"]["value"] <= 1.4
     assert len(namespace["front"].rows) == 6 and len(namespace["history"]) == 4
@@ -59,11 +75,11 @@ def test_robust_notebook_runs():
     assert len(namespace["effort"].rows) == 5 and namespace["saturated"].step_metrics["peak_control"] <= 2.0 + 1e-12
 
 
-def test_evaluate_notebook_runs():
+def test_evaluate_notebook_runs(monkeypatch):
     """As it is: the paper's Ziegler-Nichols ITAE (within 2 % of Table 2,
     paper mode), their responses on both delay models, 10 000 random
     controllers on the true dead time."""
-    namespace = _run("evaluate.ipynb", {})
+    namespace = _run("evaluate.ipynb", {}, monkeypatch)
     itae = np.asarray(
         namespace["pidjax"].evaluate(namespace["zn"], namespace["plant"], loop=namespace["pidjax"].paper.LOOP).itae
     )

@@ -96,11 +96,15 @@ class GAState(NamedTuple):
 
 class GATrace(NamedTuple):
     """Per generation (GAOT's traceInfo): the best value so far, and the mean
-    and standard deviation of the population's finite values."""
+    and standard deviation of the population's finite values; then their
+    median, which a few penalised members (an unstable controller's
+    :data:`pidjax.UNSTABLE_PENALTY`) leave where the rest of the population
+    is, as long as fewer than half of the members carry a penalty."""
 
     best: jnp.ndarray
     mean: jnp.ndarray
     spread: jnp.ndarray
+    median: jnp.ndarray
 
 
 CROSSOVERS = ("arithmetic_crossovers", "heuristic_crossovers", "simple_crossovers")
@@ -287,7 +291,9 @@ def _trace(state: GAState) -> GATrace:
     values = jnp.where(finite, state.fitness, 0.0)
     mean = jnp.sum(values) / count
     spread = jnp.sqrt(jnp.sum(jnp.where(finite, (values - mean) ** 2, 0.0)) / count)
-    return GATrace(state.best_fitness, mean, spread)
+    # As the mean, 0 where no value is finite.
+    median = jnp.where(jnp.any(finite), jnp.nanmedian(jnp.where(finite, state.fitness, jnp.nan)), 0.0)
+    return GATrace(state.best_fitness, mean, spread, median)
 
 
 def _check_config(config: GAConfig):

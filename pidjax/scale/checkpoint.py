@@ -15,7 +15,8 @@ from pidjax.optim.ga import GATrace
 from pidjax.tuning.results import Tuning
 
 MANIFEST = "manifest.json"
-FORMAT = 1
+# 2: the GA trace has a median.
+FORMAT = 2
 
 
 def tuning_record(result) -> dict:

@@ -133,27 +133,40 @@ def _rational_setup(g, p, o, cfg: LoopConfig):
     return loop, augmented, error_row, control_row
 
 
+def _residual_tolerance(dtype) -> float:
+    """The largest relative residual of a usable equilibrium: 1e-10 in
+    float64, a thousand rounding units where that is coarser (float32's
+    solve never gets below 1e-10, and its settled errors need the
+    equilibrium basis the most)."""
+    return max(1e-10, 1e3 * float(jnp.finfo(dtype).eps))
+
+
 def _deviation_setup(g, p, o, cfg: LoopConfig):
     """As :func:`_rational_setup`, with ``z = (xi - xi_eq, 1)``: the state's
     deviation from the loop's equilibrium ``F xi_eq + f = 0``.
 
     The same loop in another basis, but the state then decays with the
     error instead of settling at the equilibrium: there the round-off of
-    every step's map, about 1e-16 of the state, accumulates over the
-    slowest mode's time constant and floors the settled error near 1e-13,
-    which the weight ``t`` makes ITAE's largest term when the error itself
-    is small (a load step at L = 0.001: ITAE about 1e-8). Without an
-    equilibrium (no integral action: ``F`` singular) the basis stays as it is.
+    every step's map, about one rounding unit of the state, accumulates
+    over the slowest mode's time constant and floors the settled error
+    (float64: near 1e-13, ITAE's largest term for a load step at
+    L = 0.001, whose ITAE is about 1e-8; float32: near 1e-6, which had made
+    the worst ITAE at L = 0.01 87 % too large). Without an equilibrium (no
+    integral action: ``F`` singular) the basis stays as it is.
     """
     loop, augmented, error_row, control_row = _rational_setup(g, p, o, cfg)
     n = loop.f_matrix.shape[0]
     equilibrium = solve(loop.f_matrix, -loop.f_vector)
     residual = loop.f_matrix @ equilibrium + loop.f_vector
     scale = jnp.max(jnp.abs(loop.f_matrix)) * jnp.max(jnp.abs(equilibrium)) + jnp.max(jnp.abs(loop.f_vector))
-    usable = jnp.all(jnp.isfinite(equilibrium)) & (jnp.max(jnp.abs(residual)) <= 1e-10 * scale)
+    tolerance = _residual_tolerance(scale.dtype)
+    usable = jnp.all(jnp.isfinite(equilibrium)) & (jnp.max(jnp.abs(residual)) <= tolerance * scale)
     equilibrium = jnp.where(usable, equilibrium, 0.0)
     augmented = augmented.at[:n, n].set(jnp.where(usable, 0.0, loop.f_vector))
-    error_row = error_row.at[n].add(dot(error_row[:n], equilibrium))
+    # The error at the equilibrium is zero exactly (the integrator's input),
+    # where its computed value, r - c xi_eq, carries the solve's round-off
+    # (in float32 up to 3e-6 at L = 0.01, a settled error that never decays).
+    error_row = error_row.at[n].set(jnp.where(usable, 0.0, error_row[n]))
     control_row = control_row.at[n].add(dot(control_row[:n], equilibrium))
     return loop._replace(initial=loop.initial - equilibrium), augmented, error_row, control_row
 

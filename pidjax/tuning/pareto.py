@@ -97,7 +97,7 @@ class ParetoFront:
         import matplotlib.pyplot as plt
 
         if ax is None:
-            _, ax = plt.subplots(figsize=(5, 3.5))
+            _, ax = plt.subplots(figsize=(5, 3.5), layout="constrained")
         bound_column, measure = self.columns[:2]
         found = [r for r in self.rows if r["value"] is not None]
         front = [r for r in found if r["on_front"]]

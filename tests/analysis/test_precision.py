@@ -1,11 +1,12 @@
 """The default precision is the safe one: float64 unless float32 is asked for.
 
-In float32 a sampled loop settles with a bias of about 1e-6 that the
-time-weighted indices integrate over the horizon (at L = 0.01 the sampled
-ITAE of a float32 simulation is off by several percent); the integrals of
-the rational models, which integrate the deviation from the equilibrium,
-are off by about 1e-4 (experiments/float32_safety.py measures where float32
-is safe). So pidjax computes in float64 even with
+In float32 a loop simulated in absolute coordinates settles with a bias of
+about 1e-7 that the time-weighted indices integrate over the horizon (the
+true dead time's ITAE at L = 0.01 is off by several percent); the integrals
+of the rational models, which integrate the deviation from the equilibrium,
+are within 1e-4 but for ITAE at the smallest delays (7e-4 at a tuned optimum;
+experiments/float32_safety.py measures where float32 is safe). So pidjax
+computes in float64 even with
 ``jax_enable_x64`` off, unless the gains are float32 (or the call is traced
 in float32), and tuning is float64 unless ``GA(precision="float32")``.
 """
@@ -85,3 +86,50 @@ def test_tuning_is_float64_whatever_the_flag():
     itae = float(pidjax.evaluate(np.asarray(single.gains), PLANT, loop=pidjax.Loop(pidjax.DFR2())).itae)
     np.testing.assert_allclose(single.indices["itae"], itae, rtol=1e-9)
     assert single.value != pytest.approx(itae, rel=1e-6)
+
+
+# Tuned optima on FOPDT(1, 1, L), L = 0.01, 0.01, 0.1, 0.1 (ISE, ITAE each):
+# pidjax.sweep([0.01, 0.1], ["ISE", "ITAE"], [0], loop=Loop(model)) in float64.
+OPTIMA_DELAYS = np.array([0.01, 0.01, 0.1, 0.1])
+OPTIMA = {
+    "dfr2": np.array(
+        [
+            [80.2977, 99.3665, 0.478731],
+            [75.2319, 74.9146, 0.315889],
+            [8.31795, 9.94665, 0.487698],
+            [7.76698, 7.45465, 0.312533],
+        ]
+    ),
+    "pade": np.array(
+        [
+            [80.6364, 97.7040, 0.480356],
+            [74.4511, 74.1501, 0.301421],
+            [8.36500, 9.77734, 0.488216],
+            [7.73586, 7.43355, 0.302386],
+        ]
+    ),
+}
+
+
+@pytest.mark.parametrize(("model", "horizon"), [("dfr2", 15.0), ("dfr2", 100.0), ("pade", 100.0)])
+def test_float32_integrals_of_tuned_optima(model, horizon):
+    """The rational models integrate the deviation from the loop's
+    equilibrium, whose error there is zero exactly: float32's indices of
+    tuned optima (Ms 1.8 to 2.4) are within 1e-4 of float64's, at L = 0.01
+    and over 100 s (where a settled bias of 1e-6 had made ITAE several
+    times too large), ITAE within 1e-3: at L = 0.01 its optima's tails are a
+    mode that the controller's zero all but cancels, an error of 3e-7
+    beside states of order 1, which float32 reads to 6e-8 (measured 7.0e-4
+    for dfr2, 3.6e-4 for Pade)."""
+    loop = pidjax.Loop(pidjax.DFR2() if model == "dfr2" else pidjax.Pade(4), horizon=horizon)
+    gains = OPTIMA[model]
+    reference = pidjax.evaluate(gains, pidjax.FOPDT(1.0, 1.0, OPTIMA_DELAYS), loop=loop)
+    single = pidjax.evaluate(
+        gains.astype(np.float32),
+        pidjax.FOPDT(np.float32(1), np.float32(1), OPTIMA_DELAYS.astype(np.float32)),
+        loop=loop,
+    )
+    assert single.itae.dtype == jnp.float32 and np.all(single.stable)
+    for name in pidjax.INDEX_NAMES:
+        tolerance = 1e-3 if name == "itae" else 1e-4
+        np.testing.assert_allclose(getattr(single, name), getattr(reference, name), rtol=tolerance, err_msg=name)

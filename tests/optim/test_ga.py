@@ -160,6 +160,7 @@ def test_evolve_minimises_and_a_seed_fixes_the_run():
     assert np.all(np.asarray(state.best_fitness) < 1e-6)
     assert np.all(np.diff(np.asarray(trace.best), axis=1) <= 0)
     assert trace.best.shape == (3, 120)
+    np.testing.assert_allclose(trace.median[:, -1], np.median(np.asarray(state.fitness), axis=1), rtol=1e-12)
     again, _ = run(keys)
     np.testing.assert_array_equal(np.asarray(state.best), np.asarray(again.best))
     with compilations() as count:
@@ -255,3 +256,21 @@ def test_paper_mode_runs_reach_the_papers_ga_values():
     published = paper.table2_ga()
     for row, cell in enumerate(cells):
         assert float(state.best_fitness[row]) <= published[cell] * (1 + 1e-3)
+
+
+def test_trace_median_ignores_a_minority_of_penalties():
+    """The trace's median of a population with penalised and infinite
+    members is that of its finite values, where the mean is the penalty's;
+    with no finite value both are 0."""
+    from pidjax.optim.ga import GAState, _trace
+
+    def traced(fitness):
+        fitness = jnp.asarray(fitness)
+        return _trace(
+            GAState(jnp.zeros((fitness.size, 3)), fitness, jnp.zeros(3), jnp.min(fitness), jnp.ones((), jnp.int32))
+        )
+
+    trace = traced([1.0, 2.0, 3.0, pidjax.UNSTABLE_PENALTY, jnp.inf])
+    assert float(trace.median) == 2.5 and float(trace.mean) > 1e9
+    empty = traced([jnp.inf, jnp.nan])
+    assert float(empty.median) == 0.0 and float(empty.mean) == 0.0

@@ -4,13 +4,12 @@ gains beside the measures, the index of the folder, and the convention for
 a time that did not happen within the horizon."""
 
 import csv
-import itertools
 import json
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from matplotlib.transforms import Bbox
+from figures import assert_readable
 
 from pidjax import INDEX_NAMES, paper
 from pidjax.studies import paper_beyond as beyond
@@ -97,48 +96,12 @@ FIGURES = [f"figure{n}{p}.png" for n in (3, 4) for p in "abcde"] + [
 ]
 
 
-def _labelled(ax, which):
-    """Whether ``ax`` or an axes sharing that axis with it has a label."""
-    shared = ax.get_shared_x_axes() if which == "x" else ax.get_shared_y_axes()
-    return any(getattr(other, f"get_{which}label")() for other in shared.get_siblings(ax) if other.axison)
-
-
-def _overlap(first: Bbox, second: Bbox) -> bool:
-    meet = Bbox.intersection(first, second)
-    return meet is not None and meet.width > 0.5 and meet.height > 0.5
-
-
 def test_every_figure_is_labelled_and_nothing_overlaps():
-    """Every axes of every figure has an x and a y label (its own or that of
-    an axes it shares the axis with) unless it is given over to a legend;
-    no two of the figure's titles, axis labels and legends overlap, nor do
-    two axes' extents with their tick labels."""
+    """Every figure readable (see ``figures.assert_readable``)."""
     figures = _all_figures()
     assert sorted(figures) == sorted(FIGURES)
     for name, fig in figures.items():
-        fig.canvas.draw()
-        renderer = fig.canvas.get_renderer()
-        texts, extents = [], []
-        for k, ax in enumerate(fig.axes):
-            extents.append((f"axes {k}", ax.get_tightbbox(renderer)))
-            if not ax.axison:
-                assert ax.get_legend() is not None, f"{name}: axes {k} is neither drawn nor a legend"
-                texts.append((f"legend of axes {k}", ax.get_legend().get_window_extent(renderer)))
-                continue
-            assert _labelled(ax, "x") and _labelled(ax, "y"), f"{name}: axes {k} lacks an axis label"
-            for part in (ax.title, ax.xaxis.label, ax.yaxis.label):
-                if part.get_text():
-                    texts.append((f"axes {k} {part.get_text()!r}", part.get_window_extent(renderer)))
-        if fig._suptitle is not None:
-            texts.append(("suptitle", fig._suptitle.get_window_extent(renderer)))
-            extents.append(("suptitle", texts[-1][1]))
-        for k, legend in enumerate(fig.legends):
-            texts.append((f"figure legend {k}", legend.get_window_extent(renderer)))
-            extents.append(texts[-1])
-        for (a, box_a), (b, box_b) in itertools.chain(
-            itertools.combinations(texts, 2), itertools.combinations(extents, 2)
-        ):
-            assert not _overlap(box_a, box_b), f"{name}: {a} overlaps {b}"
+        assert_readable(name, fig)
 
 
 def test_figures_keep_the_real_data_in_range_and_say_what_is_missing():
