@@ -14,10 +14,11 @@ flip.
    sampling (dt 0.01 s, horizon 15 s), and one factor changed at a time
    (dt 0.001 s; horizon 100 s). The float32 speed-up is the ratio of the
    median wall times of repeated calls after compilation (a batch this
-   small runs on one core, below pidjax's thread split). Beside the worst
-   error over all stable controllers, the worst over those with Ms <= 3.
+   small runs on one core, below pidjax's thread split).
 2. ``evaluate`` on an SOPDT(1, 1, 0.5, 0.1) and an IPDT(1, 0.1), default sampling.
 3. ``evaluate(response="load")`` on FOPDT(1, 1, 0.1), exact delay.
+   In 1 to 3, beside the worst error over all stable controllers, the worst
+   over those with Ms <= 3.
 4. ``step_metrics`` (overshoot in percentage points, times in seconds and
    samples) and ``margins`` (gain and phase margin, Ms), exact delay, the
    four delays together.
@@ -174,7 +175,7 @@ def index_row(what, setting, plant, model, rng, args, response="setpoint", **sam
     errors = errors[:, both_stable]
     at = pidjax.INDEX_NAMES[int(np.argmax(errors.max(axis=1)))].upper()
     flips = int(np.sum(stable64 != stable32))
-    # Ms does not depend on the sampling: one program per delay model.
+    # Ms does not depend on the sampling: the loop's delay model alone.
     ms = np.asarray(pidjax.margins(gains.astype(np.float64), plant, loop=pidjax.Loop(loop.delay_model)).ms)
     ms = ms[both_stable]
     # Each row's programs are its own: freed, as the hundreds of them had

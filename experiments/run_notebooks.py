@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import subprocess
 import sys
@@ -70,12 +71,17 @@ def main():
     ]
     for name in args.notebooks:
         load = load_average()
+        # Without a compilation cache, whatever the caller's environment.
+        environment = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
         done = subprocess.run(
             [sys.executable, __file__, name, "--one", "--output", str(args.output)],
-            check=True,
-            capture_output=True,
+            stdout=subprocess.PIPE,
             text=True,
+            env=environment,
         )
+        if done.returncode:
+            # The cell's traceback went to stderr, which is the caller's.
+            sys.exit(f"{name}.ipynb failed (exit status {done.returncode})")
         result = json.loads(done.stdout.strip().splitlines()[-1])
         cells = ", ".join(f"{s:.1f}" for s in result["cells_s"])
         rows.append(f"| {name} | {result['total_s']:.1f} | {cells} | {result['figures']} | {load} |")

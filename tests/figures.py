@@ -58,5 +58,7 @@ def assert_readable(name, fig):
         extents.append(texts[-1])
     for what, box in texts + extents + legends:
         assert _inside(box, fig.bbox), f"{name}: {what} is cut off at the figure's edge"
-    for (a, box_a), (b, box_b) in itertools.chain(itertools.combinations(texts, 2), itertools.combinations(extents, 2)):
+    for (a, box_a), (b, box_b) in itertools.chain(
+        itertools.combinations(texts + legends, 2), itertools.combinations(extents, 2)
+    ):
         assert not _overlap(box_a, box_b), f"{name}: {a} overlaps {b}"

@@ -96,8 +96,8 @@ class GAState(NamedTuple):
 
 class GATrace(NamedTuple):
     """Per generation (GAOT's traceInfo): the best value so far, and the mean
-    and standard deviation of the population's finite values; then their
-    median, which a few penalised members (an unstable controller's
+    and standard deviation of the population's finite values; then, not in
+    GAOT, their median, which a few penalised members (an unstable controller's
     :data:`pidjax.UNSTABLE_PENALTY`) leave where the rest of the population
     is, as long as fewer than half of the members carry a penalty."""
 

@@ -79,7 +79,13 @@ class Checkpoint:
             raise ValueError(f"checkpoint must be a folder; {str(self.folder)!r} is a file")
         self.manifest = {"format": FORMAT, "fingerprint": digest, "chunks": chunks, "runs": runs}
         path = self.folder / MANIFEST
-        if path.exists() and json.loads(path.read_text()) != self.manifest:
+        found = json.loads(path.read_text()) if path.exists() else self.manifest
+        if found.get("format") != FORMAT:
+            raise ValueError(
+                f"checkpoint {str(self.folder)!r} was written in checkpoint format {found.get('format')!r}, "
+                f"this pidjax writes format {FORMAT}; give a new folder, or delete this one to start over"
+            )
+        if found != self.manifest:
             raise ValueError(
                 f"checkpoint {str(self.folder)!r} holds another sweep (different settings, grid or chunk); "
                 "give a new folder, or delete this one to start over"

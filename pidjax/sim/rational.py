@@ -150,8 +150,8 @@ def _deviation_setup(g, p, o, cfg: LoopConfig):
     every step's map, about one rounding unit of the state, accumulates
     over the slowest mode's time constant and floors the settled error
     (float64: near 1e-13, ITAE's largest term for a load step at
-    L = 0.001, whose ITAE is about 1e-8; float32: near 1e-6, which had made
-    the worst ITAE at L = 0.01 87 % too large). Without an equilibrium (no
+    L = 0.001, whose ITAE is about 1e-8; float32: near 1e-6, which had put
+    the worst index at L = 0.01, an ITSE, 87 % off). Without an equilibrium (no
     integral action: ``F`` singular) the basis stays as it is.
     """
     loop, augmented, error_row, control_row = _rational_setup(g, p, o, cfg)

@@ -4,7 +4,8 @@ In float32 a loop simulated in absolute coordinates settles with a bias of
 about 1e-7 that the time-weighted indices integrate over the horizon (the
 true dead time's ITAE at L = 0.01 is off by several percent); the integrals
 of the rational models, which integrate the deviation from the equilibrium,
-are within 1e-4 but for ITAE at the smallest delays (7e-4 at a tuned optimum;
+are within about 1e-4 for controllers with Ms <= 3 at the default sampling,
+but for ITAE at the smallest delays (7e-4 at a tuned optimum;
 experiments/float32_safety.py measures where float32 is safe). So pidjax
 computes in float64 even with
 ``jax_enable_x64`` off, unless the gains are float32 (or the call is traced

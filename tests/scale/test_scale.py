@@ -64,14 +64,19 @@ def _search(**changes):
 
 
 def test_checkpoint_of_another_sweep_and_bad_chunks(tmp_path):
-    """A folder holding another sweep's chunks, a file as the folder and a
-    bad chunk raise ValueError before anything runs."""
+    """A folder holding another sweep's chunks, or an older checkpoint
+    format's, a file as the folder and a bad chunk raise ValueError before
+    anything runs."""
     folder = tmp_path / "checkpoint"
     pidjax.sweep([0.1], ["IAE"], 1, chunk=1, checkpoint=folder, **SMALL)
     with pytest.raises(ValueError, match="holds another sweep"):
         pidjax.sweep([0.2], ["IAE"], 1, chunk=1, checkpoint=folder, **SMALL)
     with pytest.raises(ValueError, match="holds another sweep"):
         pidjax.sweep([0.1], ["IAE"], 1, chunk=1, checkpoint=folder, **_search(generations=5))
+    manifest = folder / "manifest.json"
+    manifest.write_text(manifest.read_text().replace('"format": 2', '"format": 1'))
+    with pytest.raises(ValueError, match="written in checkpoint format 1, this pidjax writes format 2"):
+        pidjax.sweep([0.1], ["IAE"], 1, chunk=1, checkpoint=folder, **SMALL)
     (tmp_path / "file").write_text("")
     with pytest.raises(ValueError, match="checkpoint must be a folder"):
         pidjax.sweep([0.1], ["IAE"], 1, checkpoint=tmp_path / "file", **SMALL)
