@@ -56,6 +56,13 @@ def test_bad_input_exits_with_message(argv, capsys):
     assert "pidjax: error:" in capsys.readouterr().err
 
 
+def test_nan_delay_is_one_line_naming_the_field(capsys):
+    """A NaN delay is refused in one line, once, not once per member of the
+    broadcast batch."""
+    assert main(["evaluate", "--delay", "nan", "--gains", "1,1,1"]) == 2
+    assert capsys.readouterr().err.strip() == "pidjax: error: FOPDT.delay must be finite; got nan"
+
+
 GA_ARGS = ["--delay-model", "dfr2", "--convention", "paper", "--population", "12", "--generations", "6"]
 GA_ARGS += ["--refine-steps", "4", "--no-progress"]
 
