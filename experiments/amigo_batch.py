@@ -21,8 +21,8 @@ the tuned, AMIGO and SIMC controllers and the ratios tuned / rule, the
 median ratios per family, a figure of the ratios, and the wall time of the
 whole batch (cold: compilation included).
 
-    python experiments/amigo_batch.py [--quick] [--families P1,P4] [--population 100]
-        [--generations 300] [--steps 200] [--out amigo-results]
+    python experiments/amigo_batch.py [--quick] [--families P1,P4] [--processes 'P1 T=0.3,P1 T=0.5']
+        [--population 100] [--generations 300] [--steps 200] [--out amigo-results]
 
 The search is the library's default (GA 100 x 300, then 200 refinement
 steps) unless the options say otherwise.
@@ -103,12 +103,19 @@ def main():
     parser.add_argument("--generations", type=int, default=pidjax.GA.generations)
     parser.add_argument("--steps", type=int, default=pidjax.Refine.steps, help="refinement steps")
     parser.add_argument("--families", help="comma-separated families (P1 ... P9); default all")
+    parser.add_argument("--processes", help="comma-separated processes by label, e.g. 'P1 T=0.3,P1 T=0.5'")
     parser.add_argument("--out", default="amigo-results")
     args = parser.parse_args()
     batch = pidjax.benchmarks.amigo_batch()
     if args.families:
         keep = set(args.families.split(","))
         batch = {label: plant for label, plant in batch.items() if label.split()[0] in keep}
+    if args.processes:
+        wanted = args.processes.split(",")
+        unknown = [label for label in wanted if label not in batch]
+        if unknown:
+            raise SystemExit(f"--processes: no process {unknown[0]!r} in the batch; labels read like 'P1 T=0.3'")
+        batch = {label: batch[label] for label in wanted}
     started = time.perf_counter()
     # One call for the whole batch: one compilation, not one per order.
     _, tu = pidjax.ultimate(pidjax.stack(list(batch.values())))

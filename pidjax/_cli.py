@@ -158,12 +158,7 @@ def _evaluate(args):
     if gains.shape != (3,):
         raise ValueError(f"--gains must be three numbers Kp,Ki,Kd; got {args.gains!r}")
     plant, _ = _plant(args)
-    options = None
-    if args.filter_time is not None:
-        from pidjax.models.controller import PIDOptions
-
-        options = PIDOptions(filter_time=args.filter_time)
-    rows = _report(gains[None], plant, _loop(args, options=options))
+    rows = _report(gains[None], plant, _loop(args, options=_options(args)))
     if args.json:
         print(json.dumps(rows[0], indent=2))
     else:
@@ -535,6 +530,7 @@ def _parser():
     ev.add_argument("--gains", required=True, help="Kp,Ki,Kd")
     _plant_flags(ev)
     ev.add_argument("--filter-time", type=float, help="derivative filter time constant (default: ideal)")
+    ev.add_argument("--output-limits", type=float, nargs=2, metavar=("U_MIN", "U_MAX"), help="actuator limits")
     ev.add_argument("--dt", type=float, default=0.01)
     ev.add_argument("--horizon", type=float, default=15.0)
     _loop_flags(ev, "exact", "integral")

@@ -308,3 +308,99 @@ def linear_dead_time_reference(gains, num, den, delay, horizon, steps_per_delay,
         np.add.at(itae, rows, timed.sum(axis=1) - old_itae)
     integrals.update(iae=iae, itae=itae)
     return time, y, integrals
+
+
+def sampled_limited_reference(gains, plant, delay, h, n_steps, limits, filter_time, tracking_time=None, load=False):
+    """The sampled-data PID with actuator limits (the definition in
+    ``pidjax.sim.digital``) on the rational plant ``(A, B, C, D)`` behind a
+    true dead time ``delay``, written out step by step: ``(y, integrals)``
+    with ``y`` the output read at each step's start and the integrals (ISE,
+    IAE, ITAE, ITSE) of the continuous output over ``n_steps`` steps.
+
+    Each step holds the controller's output; the plant receives it
+    ``delay`` later, so its input changes a fraction of a step into the
+    step, where the output ``C x + D v`` jumps. Where no whole step
+    separates them the loop is algebraic: ``w = A - g sat(w)`` is solved by
+    bisection. Between steps the plant is propagated by scipy's matrix
+    exponential, and each part of a step is integrated by Simpson's rule on
+    128 panels (``|e|`` split at its sign changes by linear interpolation):
+    nothing here is shared with pidjax's kernel. ``tracking_time`` is the
+    back-calculation's (``None``: clamping).
+    """
+    import scipy.linalg
+
+    a, b, c, d = (np.atleast_2d(np.asarray(m, float)) for m in plant)
+    b, c, d = b[:, 0], c[0], float(d[0, 0])
+    n = a.shape[0]
+    kp, ki, kd = (float(v) for v in gains)
+    low, high = limits
+    level = 0.0 if load else 1.0
+    ratio = delay / h
+    whole = math.floor(ratio + 1e-9)
+    fraction = max(ratio - whole, 0.0) if abs(ratio - round(ratio)) > 1e-9 else 0.0
+    ahead = whole + (fraction > 0)
+    decay = filter_time / (filter_time + h)
+    slope = kd / (filter_time + h)
+
+    def propagation(tau):
+        z = np.zeros((n + 1, n + 1))
+        z[:n, :n], z[:n, n] = a * tau, b * tau
+        e = scipy.linalg.expm(z)
+        return e[:n, :n], e[:n, n]
+
+    panels = 128
+    parts = [(fraction * h, 0.0), ((1.0 - fraction) * h, fraction * h)]
+    nodes = [[propagation(length * s) for s in np.linspace(0.0, 1.0, panels + 1)] for length, _ in parts]
+    weights = np.ones(panels + 1)
+    weights[1:-1:2], weights[2:-1:2] = 4.0, 2.0
+
+    def part_sums(x, v, length, start, part_nodes):
+        if length <= 0:
+            return np.zeros(4), x
+        e = np.array([level - (c @ (phi @ x + gamma * v) + d * v) for phi, gamma in part_nodes])
+        t = start + length * np.linspace(0.0, 1.0, panels + 1)
+        w = weights * length / (3 * panels)
+        ise, itse = w @ e**2, w @ (t * e**2)
+        # |e| by trapezoids split at the sign changes: second order in the panel.
+        f, g = e[:-1], e[1:]
+        cross = f * g < 0
+        root = np.where(cross, f / np.where(cross, f - g, 1.0), 0.0)
+        width = length / panels
+        tf, tg = t[:-1] * np.abs(f), t[1:] * np.abs(g)
+        iae = 0.5 * width * np.where(cross, np.abs(f) * root + np.abs(g) * (1 - root), np.abs(f) + np.abs(g))
+        itae = 0.5 * width * np.where(cross, tf * root + tg * (1 - root), tf + tg)
+        phi, gamma = part_nodes[-1]
+        return np.array([ise, iae.sum(), itae.sum(), itse]), phi @ x + gamma * v
+
+    inputs = {}
+    x = np.zeros(n)
+    integral = derivative = previous = 0.0
+    outputs, sums = [], np.zeros(4)
+    for k in range(n_steps):
+        known = c @ x + d * (inputs.get(k - ahead, 0.0) if ahead else 1.0 - level)
+        drive = kp * level + integral + decay * derivative + slope * (level - previous) - (kp + slope) * known
+        gain = (kp + slope) * d if ahead == 0 else 0.0
+        span = abs(gain) * max(abs(low), abs(high)) + 1.0
+        lo, hi = drive - span, drive + span
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if mid + gain * min(max(mid, low), high) < drive else (lo, mid)
+        w = 0.5 * (lo + hi)
+        u = min(max(w, low), high)
+        y = known + (d * u if ahead == 0 else 0.0)
+        error = level - y
+        derivative = decay * derivative + slope * ((level - y) - previous)
+        previous = level - y
+        inputs[k] = u + 1.0 - level
+        if tracking_time is None:
+            pushing = u != w and np.sign(ki * error) == np.sign(w - u)
+            integral += 0.0 if pushing else h * ki * error
+        else:
+            integral += h * (ki * error + (u - w) / tracking_time)
+        outputs.append(y)
+        start = k * h
+        v_old, v_new = inputs.get(k - whole - 1, 0.0), inputs.get(k - whole, 0.0)
+        first, x = part_sums(x, v_old, parts[0][0], start, nodes[0])
+        second, x = part_sums(x, v_new, parts[1][0], start + parts[1][1], nodes[1])
+        sums += first + second
+    return np.array(outputs), dict(zip(("ise", "iae", "itae", "itse"), sums, strict=True))

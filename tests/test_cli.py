@@ -213,3 +213,19 @@ def test_evaluate_a_transfer_function(capsys):
     np.testing.assert_allclose(row["itae"], float(expected.itae), rtol=1e-12)
     assert main(["evaluate", "--num", "1", "--delay", "0.5", "--gains", "1,0.5,0.8"]) == 2
     assert "--num and --den go together" in capsys.readouterr().err
+
+
+def test_evaluate_a_proper_plant_with_limits(capsys):
+    """``--filter-time`` and ``--output-limits`` on a plant with a direct
+    term: the library's sampled-data loop (1e-12)."""
+    import numpy as np
+
+    import pidjax
+
+    argv = ["evaluate", "--num", "0.2,0.5,1,1", "--den", "1,3,3,1", "--delay", "0.5", "--gains", "1,0.5,0.1"]
+    assert main([*argv, "--filter-time", "0.05", "--output-limits", "-1", "2", "--json"]) == 0
+    row = json.loads(capsys.readouterr().out)
+    options = pidjax.PIDOptions(filter_time=0.05, output_limits=(-1.0, 2.0))
+    plant = pidjax.TransferFunction([0.2, 0.5, 1.0, 1.0], [1.0, 3.0, 3.0, 1.0], 0.5)
+    expected = pidjax.evaluate(np.array([1.0, 0.5, 0.1]), plant, loop=pidjax.Loop(options=options))
+    np.testing.assert_allclose(row["iae"], float(expected.iae), rtol=1e-12)

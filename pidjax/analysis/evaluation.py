@@ -188,8 +188,7 @@ def _check_options(options):
 
 def check_direct_term(plant, options: PIDOptions):
     """ValueError where a plant's direct term meets a controller that cannot
-    take it: an ideal derivative (the loop ``Kd s D`` is improper) or the
-    sampled-data kernel of the output limits (not built for it). A traced
+    take it: an ideal derivative (the loop ``Kd s D`` is improper). A traced
     direct term cannot be checked: the callers that trace one check the
     concrete plant first."""
     if not has_direct_term(plant, traced=False):
@@ -198,11 +197,6 @@ def check_direct_term(plant, options: PIDOptions):
         raise ValueError(
             "plant has a direct term D != 0 (a proper plant): with an ideal derivative the loop Kd s D is "
             "improper; give the derivative a filter, options.filter_time > 0 (--filter-time)"
-        )
-    if options.has_limits:
-        raise ValueError(
-            "plant has a direct term D != 0: options.output_limits (the sampled-data kernel) is not available "
-            "for a proper plant; leave output_limits None, or replace D by D / (tau s + 1), tau well below the delay"
         )
 
 

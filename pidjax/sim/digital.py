@@ -1,7 +1,18 @@
 """The sampled-data kernel: actuator limits. The PID runs as a sampled-data
 controller at the internal step with zero-order hold (backward-difference
 derivative, forward-Euler integral with anti-windup); the plant and the
-delay, exact or rational, are integrated exactly between steps."""
+delay, exact or rational, are integrated exactly between steps.
+
+A plant with a direct term ``D`` (``cfg.direct``) passes the held input
+straight to the output, ``y = C x + D v``: the controller reads the output
+as the plant gives it from the step's start on (its right limit), which
+holds the input that arrives there. Where that is the controller's own
+output (no whole step of delay: a rational delay model, or none), the
+sampled loop is algebraic, ``w = A - g sat(w)`` with ``g = D (Kp + Kd /
+(filter_time + h))``, and has one solution while ``1 + g > 0``: ``u =
+clip(A / (1 + g))``; else the loop is ill posed and flagged as diverged.
+The output then jumps where the input changes inside a step, so the
+integrals take the step's two parts separately."""
 
 from __future__ import annotations
 
@@ -62,8 +73,7 @@ def _digital_plant(p, cfg: LoopConfig, h):
     fraction of a step into it, where the delay is not a whole number of
     steps), the output row, the whole steps of the delay and, with the
     integrals, the rows of ``int y`` and ``int s y``."""
-    # A direct term is refused for this kernel (check_direct_term).
-    a_p, b_p, c_p, _ = delayed_plant(p, cfg.delay_model, cfg.pade_order)
+    a_p, b_p, c_p, d_p = delayed_plant(p, cfg.delay_model, cfg.pade_order)
     if cfg.delay_model == "exact":
         ratio = _fractional_delay(p.delay, h, a_p.dtype)
     else:
@@ -71,10 +81,17 @@ def _digital_plant(p, cfg: LoopConfig, h):
     whole = jnp.floor(ratio)
     fraction = ratio - whole
     phi, _ = _zoh(a_p, b_p, h)
-    _, gamma_first = _zoh(a_p, b_p, fraction * h)
+    phi_first, gamma_first = _zoh(a_p, b_p, fraction * h)
     phi_second, gamma_second = _zoh(a_p, b_p, (1.0 - fraction) * h)
     rows = None
-    if cfg.integrals:
+    if cfg.integrals and cfg.direct:
+        # int y and int s y of each part of the step, in (x at its start, its
+        # input): the output jumps between them.
+        rows = (
+            jnp.stack(_output_integrals(a_p, b_p, c_p, fraction * h)),
+            jnp.stack(_output_integrals(a_p, b_p, c_p, (1.0 - fraction) * h)),
+        )
+    elif cfg.integrals:
         # int y and int s y over a step in (x0, v_old, v_new - v_old):
         # the input is v_old throughout, plus the change from fraction h on.
         whole_first, whole_moment = _output_integrals(a_p, b_p, c_p, h)
@@ -82,7 +99,21 @@ def _digital_plant(p, cfg: LoopConfig, h):
         late_first, late_moment = _output_integrals(a_p, b_p, c_p, tau)
         late = jnp.stack([late_first[-1], fraction * h * late_first[-1] + late_moment[-1]])
         rows = (jnp.stack([whole_first, whole_moment]), late)
-    return phi, phi_second @ gamma_first, gamma_second, c_p, whole.astype(jnp.int32), rows
+    direct = None
+    if cfg.direct:
+        direct = _DirectTerm(d_p, fraction, phi_first, gamma_first)
+    return phi, phi_second @ gamma_first, gamma_second, c_p, whole.astype(jnp.int32), rows, direct
+
+
+class _DirectTerm(NamedTuple):
+    """What a plant's direct term adds to one member's step: ``D`` (times
+    the delay approximant's), where in the step the input changes, and the
+    step's first part (to the change), whose end state the integrals need."""
+
+    d: jnp.ndarray
+    fraction: jnp.ndarray
+    phi_first: jnp.ndarray
+    gamma_first: jnp.ndarray
 
 
 def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
@@ -91,7 +122,7 @@ def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     h = cfg.dt / cfg.substeps
     level = setpoint_level(cfg)
 
-    phi, gamma_old, gamma_new, c_p, whole, rows = _map(partial(_digital_plant, cfg=cfg, h=h), plant)
+    phi, gamma_old, gamma_new, c_p, whole, rows, direct = _map(partial(_digital_plant, cfg=cfg, h=h), plant)
     dtype = gains.dtype
     kp, ki, kd = gains[:, 0], gains[:, 1], gains[:, 2]
     b, c = _options(opts, dtype)
@@ -109,16 +140,44 @@ def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         )
         tracking = jnp.maximum(tracking, h)
     nb = cfg.buffer_length
+    ill_posed = jnp.zeros(batch, bool)
+    if cfg.direct:
+        # The input the plant holds from a step's start arrived ceil(ratio)
+        # steps earlier; none (the controller's own output): algebraic.
+        ahead = whole + (direct.fraction > 0)
+        algebraic = ahead == 0
+        loop_gain = jnp.where(algebraic, (kp + slope_gain) * direct.d, 0.0)
+        ill_posed = ~(1.0 + loop_gain > 0)
+        solve_scale = 1.0 / jnp.where(ill_posed, 1.0, 1.0 + loop_gain)
+
+    def direct_control(carry: _DigitalCarry):
+        """The output read at the step's start and the controller's output,
+        the algebraic loop solved where the plant passes that output on."""
+        held = jnp.where(algebraic, 1.0 - level, _read(carry.buffer, (carry.step - ahead) % nb))
+        y_known = dot(c_p, carry.state) + direct.d * held
+        drive = kp * b * level + carry.integral + decay * carry.derivative
+        drive = drive + slope_gain * (c * level - carry.previous_error_c) - (kp + slope_gain) * y_known
+        linear = drive * solve_scale
+        u = jnp.clip(linear, u_min, u_max)
+        y = y_known + jnp.where(algebraic, direct.d * u, 0.0)
+        # Unsaturated, the controller's output is the solution itself (so
+        # that clamping sees no limit); saturated, the drive the limit leaves.
+        return y, u, jnp.where(linear == u, linear, drive - loop_gain * u)
 
     def fine_step(carry: _DigitalCarry):
         k = carry.step
-        y, out_of_bounds = _bounded(dot(c_p, carry.state))
+        if cfg.direct:
+            y, u, unsaturated = direct_control(carry)
+            y, out_of_bounds = _bounded(y)
+        else:
+            y, out_of_bounds = _bounded(dot(c_p, carry.state))
         diverged = carry.diverged | out_of_bounds
         error = level - y
         error_c = c * level - y
         derivative = decay * carry.derivative + slope_gain * (error_c - carry.previous_error_c)
-        unsaturated = kp * (b * level - y) + carry.integral + derivative
-        u = jnp.clip(unsaturated, u_min, u_max)
+        if not cfg.direct:
+            unsaturated = kp * (b * level - y) + carry.integral + derivative
+            u = jnp.clip(unsaturated, u_min, u_max)
         # The load adds to the actuator's output, after its limits.
         buffer = lax.dynamic_update_index_in_dim(carry.buffer, u + (1.0 - level), k % nb, 0)
         v_old = _read(buffer, (k - whole - 1) % nb)
@@ -134,7 +193,11 @@ def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         if cfg.integrals:
             # The last sample's steps run past the horizon: not integrated.
             inside = k < (cfg.n_samples - 1) * cfg.substeps
-            step_sums = _digital_step_sums(rows, carry.state, state, (v_old, v_new), c_p, level, k, h)
+            inputs = (v_old, v_new)
+            if cfg.direct:
+                step_sums = _direct_step_sums(rows, direct, carry.state, state, inputs, c_p, level, k, h)
+            else:
+                step_sums = _digital_step_sums(rows, carry.state, state, inputs, c_p, level, k, h)
             sums = tuple(s + jnp.where(inside, v, 0.0) for s, v in zip(sums, step_sums, strict=True))
         return _DigitalCarry(state, buffer, k + 1, integral, derivative, error_c, diverged, sums), (y, u)
 
@@ -146,7 +209,7 @@ def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         zero,
         zero,
         zero,
-        jnp.zeros(batch, bool),
+        ill_posed,
         (zero, zero, zero, zero) if cfg.integrals else (),
     )
     final, sums, output, control, errors = _sample_loop(fine_step, init, batch, dtype, cfg)
@@ -180,3 +243,41 @@ def _digital_step_sums(rows, state, next_state, inputs, c_p, level, k, h):
     iae, itae = absolute_integrals(e0, e1, integral, moment, start, h)
     ise, itse = squared_integrals(e0, e1, integral, moment, start, h)
     return ise, iae, itae, itse
+
+
+def _direct_step_sums(rows, direct, state, next_state, inputs, c_p, level, k, h):
+    """:func:`_digital_step_sums` for a plant with a direct term: the output
+    ``C x + D v`` jumps where the input changes, a fraction of the step into
+    it, so each part of the step (the first empty where the change is at its
+    start) is integrated on its own, from its one-sided limits."""
+    (first_rows, second_rows), (v_old, v_new) = rows, inputs
+    n = state.shape[0]
+    middle = matvec(direct.phi_first, state) + _column(direct.gamma_first) * v_old
+    first = direct.fraction * h
+    second = h - first
+    start = k.astype(state.dtype) * h
+    parts = (
+        (first_rows, state, v_old, first, start, middle),
+        (second_rows, middle, v_new, second, start + first, next_state),
+    )
+    totals = None
+    for part_rows, begin, v, length, part_start, end in parts:
+
+        def output_integral(i, part_rows=part_rows, begin=begin, v=v, length=length):
+            lifted = _lifted(part_rows[i], 1)
+            plant_part = sum(lifted[j] * begin[j] for j in range(n)) + lifted[n] * v
+            # The direct term's part, D v times length and length^2 / 2.
+            return plant_part + direct.d * v * (length if i == 0 else 0.5 * length * length)
+
+        # An empty part is read over a unit step, its sums then dropped.
+        empty = length <= 0
+        span = jnp.where(empty, 1.0, length)
+        integral = level * length - output_integral(0)
+        moment = 0.5 * level * length * length - output_integral(1)
+        e0 = level - jnp.clip(dot(c_p, begin) + direct.d * v, -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
+        e1 = level - jnp.clip(dot(c_p, end) + direct.d * v, -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
+        iae, itae = absolute_integrals(e0, e1, integral, moment, part_start, span)
+        ise, itse = squared_integrals(e0, e1, integral, moment, part_start, span)
+        part_sums = tuple(jnp.where(empty, 0.0, value) for value in (ise, iae, itae, itse))
+        totals = part_sums if totals is None else tuple(a + b for a, b in zip(totals, part_sums, strict=True))
+    return totals

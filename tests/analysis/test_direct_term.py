@@ -14,8 +14,9 @@ import control
 import jax
 import numpy as np
 import pytest
+import scipy.signal
 from loops import closed_loop, controller_polynomials, delay_polynomials, load_loop, open_loop
-from reference import extrapolated, linear_dead_time_reference, rational_integrals
+from reference import extrapolated, linear_dead_time_reference, rational_integrals, sampled_limited_reference
 
 import pidjax
 
@@ -227,23 +228,93 @@ def test_half_rule_of_lead_lag_plants():
         pidjax.reduce(pidjax.TransferFunction([2.0, 1.0], [1.0, 1.0], 0.5))
 
 
-@pytest.mark.parametrize(
-    "loop, match",
-    [
-        (pidjax.Loop(), "ideal derivative the loop Kd s D is improper"),
-        (pidjax.Loop(options=OPTIONS._replace(output_limits=(-1.0, 1.0))), "output_limits"),
-    ],
-)
-def test_direct_term_refused_where_the_loop_cannot_take_it(loop, match):
+def test_direct_term_refused_with_an_ideal_derivative():
     calls = [
-        lambda: pidjax.evaluate(GAINS[0], PLANT, loop=loop),
-        lambda: pidjax.tune(PLANT, loop=loop, search=pidjax.GA(population=4, generations=2)),
+        lambda: pidjax.evaluate(GAINS[0], PLANT),
+        lambda: pidjax.tune(PLANT, search=pidjax.GA(population=4, generations=2)),
+        lambda: pidjax.Retuner(PLANT, loop=pidjax.Loop(delay_model=pidjax.Pade(2))),
     ]
-    if loop.options is None:
-        calls.append(lambda: pidjax.Retuner(PLANT, loop=pidjax.Loop(delay_model=pidjax.Pade(2))))
     for call in calls:
-        with pytest.raises(ValueError, match=match):
+        with pytest.raises(ValueError, match="ideal derivative the loop Kd s D is improper"):
             call()
+
+
+@pytest.mark.parametrize(
+    "delay, model, antiwindup, response",
+    [
+        (0.5, "exact", "clamping", "setpoint"),
+        (0.503, "exact", "back-calculation", "load"),
+        (0.0, "exact", "clamping", "setpoint"),
+        (0.5, "pade", "back-calculation", "setpoint"),
+    ],
+    ids=["whole-steps", "fraction-load", "no-delay", "pade"],
+)
+def test_limited_loop_matches_a_step_by_step_reference(delay, model, antiwindup, response):
+    """Actuator limits on a proper plant: the sampled-data PID against the
+    same definition written out step by step (tests/reference.py: scipy's
+    matrix exponential, Simpson's rule on 128 panels per part of a step,
+    bisection for the algebraic loop), the limits reached. Behind a delay of
+    a whole number of steps, and of 40.24 steps (the output jumps inside
+    each step, as the delayed input changes); without a delay and on Pade 4
+    (python-control's), where the loop through ``D`` is algebraic. The
+    indices within 1e-7 (measured 1.2e-8), the samples within 1e-12."""
+    dt, substeps, horizon = 0.05, 4, 10.0
+    h = dt / substeps
+    load = response == "load"
+    limits = (-0.8, 0.5) if load else (-0.2, 1.3)
+    tracking = 0.3 if antiwindup == "back-calculation" else None
+    options = OPTIONS._replace(output_limits=limits, antiwindup=antiwindup, tracking_time=tracking)
+    delay_model = pidjax.Exact() if model == "exact" else pidjax.Pade(4)
+    loop = pidjax.Loop(delay_model, dt=dt, horizon=horizon, substeps=substeps, options=options)
+    plant = pidjax.TransferFunction(NUM, DEN, delay)
+    found = pidjax.evaluate(GAINS[1], plant, loop=loop, response=response)
+    trajectory = pidjax.simulate(GAINS[1], plant, loop=loop, response=response)
+    if model == "exact":
+        realisation, reference_delay = scipy.signal.tf2ss(NUM, DEN), delay
+    else:
+        num, den = control.pade(delay, 4)
+        realisation, reference_delay = scipy.signal.tf2ss(np.polymul(NUM, num), np.polymul(DEN, den)), 0.0
+    steps = round(horizon / h)
+    y, expected = sampled_limited_reference(
+        GAINS[1], realisation, reference_delay, h, steps, limits, FILTER, tracking, load
+    )
+    control_output = np.asarray(trajectory.control)
+    assert np.isclose(control_output.max(), limits[1]) or np.isclose(control_output.min(), limits[0])
+    np.testing.assert_allclose(np.asarray(trajectory.output)[:-1], y[::substeps], rtol=0, atol=1e-12)
+    for name in INDICES:
+        np.testing.assert_allclose(float(getattr(found, name)), expected[name], rtol=1e-7, err_msg=name)
+
+
+@pytest.mark.parametrize(
+    "delay, model, response",
+    [(0.503, pidjax.Exact(), "setpoint"), (0.0, pidjax.Exact(), "load"), (0.5, pidjax.Pade(), "load")],
+    ids=["exact", "no-delay", "pade"],
+)
+def test_wide_limits_converge_to_the_linear_loop(delay, model, response):
+    """Limits never reached: as the internal step halves, the sampled-data
+    PID's indices approach the continuous loop's (first order: the error
+    halves, from at most 5.7e-3 at 20 steps per sample, measured)."""
+    plant = pidjax.TransferFunction(NUM, DEN, delay)
+    linear = pidjax.evaluate(GAINS[:3], plant, loop=pidjax.Loop(model, options=OPTIONS), response=response)
+    wide = OPTIONS._replace(output_limits=(-1e9, 1e9))
+    errors = []
+    for substeps in (20, 40):
+        loop = pidjax.Loop(model, options=wide, substeps=substeps)
+        digital = pidjax.evaluate(GAINS[:3], plant, loop=loop, response=response)
+        errors.append(
+            max(np.max(np.abs(np.asarray(getattr(digital, n)) / np.asarray(getattr(linear, n)) - 1)) for n in INDICES)
+        )
+    assert errors[1] < 6e-3 and 1.8 < errors[0] / errors[1] < 2.2
+
+
+def test_an_ill_posed_limited_loop_is_unstable_not_nan():
+    """Without a delay, ``1 + D (Kp + Kd / (filter_time + h)) <= 0`` leaves
+    the sampled loop through ``D = -0.5`` no solution: unstable, penalised."""
+    plant = pidjax.TransferFunction([-0.5, 1.0], [1.0, 1.0], 0.0)
+    loop = pidjax.Loop(options=OPTIONS._replace(output_limits=(-2.0, 2.0)))
+    found = pidjax.evaluate(GAINS[1:3], plant, loop=loop)
+    assert not np.any(np.asarray(found.stable))
+    assert np.all(np.isfinite(np.asarray(found.iae)))
 
 
 @pytest.mark.parametrize(
@@ -257,11 +328,15 @@ def test_a_static_gain_is_refused(plant):
 
 def test_tuned_on_a_proper_plant():
     """A short GA and refinement: a stable controller inside the echo limit
-    (rho < 1), whose reported IAE is the evaluator's."""
+    (rho < 1), whose reported IAE is the evaluator's and, at the optimum the
+    search found, the Runge-Kutta reference's (100 and 200 steps per delay,
+    extrapolated): within 1e-6 (measured 1.7e-8, at rho = 0.73)."""
     loop = pidjax.Loop(options=OPTIONS)
     search = (pidjax.GA(population=24, generations=12), pidjax.Refine(steps=10))
     result = pidjax.tune(PLANT, "IAE", loop=loop, search=search)
     assert result.status == "ok" and result.margins["ms"] < 10.0
     assert 0.2 * (result.gains[0] + result.gains[2] / FILTER) < 1.0
     np.testing.assert_allclose(result.value, float(pidjax.evaluate(result.gains, PLANT, loop=loop).iae), rtol=1e-9)
+    runs = [linear_dead_time_reference(result.gains, NUM, DEN, DELAY, loop.horizon, m, FILTER)[2] for m in (100, 200)]
+    np.testing.assert_allclose(result.value, extrapolated(*runs)["iae"][0], rtol=1e-6)
     jax.clear_caches()
