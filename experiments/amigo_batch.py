@@ -19,7 +19,8 @@ Ms. Setpoint weight 1 for all.
 Prints, and writes to ``--out``: per process the bound, the Ms and IAE of
 the tuned, AMIGO and SIMC controllers and the ratios tuned / rule, the
 median ratios per family, a figure of the ratios, and the wall time of the
-whole batch (cold: compilation included).
+whole batch (cold: compilation included); ``summary.json`` also holds each
+controller's gains on the time-scaled process.
 
     python experiments/amigo_batch.py [--quick] [--families P1,P4] [--processes 'P1 T=0.3,P1 T=0.5']
         [--population 100] [--generations 300] [--steps 200] [--out amigo-results]
@@ -135,10 +136,13 @@ def main():
     search = (pidjax.GA(population=args.population, generations=args.generations), pidjax.Refine(steps=args.steps))
     tables = {response: _tuned(plants, bounds, response, loop, search) for response in ("load", "setpoint")}
 
-    rows = []
+    rows, gains = [], {}
     for k, label in enumerate(labels):
         row = {"process": label, "Tu": periods[label], "ms_bound": bounds[label]}
         load, setpoint = tables["load"][label], tables["setpoint"][label]
+        # Kp, Ki, Kd on the time-scaled process, for checking a tuning afresh.
+        gains[label] = {"load": load.gains, "setpoint": setpoint.gains} | {name: rules[name][k] for name in rules}
+        gains[label] = {name: None if g is None else [float(v) for v in g] for name, g in gains[label].items()}
         row.update(tuned_status=load.status, tuned_ms=(load.margins or {}).get("ms"))
         row.update(tuned_load_iae=load.load["iae"] if load.load else None)
         row.update(tuned_setpoint_ms=(setpoint.margins or {}).get("ms"))
@@ -177,7 +181,7 @@ def main():
     with open(os.path.join(args.out, "families.md"), "w") as handle:
         handle.write(families)
     with open(os.path.join(args.out, "summary.json"), "w") as handle:
-        json.dump({"summary": summary, "rows": rows}, handle, indent=1)
+        json.dump({"summary": summary, "rows": rows, "gains": gains}, handle, indent=1)
     _figure(rows, os.path.join(args.out, "amigo_batch.png"))
     print(table)
     print(families)

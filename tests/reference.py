@@ -310,7 +310,9 @@ def linear_dead_time_reference(gains, num, den, delay, horizon, steps_per_delay,
     return time, y, integrals
 
 
-def sampled_limited_reference(gains, plant, delay, h, n_steps, limits, filter_time, tracking_time=None, load=False):
+def sampled_limited_reference(
+    gains, plant, delay, h, n_steps, limits, filter_time, tracking_time=None, load=False, weights=(1.0, 1.0)
+):
     """The sampled-data PID with actuator limits (the definition in
     ``pidjax.sim.digital``) on the rational plant ``(A, B, C, D)`` behind a
     true dead time ``delay``, written out step by step: ``(y, integrals)``
@@ -325,7 +327,8 @@ def sampled_limited_reference(gains, plant, delay, h, n_steps, limits, filter_ti
     exponential, and each part of a step is integrated by Simpson's rule on
     128 panels (``|e|`` split at its sign changes by linear interpolation):
     nothing here is shared with pidjax's kernel. ``tracking_time`` is the
-    back-calculation's (``None``: clamping).
+    back-calculation's (``None``: clamping); ``weights`` the setpoint's in
+    the proportional and the derivative term, ``(b, c)``.
     """
     import scipy.linalg
 
@@ -334,6 +337,7 @@ def sampled_limited_reference(gains, plant, delay, h, n_steps, limits, filter_ti
     n = a.shape[0]
     kp, ki, kd = (float(v) for v in gains)
     low, high = limits
+    b_weight, c_weight = weights
     level = 0.0 if load else 1.0
     ratio = delay / h
     whole = math.floor(ratio + 1e-9)
@@ -378,7 +382,8 @@ def sampled_limited_reference(gains, plant, delay, h, n_steps, limits, filter_ti
     outputs, sums = [], np.zeros(4)
     for k in range(n_steps):
         known = c @ x + d * (inputs.get(k - ahead, 0.0) if ahead else 1.0 - level)
-        drive = kp * level + integral + decay * derivative + slope * (level - previous) - (kp + slope) * known
+        drive = kp * b_weight * level + integral + decay * derivative + slope * (c_weight * level - previous)
+        drive -= (kp + slope) * known
         gain = (kp + slope) * d if ahead == 0 else 0.0
         span = abs(gain) * max(abs(low), abs(high)) + 1.0
         lo, hi = drive - span, drive + span
@@ -389,8 +394,8 @@ def sampled_limited_reference(gains, plant, delay, h, n_steps, limits, filter_ti
         u = min(max(w, low), high)
         y = known + (d * u if ahead == 0 else 0.0)
         error = level - y
-        derivative = decay * derivative + slope * ((level - y) - previous)
-        previous = level - y
+        derivative = decay * derivative + slope * ((c_weight * level - y) - previous)
+        previous = c_weight * level - y
         inputs[k] = u + 1.0 - level
         if tracking_time is None:
             pushing = u != w and np.sign(ki * error) == np.sign(w - u)

@@ -7,12 +7,13 @@ A plant with a direct term ``D`` (``cfg.direct``) passes the held input
 straight to the output, ``y = C x + D v``: the controller reads the output
 as the plant gives it from the step's start on (its right limit), which
 holds the input that arrives there. Where that is the controller's own
-output (no whole step of delay: a rational delay model, or none), the
-sampled loop is algebraic, ``w = A - g sat(w)`` with ``g = D (Kp + Kd /
-(filter_time + h))``, and has one solution while ``1 + g > 0``: ``u =
-clip(A / (1 + g))``; else the loop is ill posed and flagged as diverged.
-The output then jumps where the input changes inside a step, so the
-integrals take the step's two parts separately."""
+output (no delay: a rational delay model, or ``L = 0``), the sampled loop
+is algebraic, ``w = A - g sat(w)`` with ``g = D (Kp + Kd / (filter_time +
+h))``, and has a unique solution while ``1 + g > 0``: ``u = clip(A / (1 +
+g))``; else the loop is ill posed and flagged as diverged (its verdict is
+otherwise the continuous loop's, see ``pidjax.analysis.evaluation``). The
+output jumps where the input changes inside a step, so the integrals take
+the step's two parts separately."""
 
 from __future__ import annotations
 
@@ -150,19 +151,19 @@ def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         ill_posed = ~(1.0 + loop_gain > 0)
         solve_scale = 1.0 / jnp.where(ill_posed, 1.0, 1.0 + loop_gain)
 
-    def direct_control(carry: _DigitalCarry):
-        """The output read at the step's start and the controller's output,
-        the algebraic loop solved where the plant passes that output on."""
-        held = jnp.where(algebraic, 1.0 - level, _read(carry.buffer, (carry.step - ahead) % nb))
-        y_known = dot(c_p, carry.state) + direct.d * held
-        drive = kp * b * level + carry.integral + decay * carry.derivative
-        drive = drive + slope_gain * (c * level - carry.previous_error_c) - (kp + slope_gain) * y_known
-        linear = drive * solve_scale
-        u = jnp.clip(linear, u_min, u_max)
-        y = y_known + jnp.where(algebraic, direct.d * u, 0.0)
-        # Unsaturated, the controller's output is the solution itself (so
-        # that clamping sees no limit); saturated, the drive the limit leaves.
-        return y, u, jnp.where(linear == u, linear, drive - loop_gain * u)
+        def direct_control(carry: _DigitalCarry):
+            """The output read at the step's start and the controller's output,
+            the algebraic loop solved where the plant passes that output on."""
+            held = jnp.where(algebraic, 1.0 - level, _read(carry.buffer, (carry.step - ahead) % nb))
+            y_known = dot(c_p, carry.state) + direct.d * held
+            drive = kp * b * level + carry.integral + decay * carry.derivative
+            drive = drive + slope_gain * (c * level - carry.previous_error_c) - (kp + slope_gain) * y_known
+            linear = drive * solve_scale
+            u = jnp.clip(linear, u_min, u_max)
+            y = y_known + jnp.where(algebraic, direct.d * u, 0.0)
+            # Unsaturated, the controller's output is the solution itself (so
+            # that clamping sees no limit); saturated, the drive the limit leaves.
+            return y, u, jnp.where(linear == u, linear, drive - loop_gain * u)
 
     def fine_step(carry: _DigitalCarry):
         k = carry.step

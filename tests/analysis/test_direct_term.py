@@ -240,60 +240,70 @@ def test_direct_term_refused_with_an_ideal_derivative():
 
 
 @pytest.mark.parametrize(
-    "delay, model, antiwindup, response",
+    "delays, model, antiwindup, response, weights",
     [
-        (0.5, "exact", "clamping", "setpoint"),
-        (0.503, "exact", "back-calculation", "load"),
-        (0.0, "exact", "clamping", "setpoint"),
-        (0.5, "pade", "back-calculation", "setpoint"),
+        ((0.5, 0.503, 0.0, 0.004), "exact", "clamping", "setpoint", (1.0, 1.0)),
+        ((0.503, 0.0), "exact", "back-calculation", "load", (1.0, 1.0)),
+        ((0.5,), "pade", "back-calculation", "setpoint", (0.6, 0.0)),
     ],
-    ids=["whole-steps", "fraction-load", "no-delay", "pade"],
+    ids=["exact", "load", "pade-3-weights"],
 )
-def test_limited_loop_matches_a_step_by_step_reference(delay, model, antiwindup, response):
+def test_limited_loop_matches_a_step_by_step_reference(delays, model, antiwindup, response, weights):
     """Actuator limits on a proper plant: the sampled-data PID against the
     same definition written out step by step (tests/reference.py: scipy's
     matrix exponential, Simpson's rule on 128 panels per part of a step,
-    bisection for the algebraic loop), the limits reached. Behind a delay of
-    a whole number of steps, and of 40.24 steps (the output jumps inside
-    each step, as the delayed input changes); without a delay and on Pade 4
-    (python-control's), where the loop through ``D`` is algebraic. The
-    indices within 1e-7 (measured 1.2e-8), the samples within 1e-12."""
+    bisection for the algebraic loop), the limits reached. One batch of
+    plants per case, each member checked alone: behind 40 and 40.24 steps of
+    delay (the output jumps inside each step, as the delayed input changes),
+    0.32 of a step (not algebraic) and none (algebraic, ``g = 0.52``); on
+    python-control's Pade 3, whose direct term -1 makes ``g = -0.52``, with
+    setpoint weights ``b = 0.6`` and ``c = 0``. The indices within 1e-7
+    (measured 2.8e-9), the samples within 1e-12 (2.6e-14)."""
     dt, substeps, horizon = 0.05, 4, 10.0
     h = dt / substeps
     load = response == "load"
-    limits = (-0.8, 0.5) if load else (-0.2, 1.3)
+    limits = (-0.8, 0.5) if load else (-0.2, 1.1)
     tracking = 0.3 if antiwindup == "back-calculation" else None
-    options = OPTIONS._replace(output_limits=limits, antiwindup=antiwindup, tracking_time=tracking)
-    delay_model = pidjax.Exact() if model == "exact" else pidjax.Pade(4)
-    loop = pidjax.Loop(delay_model, dt=dt, horizon=horizon, substeps=substeps, options=options)
-    plant = pidjax.TransferFunction(NUM, DEN, delay)
-    found = pidjax.evaluate(GAINS[1], plant, loop=loop, response=response)
-    trajectory = pidjax.simulate(GAINS[1], plant, loop=loop, response=response)
-    if model == "exact":
-        realisation, reference_delay = scipy.signal.tf2ss(NUM, DEN), delay
-    else:
-        num, den = control.pade(delay, 4)
-        realisation, reference_delay = scipy.signal.tf2ss(np.polymul(NUM, num), np.polymul(DEN, den)), 0.0
-    steps = round(horizon / h)
-    y, expected = sampled_limited_reference(
-        GAINS[1], realisation, reference_delay, h, steps, limits, FILTER, tracking, load
+    options = OPTIONS._replace(
+        output_limits=limits,
+        antiwindup=antiwindup,
+        tracking_time=tracking,
+        setpoint_weight=weights[0],
+        derivative_setpoint_weight=weights[1],
     )
-    control_output = np.asarray(trajectory.control)
-    assert np.isclose(control_output.max(), limits[1]) or np.isclose(control_output.min(), limits[0])
-    np.testing.assert_allclose(np.asarray(trajectory.output)[:-1], y[::substeps], rtol=0, atol=1e-12)
-    for name in INDICES:
-        np.testing.assert_allclose(float(getattr(found, name)), expected[name], rtol=1e-7, err_msg=name)
+    delay_model = pidjax.Exact() if model == "exact" else pidjax.Pade(3)
+    loop = pidjax.Loop(delay_model, dt=dt, horizon=horizon, substeps=substeps, options=options)
+    plants = pidjax.stack([pidjax.TransferFunction(NUM, DEN, delay) for delay in delays])
+    found = pidjax.evaluate(GAINS[1], plants, loop=loop, response=response)
+    trajectory = pidjax.simulate(GAINS[1], plants, loop=loop, response=response)
+    steps = round(horizon / h)
+    for k, delay in enumerate(delays):
+        if model == "exact":
+            realisation, reference_delay = scipy.signal.tf2ss(NUM, DEN), delay
+        else:
+            num, den = control.pade(delay, 3)
+            realisation, reference_delay = scipy.signal.tf2ss(np.polymul(NUM, num), np.polymul(DEN, den)), 0.0
+        y, expected = sampled_limited_reference(
+            GAINS[1], realisation, reference_delay, h, steps, limits, FILTER, tracking, load, weights
+        )
+        control_output = np.asarray(trajectory.control)[k]
+        assert np.isclose(control_output.max(), limits[1]) or np.isclose(control_output.min(), limits[0])
+        np.testing.assert_allclose(np.asarray(trajectory.output)[k, :-1], y[::substeps], rtol=0, atol=1e-12)
+        for name in INDICES:
+            value = float(np.asarray(getattr(found, name))[k])
+            np.testing.assert_allclose(value, expected[name], rtol=1e-7, err_msg=f"{name}, delay {delay}")
 
 
 @pytest.mark.parametrize(
     "delay, model, response",
-    [(0.503, pidjax.Exact(), "setpoint"), (0.0, pidjax.Exact(), "load"), (0.5, pidjax.Pade(), "load")],
+    [(0.50312, pidjax.Exact(), "setpoint"), (0.0, pidjax.Exact(), "load"), (0.5, pidjax.Pade(), "load")],
     ids=["exact", "no-delay", "pade"],
 )
 def test_wide_limits_converge_to_the_linear_loop(delay, model, response):
     """Limits never reached: as the internal step halves, the sampled-data
     PID's indices approach the continuous loop's (first order: the error
-    halves, from at most 5.7e-3 at 20 steps per sample, measured)."""
+    halves, from at most 5.7e-3 at 20 steps per sample, measured; the delay
+    of 0.50312 is no whole number of either step)."""
     plant = pidjax.TransferFunction(NUM, DEN, delay)
     linear = pidjax.evaluate(GAINS[:3], plant, loop=pidjax.Loop(model, options=OPTIONS), response=response)
     wide = OPTIONS._replace(output_limits=(-1e9, 1e9))
@@ -308,12 +318,19 @@ def test_wide_limits_converge_to_the_linear_loop(delay, model, response):
 
 
 def test_an_ill_posed_limited_loop_is_unstable_not_nan():
-    """Without a delay, ``1 + D (Kp + Kd / (filter_time + h)) <= 0`` leaves
-    the sampled loop through ``D = -0.5`` no solution: unstable, penalised."""
-    plant = pidjax.TransferFunction([-0.5, 1.0], [1.0, 1.0], 0.0)
-    loop = pidjax.Loop(options=OPTIONS._replace(output_limits=(-2.0, 2.0)))
-    found = pidjax.evaluate(GAINS[1:3], plant, loop=loop)
-    assert not np.any(np.asarray(found.stable))
+    """Without a delay the sampled loop through ``D`` has a unique solution
+    only while ``1 + D (Kp + Kd / (filter_time + h)) > 0``. On ``(0.2 s - 1)
+    / (s + 1)`` with ``Kp = -5.5``, ``Kd = 0.03`` and ``h = 0.02`` that is
+    -0.014, though the continuous loop (``1 + D Kc = 0.02``) is well posed
+    and stable: the limited loop is reported unstable and penalised, its
+    neighbour ``Kp = -4`` (``1 + g = 0.29``) is not."""
+    plant = pidjax.TransferFunction([0.2, -1.0], [1.0, 1.0], 0.0)
+    gains = np.array([[-5.5, -2.0, 0.03], [-4.0, -2.0, 0.03]])
+    linear = pidjax.evaluate(gains, plant, loop=pidjax.Loop(options=OPTIONS, dt=0.02))
+    assert np.all(np.asarray(linear.stable))
+    loop = pidjax.Loop(options=OPTIONS._replace(output_limits=(-20.0, 20.0)), dt=0.02, substeps=1)
+    found = pidjax.evaluate(gains, plant, loop=loop)
+    np.testing.assert_array_equal(np.asarray(found.stable), [False, True])
     assert np.all(np.isfinite(np.asarray(found.iae)))
 
 
