@@ -987,6 +987,17 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
             return jnp.concatenate([jnp.reshape(full, (-1, batch))[:: k.blocks_per_sample], tail])
 
         output, control = samples(outputs[0], last[0]), samples(outputs[1], last[1])
+        if k.equilibrium is not None:
+            # Before its delay nothing has reached the plant: its output is 0,
+            # which the deviation basis gives only to its rounding (the
+            # 0 % level of the rise time would read that residue). The sample
+            # at the delay itself, rounded either way, is kept.
+            delay = jnp.asarray(plant.delay, dtype)
+            if delay.ndim:
+                # One delay per plant, its members consecutive (see plant_groups).
+                delay = jnp.repeat(delay, batch // delay.shape[0])
+            times = jnp.arange(output.shape[0], dtype=dtype)[:, None] * cfg.dt
+            output = jnp.where(times < delay * (1.0 - 1e-6), 0.0, output)
         last_error = k.level - output[-1]
     else:
         output = control = None

@@ -21,11 +21,18 @@ from pidjax.analysis.evaluation import (
 )
 from pidjax.analysis.measures import INDEX_NAMES, UNSTABLE_PENALTY
 from pidjax.analysis.settings import DEFAULT_LOOP, Loop
-from pidjax.models.controller import PIDOptions
 from pidjax.models.delay import DFR2, Exact, Pade
 from pidjax.optim.ga import GAParams, _evolve
-from pidjax.tuning.settings import GA
-from pidjax.tuning.tune import SETPOINT_TARGET, _indices_of, _single, decode, fitness_function, search_box, warm_members
+from pidjax.tuning.settings import GA, Goal
+from pidjax.tuning.tune import (
+    _check_target,
+    _indices_of,
+    _single,
+    decode,
+    fitness_function,
+    search_box,
+    warm_members,
+)
 
 RETUNE_GA = GA(population=40, generations=10)
 """The :class:`Retuner`'s GA by default: a small population, 10 generations
@@ -35,36 +42,37 @@ model and on the true dead time (searched on its Pade surrogate), see the
 documentation's benchmarks, Retuning."""
 
 
-@functools.partial(jax.jit, static_argnames=("config", "loop", "shape"))
-def _generations(key, population, plant, picks, lower, upper, config, loop, shape):
+@functools.partial(jax.jit, static_argnames=("config", "loop", "shape", "target"))
+def _generations(key, population, plant, picks, lower, upper, config, loop, shape, target):
     """``config.generations`` GA generations from ``population`` on ``plant``
     (a batch of one run, as the tuner's); ``shape``: GAOT's selection
-    pressure q and non-uniform shape b."""
-    fitness = fitness_function(plant, picks, loop, "log-time", (), None, SETPOINT_TARGET, None)
+    pressure q and non-uniform shape b; ``target``: the setpoint step's
+    index with the loop's controller options."""
+    fitness = fitness_function(plant, picks, loop, "log-time", (), None, target, None)
     params = GAParams(lower, upper, jnp.full((1,), shape[0]), jnp.full((1,), shape[1]))
     state, _ = _evolve(key[None], params, fitness, config, population[None])
     return state.population[0], state.fitness[0], state.best[0], state.best_fitness[0]
 
 
-@functools.partial(jax.jit, static_argnames=("loop",))
-def _verified(candidates, plant, picks, loop):
+@functools.partial(jax.jit, static_argnames=("loop", "target"))
+def _verified(candidates, plant, picks, loop, target):
     """The best of ``candidates`` (k, 3) by the index on the delivered delay
     model, and that index."""
-    fitness = fitness_function(plant, picks, loop, "log-time", (), None, SETPOINT_TARGET, None)
+    fitness = fitness_function(plant, picks, loop, "log-time", (), None, target, None)
     values = fitness(candidates[None])[0]
     best = jnp.argmin(values)
     return candidates[best], values[best]
 
 
-def _traced_substeps(plant, delay, dt, convention):
+def _traced_substeps(plant, delay, dt, convention, options):
     """Default substeps for a traced delay that may drift down to half the
     first: on the integrals the evaluator's least step of a grid of its own
-    for each delay (see ``_least_member_step``), at half the delay; on the
-    sampled conventions the linear model's nodes, refined as the evaluator
-    refines a delay that is not a whole number of steps (a drifting one
-    rarely is)."""
+    for each delay (see ``_least_member_step``), at half the delay and the
+    plant's and the filter's time scales; on the sampled conventions the
+    linear model's nodes, refined as the evaluator refines a delay that is
+    not a whole number of steps (a drifting one rarely is)."""
     if convention == "integral":
-        least = _least_member_step(None, None, delay / 2, _time_scales(plant, PIDOptions()))
+        least = _least_member_step(None, None, delay / 2, _time_scales(plant, options))
         return math.ceil(dt / least * (1 - 1e-9))
     return UNALIGNED_REFINEMENT * math.ceil(points_per_delay(False) * dt / (delay / 2))
 
@@ -106,9 +114,11 @@ class Retuner:
             fields, ``TransferFunction`` or ``StateSpace``); later ones must be
             of its kind and order.
         index: the index to minimise.
-        loop: as in :func:`pidjax.tune`, for the ideal PID (no options);
-            with ``Exact()`` its ``substeps`` and ``max_delay`` are the traced
-            delay's least step and largest value, see above.
+        loop: as in :func:`pidjax.tune`, its options those of a linear PID
+            (a derivative filter and setpoint weights; no output limits; a
+            plant with a direct term needs the filter); with ``Exact()`` its
+            ``substeps`` and ``max_delay`` are the traced delay's least step
+            and largest value, see above.
         search: the GA (:data:`RETUNE_GA` by default; its encoding must be
             ``"log-time"``): its population and the generations of every
             update after the first, which runs ``first_generations``.
@@ -131,11 +141,14 @@ class Retuner:
         seed: int = 0,
     ):
         first_plant = _single(plant)
-        # The Retuner's PID is ideal, which a plant's direct term makes improper.
-        check_direct_term(first_plant, PIDOptions())
         (self.index,) = _indices_of([index])
-        if not isinstance(loop, Loop) or loop.options is not None:
-            raise ValueError(f"loop must be a pidjax.Loop of the ideal PID (options None); got {loop!r}")
+        if not isinstance(loop, Loop):
+            raise ValueError(f"loop must be a pidjax.Loop; got {loop!r}")
+        if loop.options is not None and loop.options.has_limits:
+            raise ValueError("Retuner: loop.options.output_limits must be None (the Retuner's PID is linear)")
+        self._target = _check_target(Goal(), loop.options)
+        # A plant's direct term needs a derivative filter.
+        check_direct_term(first_plant, self._target.options)
         if not isinstance(search, GA) or search.encoding != "log-time":
             raise ValueError(f"search must be a pidjax.GA of encoding 'log-time'; got {search!r}")
         # Later plants must share the first's realisation's structure (its order), for one compilation.
@@ -154,7 +167,7 @@ class Retuner:
                 raise ValueError(f"Loop.max_delay must be at least the first delay {delay:g}; got {max_delay:g}")
             substeps = loop.substeps
             if substeps is None:
-                substeps = _traced_substeps(first_plant, delay, loop.dt, loop.convention)
+                substeps = _traced_substeps(first_plant, delay, loop.dt, loop.convention, self._target.options)
             loop = dataclasses.replace(loop, substeps=substeps, max_delay=max_delay)
             self.max_delay, self.least_delay = max_delay, loop.dt / substeps
         else:
@@ -206,7 +219,7 @@ class Retuner:
         ``Tuning.gains``, but writable), or None when no stable controller
         was met."""
         single = _single(plant)
-        check_direct_term(single, PIDOptions())
+        check_direct_term(single, self._target.options)
         if jax.tree_util.tree_structure(single) != self._structure:
             raise ValueError(
                 f"plant must be a {self._kind} of the first plant's order, as the first; got {type(plant).__name__}"
@@ -248,10 +261,11 @@ class Retuner:
             config,
             searched,
             self._shape,
+            self._target,
         )
         if self._search is not None:
             candidates = population[jnp.argsort(fitness)[: self._verified]]
-            best, value = _verified(candidates, traced, picks, self._loop)
+            best, value = _verified(candidates, traced, picks, self._loop, self._target)
         self._population, self._fitness = np.asarray(population), np.asarray(fitness)
         value = float(value)
         if value < UNSTABLE_PENALTY:

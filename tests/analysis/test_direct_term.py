@@ -357,3 +357,17 @@ def test_tuned_on_a_proper_plant():
     runs = [linear_dead_time_reference(result.gains, NUM, DEN, DELAY, loop.horizon, m, FILTER)[2] for m in (100, 200)]
     np.testing.assert_allclose(result.value, extrapolated(*runs)["iae"][0], rtol=1e-6)
     jax.clear_caches()
+
+
+def test_retuner_on_a_proper_plant():
+    """The Retuner with a derivative filter follows a proper plant's drifting
+    delay on the true dead time (searched on its Pade surrogate): each
+    update's value is the evaluator's at its gains, inside the echo limit."""
+    loop = pidjax.Loop(options=OPTIONS)
+    retuner = pidjax.Retuner(PLANT, "IAE", loop=loop, first_generations=20)
+    for delay in (DELAY, 0.55):
+        plant = pidjax.TransferFunction(NUM, DEN, delay)
+        update = retuner.update(plant)
+        assert update["gains"] is not None and 0.2 * (update["gains"][0] + update["gains"][2] / FILTER) < 1.0
+        found = pidjax.evaluate(update["gains"], plant, loop=loop)
+        np.testing.assert_allclose(update["value"], float(found.iae), rtol=1e-6)

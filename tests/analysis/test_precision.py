@@ -1,15 +1,13 @@
 """The default precision is the safe one: float64 unless float32 is asked for.
 
-In float32 a loop simulated in absolute coordinates settles with a bias of
-about 1e-7 that the time-weighted indices integrate over the horizon (the
-true dead time's ITAE at L = 0.01 is off by several percent); the integrals
-of the rational models, which integrate the deviation from the equilibrium,
-are within about 1e-4 for controllers with Ms <= 3 at the default sampling,
-but for ITAE at the smallest delays (7e-4 at a tuned optimum;
-experiments/float32_safety.py measures where float32 is safe). So pidjax
-computes in float64 even with
-``jax_enable_x64`` off, unless the gains are float32 (or the call is traced
-in float32), and tuning is float64 unless ``GA(precision="float32")``.
+In float32 every kernel integrates the deviation from the loop's
+equilibrium, so a settled error keeps its digits; the indices are then
+within about 1e-4 of float64 for controllers with Ms <= 3 at the default
+sampling, but for ITAE at the smallest delays (7e-4 at a tuned optimum on
+dfr2; experiments/float32_safety.py measures where float32 is safe). So
+pidjax computes in float64 even with ``jax_enable_x64`` off, unless the
+gains are float32 (or the call is traced in float32), and tuning is float64
+unless ``GA(precision="float32")``.
 """
 
 import dataclasses
@@ -135,3 +133,19 @@ def test_float32_integrals_of_tuned_optima(model, horizon):
     for name in pidjax.INDEX_NAMES:
         tolerance = 1e-3 if name == "itae" else 1e-4
         np.testing.assert_allclose(getattr(single, name), getattr(reference, name), rtol=tolerance, err_msg=name)
+
+
+def test_float32_output_before_the_delay_is_zero():
+    """On the true dead time the float32 output is exactly 0 before the
+    delay, where nothing has reached the plant (the deviation basis alone
+    leaves its rounding there, -1.7e-6, which had moved the 0-95 % rise
+    time's start from 0 to the delay, by 5 s); the step measures then agree
+    with float64 within a sample."""
+    plant = pidjax.FOPDT(1.0, 1.0, 5.0)
+    gains = np.array([[0.63464206, 0.09073598, 0.7210413], [0.3362646, 0.13214417, 0.3792064]], np.float32)
+    narrow = pidjax.FOPDT(*(np.float32(v) for v in plant))
+    output = np.asarray(pidjax.simulate(gains, narrow).output)
+    assert output.dtype == np.float32 and np.all(output[:, :500] == 0.0)
+    wide, single = pidjax.step_metrics(gains.astype(np.float64), plant), pidjax.step_metrics(gains, narrow)
+    for name in ("rise_time", "rise_time_10_90", "settling_time", "peak_time"):
+        np.testing.assert_allclose(np.asarray(getattr(single, name)), getattr(wide, name), rtol=0, atol=0.0101)
