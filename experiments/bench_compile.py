@@ -1,4 +1,5 @@
-"""Cold compile times of the integral kernels, this tree against a git revision.
+"""Cold compile times of the integral kernels, and the evaluator's warm
+throughput, this tree against a git revision.
 
 Each case runs in a fresh process (no compilation cache) and times its first
 call, which is tracing and compilation and one evaluation: ``evaluate`` of
@@ -8,7 +9,11 @@ true dead time at L = 0.1) and the first ``jax.grad`` of the summed ITAE of
 ``tune`` (a GA of 16 x 4 and 50 refinement steps, ITAE, L = 0.1: the GA's,
 the refinement's and the report's programs), with the ``"integral"``
 convention and no compiler flags; ``tune warm`` times a second tuning of the
-same shapes (another seed), which compiles nothing: the run time. With ``--against REV``
+same shapes (another seed), which compiles nothing: the run time.
+``evaluate warm`` times ``evaluate`` of 10 000 controllers on the FOPDT at
+L = 0.1 after a first, compiling call: the median of 5 calls (the
+controllers the Ziegler-Nichols gains of the dfr2 loop, each gain scaled by
+its own factor from U[0.5, 1.2], as in bench_evaluator.py). With ``--against REV``
 the same cases run on that revision's ``pidjax`` too (``git archive`` into
 a temporary folder), the two trees alternating case by case, which goes
 first swapped every round, ``--rounds`` times: medians per tree and their
@@ -41,6 +46,8 @@ CASES = {
     "exact tune L=0.1": ("exact", "0.1", "tune"),
     "dfr2 tune warm": ("dfr2", "0.1", "tune warm"),
     "exact tune warm": ("exact", "0.1", "tune warm"),
+    "dfr2 evaluate warm": ("dfr2", "0.1", "evaluate warm"),
+    "exact evaluate warm": ("exact", "0.1", "evaluate warm"),
 }
 CHILD = """
 import sys, time
@@ -59,6 +66,18 @@ start = time.perf_counter()
 if kind == "evaluate":
     gains = np.ones((128, 1, 3)) * np.array([1.0, 1.0, 0.1])
     jax.block_until_ready(pidjax.evaluate(gains, plant, **settings).itae)
+elif kind == "evaluate warm":
+    # The dfr2 loop's Ziegler-Nichols gains at L = 0.1, as written here.
+    zn = np.array([9.76341, 50.475456, 0.47213128])
+    gains = zn * np.random.default_rng(0).uniform(0.5, 1.2, size=(10_000, 3))
+    jax.block_until_ready(pidjax.evaluate(gains, plant, **settings).itae)
+    times = []
+    for _ in range(5):
+        start = time.perf_counter()
+        jax.block_until_ready(pidjax.evaluate(gains, plant, **settings).itae)
+        times.append(time.perf_counter() - start)
+    print(sorted(times)[2])
+    sys.exit()
 elif kind == "grad":
     gains = jnp.ones((8, 3)) * jnp.array([1.0, 1.0, 0.1])
     jax.block_until_ready(jax.grad(lambda g: jnp.sum(pidjax.evaluate(g, plant, **settings).itae))(gains))
@@ -124,7 +143,10 @@ def main():
         if args.against:
             row.append(f"{medians['this tree', case] / medians[args.against, case]:.2f}")
         rows.append(row)
-    print(f"first calls, medians of {args.rounds} fresh processes (load average at start {load})")
+    print(
+        f"seconds of the first call (of a warm one for 'warm' cases), medians of {args.rounds} fresh processes "
+        f"(load average at start {load})"
+    )
     print(table(headers, rows))
     write_json(
         args.output,

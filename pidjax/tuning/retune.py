@@ -90,8 +90,8 @@ class Retuner:
     With the exact delay model the dead time is traced, which needs a fixed
     least internal step ``dt / substeps`` and a delay buffer: the loop's
     ``substeps``
-    (default for the integrals: 5 internal steps per half the first delay
-    and per plant time constant; each update's delay then takes a grid of
+    (default for the integrals: 5 internal steps per half the first delay,
+    per plant time constant and per filter time; each update's delay then takes a grid of
     its own, ``h = L / floor(L substeps / dt)``, as :func:`pidjax.evaluate`
     gives a traced delay; for the sampled conventions 10 per half the first
     delay, times 4, the evaluator's refinement for a delay that is not a
@@ -145,8 +145,14 @@ class Retuner:
         if not isinstance(loop, Loop):
             raise ValueError(f"loop must be a pidjax.Loop; got {loop!r}")
         if loop.options is not None and loop.options.has_limits:
-            raise ValueError("Retuner: loop.options.output_limits must be None (the Retuner's PID is linear)")
+            limits = loop.options.output_limits
+            raise ValueError(
+                f"loop.options.output_limits must be None for the Retuner (its PID is linear); got {limits}"
+            )
         self._target = _check_target(Goal(), loop.options)
+        # The options are the target's: the static loop holds none (as in tune),
+        # so options given as arrays do not have to hash.
+        loop = dataclasses.replace(loop, options=None)
         # A plant's direct term needs a derivative filter.
         check_direct_term(first_plant, self._target.options)
         if not isinstance(search, GA) or search.encoding != "log-time":

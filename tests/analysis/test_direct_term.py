@@ -15,6 +15,7 @@ import jax
 import numpy as np
 import pytest
 import scipy.signal
+from conftest import compilations
 from loops import closed_loop, controller_polynomials, delay_polynomials, load_loop, open_loop
 from reference import extrapolated, linear_dead_time_reference, rational_integrals, sampled_limited_reference
 
@@ -360,14 +361,23 @@ def test_tuned_on_a_proper_plant():
 
 
 def test_retuner_on_a_proper_plant():
-    """The Retuner with a derivative filter follows a proper plant's drifting
-    delay on the true dead time (searched on its Pade surrogate): each
-    update's value is the evaluator's at its gains, inside the echo limit."""
-    loop = pidjax.Loop(options=OPTIONS)
+    """The Retuner with a derivative filter and a setpoint weight (given as
+    an array) follows a proper plant's drifting delay on the true dead time
+    (searched on its Pade surrogate): each update's value is the
+    evaluator's at its gains, inside the echo limit, and the third update
+    compiles nothing."""
+    loop = pidjax.Loop(options=OPTIONS._replace(setpoint_weight=np.asarray(0.8)))
     retuner = pidjax.Retuner(PLANT, "IAE", loop=loop, first_generations=20)
-    for delay in (DELAY, 0.55):
+    updates = []
+    for delay in (DELAY, 0.55, 0.6):
         plant = pidjax.TransferFunction(NUM, DEN, delay)
-        update = retuner.update(plant)
-        assert update["gains"] is not None and 0.2 * (update["gains"][0] + update["gains"][2] / FILTER) < 1.0
-        found = pidjax.evaluate(update["gains"], plant, loop=loop)
-        np.testing.assert_allclose(update["value"], float(found.iae), rtol=1e-6)
+        if len(updates) < 2:
+            updates.append(retuner.update(plant))
+        else:
+            with compilations() as count:
+                updates.append(retuner.update(plant))
+            assert count[0] == 0
+        gains = updates[-1]["gains"]
+        assert gains is not None and 0.2 * (gains[0] + gains[2] / FILTER) < 1.0
+        found = pidjax.evaluate(gains, plant, loop=loop)
+        np.testing.assert_allclose(updates[-1]["value"], float(found.iae), rtol=1e-6)

@@ -78,7 +78,7 @@ def test_a_setting_checks_itself_when_made(make, message):
         (lambda: pidjax.Retuner(PLANT, loop="paper"), "loop must be a pidjax.Loop"),
         (
             lambda: pidjax.Retuner(PLANT, loop=Loop(options=pidjax.PIDOptions(output_limits=(-1.0, 1.0)))),
-            "Retuner: loop.options.output_limits must be None",
+            "loop.options.output_limits must be None for the Retuner",
         ),
         (lambda: pidjax.Retuner(PLANT, search_model="pade"), re.escape("search_model must be 'auto', None")),
         (lambda: pidjax.Retuner(PLANT, loop=Loop(DFR2()), search_model=Pade()), "search_model needs the loop's"),
