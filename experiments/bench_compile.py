@@ -139,7 +139,7 @@ def main():
     headers = ["case", *(f"{name} s" for name in trees)] + (["ratio"] if args.against else [])
     rows = []
     for case in args.cases:
-        row = [case, *(f"{medians[name, case]:.1f}" for name in trees)]
+        row = [case, *(f"{medians[name, case]:.3g}" for name in trees)]
         if args.against:
             row.append(f"{medians['this tree', case] / medians[args.against, case]:.2f}")
         rows.append(row)
