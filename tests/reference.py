@@ -172,7 +172,9 @@ def reference_nodes(delay, dt=0.01):
     return n + n % 2
 
 
-def linear_dead_time_reference(gains, num, den, delay, horizon, steps_per_delay, filter_time=None, load=False):
+def linear_dead_time_reference(
+    gains, num, den, delay, horizon, steps_per_delay, filter_time=None, load=False, setpoint_weight=1.0
+):
     """The PID loop of any proper plant ``num / den`` (a direct term needs a
     filter) behind a true dead time, by the
     classical Runge-Kutta scheme on a grid that holds the delay: ``(time, y,
@@ -192,6 +194,7 @@ def linear_dead_time_reference(gains, num, den, delay, horizon, steps_per_delay,
     from the right limit at its start to the left limit at its end.
     The integrals: Simpson's rule per step on the same interpolant, ``|e|``
     on 64 trapezoids split at the roots where it changes sign in the step.
+    ``setpoint_weight``: ``b``, the setpoint's weight in the proportional term.
     """
     import scipy.signal
 
@@ -215,7 +218,7 @@ def linear_dead_time_reference(gains, num, den, delay, horizon, steps_per_delay,
 
     def control(state, delayed):
         y = c @ state[:n] + direct * delayed
-        u = kp * (setpoint - y) + ki * state[n]
+        u = kp * (setpoint_weight * setpoint - y) + ki * state[n]
         if filter_time is None:
             u = u - kd * (c @ a @ state[:n])
         else:

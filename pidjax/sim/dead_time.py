@@ -51,11 +51,11 @@ from pidjax.sim.loop import (
     paired,
     per_member_plant,
     plant_groups,
-    residual_tolerance,
     setpoint_level,
     unpaired,
     whole_steps_tolerance,
 )
+from pidjax.sim.loop import equilibrium as rest_point
 from pidjax.sim.quadrature import (
     absolute_integrals,
     squared_integrals,
@@ -584,57 +584,34 @@ class _Equilibrium(NamedTuple):
     shift: jnp.ndarray
 
 
-def _equilibrium_system(loop, ctrl, signals, echoed):
-    """``(sigma's matrix, the matrix and vector of xi)``: ``sigma = S xi + s0``
-    from ``(I - echo) sigma = P xi + echo_constant e_0``, and ``a xi = b``."""
-    count = signals.shape[0]
-    dtype = signals.dtype
-    echo = jnp.zeros((count, count), dtype)
-    for q in echoed:
-        echo = echo.at[0, q].set(ctrl.echo[q])
-    offset = jnp.zeros(count, dtype).at[0].set(ctrl.echo_constant)
-    return jnp.eye(count, dtype=dtype) - echo, jnp.concatenate([signals, offset[:, None]], axis=1)
-
-
 def _member_equilibrium(g, p, o, cfg: LoopConfig, level):
     """``(xi_eq, sigma_eq, shift)`` of one member (see :class:`_Equilibrium`):
     ``F xi + G w + g r = 0`` with ``w = mix sigma + constant`` and the
-    stored signals ``sigma = P xi + echo sigma + echo_constant e_0``.
-
-    Whether the equilibrium is usable is found without a gradient; the
-    system is then solved again with a regular stand-in where it is not
-    (no integral action leaves ``a`` singular), so that neither the value
-    nor the gradient of a member without one sees the singular solve's
-    infinities."""
+    stored signals ``sigma = P xi + echo sigma + echo_constant e_0``, solved
+    in two stages, each by the shared rest-point solve
+    (``pidjax.sim.loop.equilibrium``, which keeps a singular stage, such as
+    no integral action, out of the value and the gradient): first ``sigma =
+    S xi + s0``, then ``xi``. Solved as one system in ``(xi, sigma)`` it is
+    worse conditioned in float32."""
     loop = dead_time_plant(p, o, cfg.has_filter, cfg.load, cfg.direct)
     ctrl = dead_time_controller(g, p, o, cfg.has_filter, cfg.load, cfg.direct)
     signals = dead_time_signals(loop, cfg.has_filter)
-    n = signals.shape[1]
+    count, n = signals.shape
     dtype = signals.dtype
-    echoed = echoed_signals(cfg.has_filter, cfg.direct)
-
-    def solved(loop, ctrl, usable=None):
-        left, right = _equilibrium_system(loop, ctrl, signals, echoed)
-        if usable is not None:
-            left = jnp.where(usable, left, jnp.eye(left.shape[0], dtype=dtype))
-        both = solve(left, right)
-        s, s0 = both[:, :n], both[:, n]
-        a = loop.f_matrix + loop.g_matrix @ ctrl.mix @ s
-        b = -(loop.g_matrix @ (ctrl.mix @ s0 + ctrl.constant) + loop.g_setpoint)
-        if usable is not None:
-            a, b = jnp.where(usable, a, jnp.eye(n, dtype=dtype)), jnp.where(usable, b, 0.0)
-        xi = solve(a, b)
-        return xi, s @ xi + s0, a, b
-
-    xi, sigma, a, b = solved(*lax.stop_gradient((loop, ctrl)))
-    residual = a @ xi - b
-    scale = jnp.max(jnp.abs(a)) * jnp.max(jnp.abs(xi)) + jnp.max(jnp.abs(b))
-    finite = jnp.all(jnp.isfinite(xi)) & jnp.all(jnp.isfinite(sigma))
+    echo = jnp.zeros((count, count), dtype)
+    for q in echoed_signals(cfg.has_filter, cfg.direct):
+        echo = echo.at[0, q].set(ctrl.echo[q])
+    offset = jnp.zeros(count, dtype).at[0].set(ctrl.echo_constant)
+    # (I - echo) [S, s0] = [P, echo_constant e_0].
+    both, regular = rest_point(jnp.eye(count, dtype=dtype) - echo, -jnp.concatenate([signals, offset[:, None]], axis=1))
+    s, s0 = both[:, :n], both[:, n]
+    a = loop.f_matrix + loop.g_matrix @ ctrl.mix @ s
+    b = loop.g_matrix @ (ctrl.mix @ s0 + ctrl.constant) + loop.g_setpoint
+    xi, at_rest = rest_point(a, b)
+    sigma = s @ xi + s0
     # An equilibrium near the state bound (integral action all but absent)
     # would be clipped with the first state: absolute coordinates instead.
-    bounded = jnp.max(jnp.abs(xi)) < 1e-3 * STATE_BOUND
-    usable = finite & bounded & (jnp.max(jnp.abs(residual)) <= residual_tolerance(dtype) * scale)
-    xi, sigma, _, _ = solved(loop, ctrl, usable)
+    usable = regular & at_rest & (lax.stop_gradient(jnp.max(jnp.abs(xi))) < 1e-3 * STATE_BOUND)
     # At rest the integrator's input vanishes: the output is the setpoint
     # exactly, where S xi + s0 carries the solves' round-off.
     sigma = sigma.at[0].set(level)
@@ -992,10 +969,7 @@ def simulate_dead_time(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
             # which the deviation basis gives only to its rounding (the
             # 0 % level of the rise time would read that residue). The sample
             # at the delay itself, rounded either way, is kept.
-            delay = jnp.asarray(plant.delay, dtype)
-            if delay.ndim:
-                # One delay per plant, its members consecutive (see plant_groups).
-                delay = jnp.repeat(delay, batch // delay.shape[0])
+            delay = jnp.asarray(per_member_plant(plant, batch).delay, dtype)
             times = jnp.arange(output.shape[0], dtype=dtype)[:, None] * cfg.dt
             output = jnp.where(times < delay * (1.0 - 1e-6), 0.0, output)
         last_error = k.level - output[-1]

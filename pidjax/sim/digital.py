@@ -252,33 +252,32 @@ def _direct_step_sums(rows, direct, state, next_state, inputs, c_p, level, k, h)
     it, so each part of the step (the first empty where the change is at its
     start) is integrated on its own, from its one-sided limits."""
     (first_rows, second_rows), (v_old, v_new) = rows, inputs
-    n = state.shape[0]
     middle = matvec(direct.phi_first, state) + _column(direct.gamma_first) * v_old
     first = direct.fraction * h
-    second = h - first
     start = k.astype(state.dtype) * h
-    parts = (
-        (first_rows, state, v_old, first, start, middle),
-        (second_rows, middle, v_new, second, start + first, next_state),
-    )
-    totals = None
-    for part_rows, begin, v, length, part_start, end in parts:
+    sums_first = _part_sums(first_rows, direct.d, state, middle, v_old, c_p, level, start, first)
+    sums_second = _part_sums(second_rows, direct.d, middle, next_state, v_new, c_p, level, start + first, h - first)
+    return tuple(a + b for a, b in zip(sums_first, sums_second, strict=True))
 
-        def output_integral(i, part_rows=part_rows, begin=begin, v=v, length=length):
-            lifted = _lifted(part_rows[i], 1)
-            plant_part = sum(lifted[j] * begin[j] for j in range(n)) + lifted[n] * v
-            # The direct term's part, D v times length and length^2 / 2.
-            return plant_part + direct.d * v * (length if i == 0 else 0.5 * length * length)
 
-        # An empty part is read over a unit step, its sums then dropped.
-        empty = length <= 0
-        span = jnp.where(empty, 1.0, length)
-        integral = level * length - output_integral(0)
-        moment = 0.5 * level * length * length - output_integral(1)
-        e0 = level - jnp.clip(dot(c_p, begin) + direct.d * v, -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
-        e1 = level - jnp.clip(dot(c_p, end) + direct.d * v, -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
-        iae, itae = absolute_integrals(e0, e1, integral, moment, part_start, span)
-        ise, itse = squared_integrals(e0, e1, integral, moment, part_start, span)
-        part_sums = tuple(jnp.where(empty, 0.0, value) for value in (ise, iae, itae, itse))
-        totals = part_sums if totals is None else tuple(a + b for a, b in zip(totals, part_sums, strict=True))
-    return totals
+def _part_sums(rows, d, begin, end, v, c_p, level, start, length):
+    """ISE, IAE, ITAE and ITSE over a part of a step of ``length`` under the
+    held input ``v``, from ``begin`` to ``end``: ``rows`` those of ``int y``
+    and ``int s y`` of ``C x`` in ``(begin, v)``, the direct term adding ``D
+    v`` times the length and half its square. An empty part is read over a
+    unit length, its sums dropped."""
+    n = begin.shape[0]
+
+    def output_integral(i, power):
+        lifted = _lifted(rows[i], 1)
+        return sum(lifted[j] * begin[j] for j in range(n)) + lifted[n] * v + d * v * length**power / power
+
+    integral = level * length - output_integral(0, 1)
+    moment = 0.5 * level * length * length - output_integral(1, 2)
+    e0 = level - jnp.clip(dot(c_p, begin) + d * v, -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
+    e1 = level - jnp.clip(dot(c_p, end) + d * v, -DIVERGENCE_BOUND, DIVERGENCE_BOUND)
+    empty = length <= 0
+    span = jnp.where(empty, 1.0, length)
+    iae, itae = absolute_integrals(e0, e1, integral, moment, start, span)
+    ise, itse = squared_integrals(e0, e1, integral, moment, start, span)
+    return tuple(jnp.where(empty, 0.0, value) for value in (ise, iae, itae, itse))
