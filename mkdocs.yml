@@ -23,6 +23,7 @@ nav:
       - "Scale-out: chunks, checkpoints, devices, hosts": guide/scale-out.md
       - Classical rules: guide/rules.md
       - Any linear plant: guide/plants.md
+      - From measured data: guide/identify.md
       - Models and definitions: guide/models.md
   - Discretisation and precision:
       - How the loop is discretised: notes/discretisation.md
@@ -38,6 +39,7 @@ nav:
       - Evaluation: reference/evaluate.md
       - Plants, delay models and controller: reference/models.md
       - Tuning: reference/tuning.md
+      - Identification: reference/identification.md
       - The GA and the refinement: reference/ga.md
       - Rules and the paper's numbers: reference/modules.md
       - "Semi-public: pidjax.internal": reference/internal.md

@@ -23,6 +23,10 @@ from pidjax.analysis.measures import (
 )
 from pidjax.analysis.settings import RESPONSES, Loop
 from pidjax.cache import disable_compilation_cache, enable_compilation_cache
+from pidjax.identification.fit import identify
+from pidjax.identification.result import Identification, load_plant, plant_dict
+from pidjax.identification.structures import MODELS as IDENTIFICATION_MODELS
+from pidjax.identification.structures import Template
 from pidjax.models.controller import PIDOptions
 from pidjax.models.delay import DFR2, Exact, Pade
 from pidjax.models.interop import from_control, to_control
@@ -55,6 +59,8 @@ __all__ = [
     "GAParams",
     "GAState",
     "GATrace",
+    "IDENTIFICATION_MODELS",
+    "Identification",
     "Goal",
     "INDEX_NAMES",
     "IPDT",
@@ -77,6 +83,7 @@ __all__ = [
     "StateSpace",
     "SWEEP_CHUNK",
     "StepMetrics",
+    "Template",
     "SweepTable",
     "Trajectory",
     "TransferFunction",
@@ -89,10 +96,13 @@ __all__ = [
     "evaluate",
     "evolve",
     "from_control",
+    "identify",
     "is_stable",
+    "load_plant",
     "margins",
     "paper",
     "pareto",
+    "plant_dict",
     "reduce",
     "refine",
     "rules",

@@ -1,4 +1,4 @@
-"""Command line: ``pidjax demo``, ``evaluate``, ``tune``, ``sweep`` and ``rules``."""
+"""Command line: ``pidjax demo``, ``evaluate``, ``tune``, ``sweep``, ``rules`` and ``identify``."""
 
 from __future__ import annotations
 
@@ -126,11 +126,23 @@ def _coefficients(text, flag):
 
 
 def _plant(args, delay=None):
-    """The plant of the flags: ``--num`` and ``--den`` (a transfer function),
-    else the FOPDT of ``--gain`` and ``--time-constant``; and its description."""
+    """The plant of the flags: ``--plant`` (a JSON file), ``--num`` and
+    ``--den`` (a transfer function), else the FOPDT of ``--gain`` and
+    ``--time-constant``; and its description."""
     from pidjax import FOPDT, TransferFunction
+    from pidjax.identification.result import load_plant, plant_dict
 
-    delay = args.delay if delay is None else delay
+    if getattr(args, "plant", None) is not None:
+        if args.num is not None or args.den is not None or getattr(args, "delay", None) is not None:
+            raise ValueError(
+                "--plant takes the whole plant, its delay included, from its file: drop --num, --den, --delay"
+            )
+        plant = load_plant(args.plant)
+        fields = ", ".join(f"{k} {v}" for k, v in plant_dict(plant).items() if k != "type")
+        return plant, f"{type(plant).__name__} ({fields}) of {args.plant}"
+    delay = getattr(args, "delay", None) if delay is None else delay
+    if delay is None:
+        raise ValueError("--delay is required: the plant's dead time in seconds (or --plant FILE for a saved plant)")
     if (args.num is None) != (args.den is None):
         raise ValueError("--num and --den go together: the numerator and denominator, highest power first")
     if args.num is not None:
@@ -148,6 +160,11 @@ def _plant_flags(p):
         "denominator's degree, a plant with a direct term (needs --filter-time)",
     )
     p.add_argument("--den", help="transfer-function denominator, highest power first (e.g. 1,3,3,1)")
+    p.add_argument(
+        "--plant",
+        metavar="FILE",
+        help="the plant of a JSON file (as 'pidjax identify --out' writes it), instead of the flags above and --delay",
+    )
 
 
 def _evaluate(args):
@@ -498,6 +515,97 @@ def _paper_command(sub):
     pa.set_defaults(run=_paper)
 
 
+def _read_columns(path, names):
+    """The named columns of a CSV file with a header row, as float arrays."""
+    import csv
+
+    try:
+        with open(path, newline="") as handle:
+            rows = list(csv.reader(handle))
+    except OSError as error:
+        raise ValueError(f"cannot read {path!r}: {error.strerror}") from None
+    if len(rows) < 2:
+        raise ValueError(f"{path!r} must have a header row and then one row per sample")
+    header = [h.strip() for h in rows[0]]
+    columns = {}
+    for flag, name in names.items():
+        if name not in header:
+            raise ValueError(f"{path!r} has no column {name!r} (its columns: {', '.join(header)}); name it with {flag}")
+        index = header.index(name)
+        values = []
+        for line, row in enumerate(rows[1:], start=2):
+            text = row[index].strip() if index < len(row) else ""
+            try:
+                values.append(float(text) if text else math.nan)
+            except ValueError:
+                raise ValueError(f"{path!r} line {line}: column {name!r} holds {text!r}, not a number") from None
+        columns[name] = np.array(values)
+    return [columns[name] for name in names.values()]
+
+
+def _identify(args):
+    from pidjax.identification.fit import identify
+    from pidjax.identification.structures import Template
+
+    t, u, y = _read_columns(
+        args.data,
+        {"--time-column": args.time_column, "--input-column": args.input_column, "--output-column": args.output_column},
+    )
+    if (args.num is None) != (args.den is None):
+        raise ValueError("--num and --den go together: a template's numerator and denominator, highest power first")
+    if args.num is not None:
+
+        def entries(text):
+            values = []
+            for item in text.split(","):
+                item = item.strip()
+                try:
+                    values.append(float(item))
+                except ValueError:
+                    values.append(item)
+            return values
+
+        model = Template(entries(args.num), entries(args.den))
+    else:
+        model = args.model
+    fit = identify(t, u, y, model, max_delay=args.max_delay)
+    if args.out:
+        fit.save(args.out)
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        fit.plot().savefig(args.plot, dpi=120, bbox_inches="tight")
+    if args.json:
+        print(json.dumps(fit.to_dict(), indent=2))
+        return
+    print(fit)
+    if args.out:
+        print(f"plant written to {args.out}: pidjax tune --plant {args.out}")
+
+
+def _identify_command(sub):
+    """``pidjax identify``."""
+    ident = sub.add_parser("identify", help="fit a plant with a dead time to a CSV record of a step (or any) test")
+    ident.add_argument("data", help="CSV file with a header row: time, input and output columns")
+    ident.add_argument(
+        "--model",
+        default="fopdt",
+        choices=["fopdt", "sopdt", "ipdt", "ifopdt"],
+        help="fopdt, sopdt (real or complex poles), ipdt, or ifopdt (FOPDT with an integrator)",
+    )
+    ident.add_argument("--num", help="a template's numerator instead of --model: numbers fixed, names fitted (b0)")
+    ident.add_argument("--den", help="... and its denominator, highest power first (1,a2,a1,a0)")
+    ident.add_argument("--time-column", default="t", help="the time column's header (default t)")
+    ident.add_argument("--input-column", default="u", help="the input column's header (default u)")
+    ident.add_argument("--output-column", default="y", help="the output column's header (default y)")
+    ident.add_argument("--max-delay", type=float, help="the largest delay considered (s)")
+    ident.add_argument("--out", metavar="FILE", help="write the fit as JSON, for 'pidjax tune --plant FILE'")
+    ident.add_argument("--plot", metavar="FILE", help="save the plot of the data against the model (PNG, PDF, SVG)")
+    ident.add_argument("--json", action="store_true", help="print the fit as JSON")
+    ident.set_defaults(run=_identify)
+
+
 def _cache(args):
     from pidjax.cache import cache_directory, cache_size, clear_cache
 
@@ -526,7 +634,7 @@ def _parser():
     demo.set_defaults(run=_demo)
 
     ev = sub.add_parser("evaluate", help="indices, step measures and margins of one PID")
-    ev.add_argument("--delay", type=float, required=True, help="dead time L (s)")
+    ev.add_argument("--delay", type=float, help="dead time L (s); required unless --plant")
     ev.add_argument("--gains", required=True, help="Kp,Ki,Kd")
     _plant_flags(ev)
     ev.add_argument("--filter-time", type=float, help="derivative filter time constant (default: ideal)")
@@ -537,7 +645,7 @@ def _parser():
     ev.set_defaults(run=_evaluate)
 
     tn = sub.add_parser("tune", help="tune a PID for one plant (an FOPDT or --num/--den) with the GA and refinement")
-    tn.add_argument("--delay", type=float, required=True, help="dead time L (s)")
+    tn.add_argument("--delay", type=float, help="dead time L (s); required unless --plant")
     tn.add_argument("--index", default="ITAE", type=str.upper, choices=["MSE", "IAE", "ISE", "ITAE", "ITSE"])
     tn.add_argument("--seed", type=int, default=0)
     _tuning_flags(tn)
@@ -560,7 +668,7 @@ def _parser():
     sw.set_defaults(run=_sweep)
 
     ru = sub.add_parser("rules", help="every classical rule's controller, indices, step measures and margins")
-    ru.add_argument("--delay", type=float, required=True, help="dead time L (s)")
+    ru.add_argument("--delay", type=float, help="dead time L (s); required unless --plant")
     ru.add_argument("--with-ga", action="store_true", help="add the GA's controller (pidjax.tune) as the last row")
     ru.add_argument("--index", default="ITAE", type=str.upper, choices=["MSE", "IAE", "ISE", "ITAE", "ITSE"])
     _tuning_flags(ru)
@@ -568,6 +676,7 @@ def _parser():
     ru.set_defaults(run=_rules)
 
     _paper_command(sub)
+    _identify_command(sub)
 
     ca = sub.add_parser("cache", help="where the compiled programs are kept, and how many; --clear removes them")
     ca.add_argument("--clear", action="store_true", help="remove every kept program")

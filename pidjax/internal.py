@@ -9,6 +9,8 @@ change in any release; every other name outside :mod:`pidjax` is private.
   :func:`rational_phases` (how a batch is split and stepped).
 - The kernels' pieces: :func:`simulate_rational` and the quadrature of the
   absolute-error integrals, :func:`absolute_integrals`.
+- Identification's open-loop response, :func:`held_response` (exact for
+  an input held between samples, behind a dead time).
 - The tuner's pieces: :func:`fitness_function` (the GA's objective),
   :func:`search_box`, :func:`encode`, :data:`SETPOINT_TARGET` and the
   constraint penalty :func:`penalised`.
@@ -34,6 +36,7 @@ from pidjax.analysis.constraints import penalised
 from pidjax.analysis.evaluation import checked_batch, delay_groups, flat_batch, loop_config, rational_phases
 from pidjax.analysis.frequency import sincos
 from pidjax.analysis.measures import indices_from_response
+from pidjax.identification.response import held_response
 from pidjax.models.delay import delay_model_of
 from pidjax.optim.ga import (
     CROSSOVERS,
@@ -80,6 +83,7 @@ __all__ = [
     "fitness_function",
     "flat_batch",
     "geometric_selection",
+    "held_response",
     "heuristic_crossover",
     "indices_from_response",
     "initial_population",

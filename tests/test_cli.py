@@ -229,3 +229,65 @@ def test_evaluate_a_proper_plant_with_limits(capsys):
     plant = pidjax.TransferFunction([0.2, 0.5, 1.0, 1.0], [1.0, 3.0, 3.0, 1.0], 0.5)
     expected = pidjax.evaluate(np.array([1.0, 0.5, 0.1]), plant, loop=pidjax.Loop(options=options))
     np.testing.assert_allclose(row["iae"], float(expected.iae), rtol=1e-12)
+
+
+def _step_csv(path, rng_seed=0):
+    """A noisy step test of ``2 e^{-1.2 s} / (3 s + 1)`` from t = 1000 s,
+    the input from 3 to 3.5, as a CSV with named columns."""
+    import numpy as np
+
+    rng = np.random.default_rng(rng_seed)
+    t = 1000.0 + 0.05 * np.arange(800)
+    u = 3.0 + 0.5 * (t >= 1002.0)
+    tau = np.maximum(t - 1002.0 - 1.2, 0.0)
+    y = 7.0 + 1.0 * -np.expm1(-tau / 3.0) + 0.01 * rng.standard_normal(t.size)
+    lines = ["time,valve,level"] + [f"{a:.3f},{b},{c:.6f}" for a, b, c in zip(t, u, y, strict=True)]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_identify_then_tune_the_saved_plant(tmp_path, capsys):
+    """The two commands from a CSV to tuned gains: ``identify --out`` writes
+    the plant (and the plot), ``tune --plant`` tunes it."""
+    data = _step_csv(tmp_path / "step.csv")
+    columns = ["--time-column", "time", "--input-column", "valve", "--output-column", "level"]
+    plant, plot = tmp_path / "plant.json", tmp_path / "fit.png"
+    assert main(["identify", str(data), *columns, "--out", str(plant), "--plot", str(plot), "--json"]) == 0
+    fit = json.loads(capsys.readouterr().out)
+    assert fit["plant"]["type"] == "FOPDT"
+    for name, truth in (("gain", 2.0), ("time_constant", 3.0), ("delay", 1.2)):
+        assert abs(fit["parameters"][name] - truth) <= 4 * fit["standard_errors"][name]
+    assert plot.stat().st_size > 0 and json.loads(plant.read_text())["plant"] == fit["plant"]
+    argv = ["tune", "--plant", str(plant), "--population", "10", "--generations", "3", "--no-refine", "--json"]
+    assert main([*argv, "--no-progress"]) == 0
+    row = json.loads(capsys.readouterr().out)
+    assert row["delay"] == pytest.approx(fit["plant"]["delay"]) and row["stable"] is True
+
+
+def test_identify_a_template_in_text(tmp_path, capsys):
+    data = _step_csv(tmp_path / "step.csv")
+    columns = ["--time-column", "time", "--input-column", "valve", "--output-column", "level"]
+    assert main(["identify", str(data), *columns, "--num", "b0", "--den", "a1,1"]) == 0
+    out = capsys.readouterr().out
+    assert "template: (b0) / (a1 s + 1) e^{-delay s}" in out and "b0 = 1.99" in out
+
+
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["identify", "{data}"], "has no column 't' \\(its columns: time, valve, level\\); name it with --time-column"),
+        (["identify", "{missing}"], "cannot read"),
+        (["tune", "--plant", "{data}"], "is not JSON"),
+        (["tune", "--plant", "{plant}", "--delay", "0.5"], "--plant takes the whole plant"),
+        (["tune", "--index", "IAE"], "--delay is required"),
+    ],
+)
+def test_identify_and_plant_file_errors(argv, message, tmp_path, capsys):
+    data = _step_csv(tmp_path / "step.csv")
+    plant = tmp_path / "plant.json"
+    plant.write_text(json.dumps({"plant": {"type": "FOPDT", "gain": 1.0, "time_constant": 1.0, "delay": 0.5}}))
+    names = {"data": data, "missing": tmp_path / "none.csv", "plant": plant}
+    assert main([a.format(**names) for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert "pidjax: error:" in err and len(err.strip().splitlines()) == 1
+    assert __import__("re").search(message, err), err

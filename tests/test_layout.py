@@ -15,7 +15,7 @@ LAYERS = (
     ("_checks", "cache"),
     ("models",),
     ("sim",),
-    ("analysis", "rules", "benchmarks"),
+    ("analysis", "rules", "benchmarks", "identification"),
     ("optim",),
     ("tuning", "paper"),
     ("scale",),
