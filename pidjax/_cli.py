@@ -553,6 +553,8 @@ def _identify(args):
     )
     if (args.num is None) != (args.den is None):
         raise ValueError("--num and --den go together: a template's numerator and denominator, highest power first")
+    if args.num is not None and args.model is not None:
+        raise ValueError("--model and --num/--den exclude each other: a family by name, or a template")
     if args.num is not None:
 
         def entries(text):
@@ -567,15 +569,18 @@ def _identify(args):
 
         model = Template(entries(args.num), entries(args.den))
     else:
-        model = args.model
+        model = args.model or "fopdt"
     fit = identify(t, u, y, model, max_delay=args.max_delay)
-    if args.out:
-        fit.save(args.out)
-    if args.plot:
-        import matplotlib
+    try:
+        if args.out:
+            fit.save(args.out)
+        if args.plot:
+            import matplotlib
 
-        matplotlib.use("Agg")
-        fit.plot().savefig(args.plot, dpi=120, bbox_inches="tight")
+            matplotlib.use("Agg")
+            fit.plot().savefig(args.plot, dpi=120, bbox_inches="tight")
+    except OSError as error:
+        raise ValueError(f"cannot write {error.filename!r}: {error.strerror}") from None
     if args.json:
         print(json.dumps(fit.to_dict(), indent=2))
         return
@@ -590,9 +595,8 @@ def _identify_command(sub):
     ident.add_argument("data", help="CSV file with a header row: time, input and output columns")
     ident.add_argument(
         "--model",
-        default="fopdt",
         choices=["fopdt", "sopdt", "ipdt", "ifopdt"],
-        help="fopdt, sopdt (real or complex poles), ipdt, or ifopdt (FOPDT with an integrator)",
+        help="fopdt (the default), sopdt (real or complex poles), ipdt, or ifopdt (FOPDT with an integrator)",
     )
     ident.add_argument("--num", help="a template's numerator instead of --model: numbers fixed, names fitted (b0)")
     ident.add_argument("--den", help="... and its denominator, highest power first (1,a2,a1,a0)")

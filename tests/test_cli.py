@@ -269,7 +269,8 @@ def test_identify_a_template_in_text(tmp_path, capsys):
     columns = ["--time-column", "time", "--input-column", "valve", "--output-column", "level"]
     assert main(["identify", str(data), *columns, "--num", "b0", "--den", "a1,1"]) == 0
     out = capsys.readouterr().out
-    assert "template: (b0) / (a1 s + 1) e^{-delay s}" in out and "b0 = 1.99" in out
+    assert "template: (b0) / (a1 s + 1) e^{-delay s}" in out
+    assert abs(float(__import__("re").search(r"b0 = (\S+)", out)[1]) - 2.0) < 0.05
 
 
 @pytest.mark.parametrize(

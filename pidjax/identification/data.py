@@ -16,10 +16,6 @@ MIN_RESPONSE_SAMPLES = 10
 _UNIFORM = 1e-9
 # Records are padded to a multiple of this many samples (weight 0 beyond the data).
 _BUCKET = 256
-# The output must leave its level at the input's first change by this many
-# noise deviations (estimated from the sample-to-sample differences) for
-# the record to show a response.
-_RESPONSE_NOISE_MULTIPLE = 4.0
 
 
 class Record(NamedTuple):
@@ -56,10 +52,13 @@ def _vector(name, values):
     return array
 
 
-def noise_level(y):
+def noise_level(y, held=None):
     """The deviation of white noise on ``y``, from the median absolute
-    deviation of its differences: a smooth response adds little to them."""
+    deviation of its differences (those where ``held``, if given): a smooth
+    response adds little to them."""
     d = np.diff(y)
+    if held is not None and held.sum() > MIN_RESPONSE_SAMPLES:
+        d = d[held]
     return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
 
 
@@ -90,15 +89,11 @@ def record(t, u, y, parameters: int) -> Record:
             f"the record is too short: the input first changes at t = {t[first]}, leaving {after} samples "
             f"to show a response, where {MIN_RESPONSE_SAMPLES} are needed at least"
         )
-    noise = noise_level(y)
-    level = np.mean(y[: first + 1])
-    excursion = np.max(np.abs(y[first:] - level))
-    if excursion <= _RESPONSE_NOISE_MULTIPLE * noise:
-        raise ValueError(
-            f"y does not respond to u within the record: after the input's first change (t = {t[first]}) it stays "
-            f"within {excursion:.3g} of its level, no more than {_RESPONSE_NOISE_MULTIPLE:g} times its noise "
-            f"({noise:.3g}); the record is too short for the delay, or the step too small"
-        )
+    # The noise from the differences over which the input held still (and
+    # over the one before): a switching input's kick left out. It is only
+    # reported, beside the residual.
+    held = np.concatenate([[False], u[2:] == u[1:-1]]) & np.concatenate([[False], u[1:-1] == u[:-2]])
+    noise = noise_level(y, held)
     m = -(-t.size // _BUCKET) * _BUCKET
     extra = m - t.size
     times = t - t[0]

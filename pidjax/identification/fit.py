@@ -8,8 +8,9 @@ on an unknown level ``y_rest``; an integrating plant adds the ``slope`` of
 an input off its balance. Each start runs Levenberg-Marquardt with
 Marquardt's scaling (the damped Gauss-Newton step ``(J^T J + lambda
 diag(J^T J)) step = -J^T r``, the delay projected onto ``[0,
-max_delay]``) until a step lowers the cost by less than a part in 1e10.
-The best start wins.
+max_delay]``) until a step lowers the cost by less than a part in 1e10
+(converged) or no step lowers it (a stall). The best start wins, if its
+fit explains the output better than noise does (:data:`MIN_F_STATISTIC`).
 """
 
 from __future__ import annotations
@@ -32,8 +33,10 @@ from pidjax.sim.linalg import solve
 # Starts per fit: a fixed number, so that every record of a size shares its
 # program; the estimates fill them, then their variations.
 STARTS = 12
-# The search's variations of an estimate: its time constants scaled, its delay scaled.
-_VARIATIONS = ((1.0, 1.0), (0.5, 1.0), (2.0, 1.0), (1.0, 0.5), (0.7, 1.3), (1.5, 0.7))
+# The search's variations of an estimate: its time constants (and damping)
+# scaled, its delay scaled; every estimate takes the first before any takes
+# the next, so that a few estimates get all of them.
+_VARIATIONS = ((1.0, 1.0), (2.0, 0.7), (0.5, 1.3), (1.0, 0.5), (0.7, 1.3), (1.5, 0.7), (3.0, 1.0), (0.3, 1.0))
 # A step that lowers the cost by less than this, relative, ends a start's search.
 _TOLERANCE = 1e-10
 _DAMPING_START, _DAMPING_MIN, _DAMPING_MAX = 1e-3, 1e-12, 1e12
@@ -42,7 +45,12 @@ _DAMPING_START, _DAMPING_MIN, _DAMPING_MAX = 1e-3, 1e-12, 1e12
 _WARMUP, _HOPELESS = 15, 2.0
 # Time constants within these multiples of the shortest sample interval and
 # of the record's length (in the logarithm the search works in).
-_SHORTEST, _LONGEST = 1e-3, 1e3
+_SHORTEST, _LONGEST = 1e-2, 1e3
+_DAMPING_RANGE = (1e-3, 1e3)
+# The fitted plant must explain this many times more of the output's
+# variation, per parameter, than the noise does (the F statistic against
+# the model without a plant: its level, and an integrating plant's drift).
+MIN_F_STATISTIC = 10.0
 
 
 def _layout(spec: Structure):
@@ -70,7 +78,9 @@ def _searches(spec, rec_arrays, starts, lower, upper, iterations, uniform):
     times, inputs, outputs, weights = rec_arrays
 
     def residual(th):
-        return weights * (model_output(spec, _natural(spec, th), times, inputs, uniform) - outputs)
+        # A where, not a product: a candidate that overflows in the padding
+        # alone must not turn the cost to NaN.
+        return jnp.where(weights > 0, model_output(spec, _natural(spec, th), times, inputs, uniform) - outputs, 0.0)
 
     def cost_of(r):
         c = r @ r
@@ -85,26 +95,31 @@ def _searches(spec, rec_arrays, starts, lower, upper, iterations, uniform):
         candidate = jnp.clip(th + jnp.where(jnp.isfinite(change), change, 0.0), lower, upper)
         new = cost_of(residual(candidate))
         better = new < cost
-        converged = (better & (cost - new <= _TOLERANCE * cost)) | (damping >= _DAMPING_MAX) | (new == 0)
+        converged = (better & (cost - new <= _TOLERANCE * cost)) | (new == 0)
+        # No step lowers the cost however short: a stall, which ends the
+        # start's search without calling it converged.
+        stalled = damping >= _DAMPING_MAX
         damping = jnp.clip(jnp.where(better, damping * 0.3, damping * 4.0), _DAMPING_MIN, _DAMPING_MAX)
-        return jnp.where(better, candidate, th), jnp.where(better, new, cost), damping, converged
+        return jnp.where(better, candidate, th), jnp.where(better, new, cost), damping, converged, stalled
 
     def active(state):
-        _, cost, _, it, done = state
+        _, cost, _, it, done, _, _ = state
         hopeless = (it >= _WARMUP) & (cost > _HOPELESS * jnp.min(cost))
         return ~done & ~hopeless
 
     def body(state):
-        th, cost, damping, it, done = state
+        th, cost, damping, it, done, counts, converged_so_far = state
         moving = active(state)
-        th_new, cost_new, damping_new, converged = jax.vmap(step)(th, cost, damping)
+        th_new, cost_new, damping_new, converged, stalled = jax.vmap(step)(th, cost, damping)
         keep = moving[:, None]
         return (
             jnp.where(keep, th_new, th),
             jnp.where(moving, cost_new, cost),
             jnp.where(moving, damping_new, damping),
             it + 1,
-            done | (moving & converged),
+            done | (moving & (converged | stalled)),
+            counts + moving,
+            converged_so_far | (moving & converged),
         )
 
     def going(state):
@@ -112,9 +127,11 @@ def _searches(spec, rec_arrays, starts, lower, upper, iterations, uniform):
 
     costs = jax.vmap(lambda th: cost_of(residual(th)))(starts)
     damping = jnp.full(starts.shape[:1], _DAMPING_START, starts.dtype)
-    done = jnp.zeros(starts.shape[:1], bool)
-    th, cost, _, it, done = lax.while_loop(going, body, (starts, costs, damping, jnp.zeros((), jnp.int32), done))
-    return th, cost, it, done
+    flags = jnp.zeros(starts.shape[:1], bool)
+    counts = jnp.zeros(starts.shape[:1], jnp.int32)
+    start = (starts, costs, damping, jnp.zeros((), jnp.int32), flags, counts, flags)
+    th, cost, _, _, _, counts, converged = lax.while_loop(going, body, start)
+    return th, cost, counts, converged
 
 
 @partial(jax.jit, static_argnames=("spec", "iterations", "uniform"))
@@ -139,6 +156,8 @@ def _start_vectors(spec, rec, found, max_delay):
     vectors = []
     for variation in _VARIATIONS:
         for params, delay in found:
+            if len(vectors) == STARTS:
+                break
             params = np.array(params, float)
             for k, name in enumerate(spec.names):
                 if name in given:
@@ -146,7 +165,9 @@ def _start_vectors(spec, rec, found, max_delay):
             params = np.where(logarithmic, params * variation[0], params)
             head = np.where(logarithmic, np.log(np.where(logarithmic, params, 1.0)), params)
             tail = [min(delay * variation[1], max_delay)] if free_delay else []
-            vectors.append(np.concatenate([head, tail, [level], [0.0] if integrating else []]))
+            vector = np.concatenate([head, tail, [level], [0.0] if integrating else []])
+            if not any(np.array_equal(vector, v) for v in vectors):
+                vectors.append(vector)
     if not vectors:
         raise ValueError(
             f"no starting estimate for the model {describe(spec)}: the data do not fit its form "
@@ -164,6 +185,10 @@ def _bounds(spec, rec, max_delay):
     logarithmic = np.asarray(spec.logarithmic, bool)
     low = np.where(logarithmic, math.log(_SHORTEST * shortest), -np.inf)
     high = np.where(logarithmic, math.log(_LONGEST * span), np.inf)
+    # The damping has no unit: its own bounds.
+    dimensionless = np.array([name == "damping" for name in spec.names])
+    low = np.where(dimensionless, math.log(_DAMPING_RANGE[0]), low)
+    high = np.where(dimensionless, math.log(_DAMPING_RANGE[1]), high)
     extra = 1 + integrating
     lower = np.concatenate([low, [0.0] if free_delay else [], np.full(extra, -np.inf)])
     upper = np.concatenate([high, [max_delay] if free_delay else [], np.full(extra, np.inf)])
@@ -215,6 +240,11 @@ def identify(t, u, y, model="fopdt", *, max_delay=None, iterations: int = 200) -
         span = rec.times[rec.samples - 1]
         raise ValueError(f"max_delay must be > 0 and within the record's {span:g} s; got {max_delay}")
     max_delay = float(max_delay)
+    if spec.fixed_delay is not None and not spec.fixed_delay < after:
+        raise ValueError(
+            f"Template.delay = {spec.fixed_delay} leaves no response in the record: the input first changes "
+            f"{after:g} s before its end"
+        )
     found = estimates(spec, rec, max_delay)
     starts = _start_vectors(spec, rec, found, max_delay)
     lower, upper = _bounds(spec, rec, max_delay)
@@ -225,10 +255,26 @@ def identify(t, u, y, model="fopdt", *, max_delay=None, iterations: int = 200) -
         )
         costs = np.asarray(costs)
         best = int(np.argmin(costs))
+        if not np.isfinite(costs[best]):
+            raise ValueError(
+                f"no start gave a finite fit of the model {describe(spec)}: every candidate's response "
+                "overflowed (an unstable structure?); give Template.start values or another model"
+            )
         natural = _natural(spec, theta[best])
         output, jacobian = _fitted(spec, arrays[0], arrays[1], natural, rec.uniform)
         natural, output, jacobian = np.asarray(natural), np.asarray(output), np.asarray(jacobian)
-    return _result(spec, rec, natural, output, jacobian, free_delay, int(counts), bool(done[best]), max_delay)
+    return _result(spec, rec, natural, output, jacobian, free_delay, int(counts[best]), bool(done[best]), max_delay)
+
+
+def _baseline(rec, integrating):
+    """The residual sum of squares of the output without a plant: its mean,
+    with an integrating plant's drift a straight line."""
+    n = rec.samples
+    columns = [np.ones(n)] + ([rec.times[:n]] if integrating else [])
+    matrix = np.stack(columns, axis=1)
+    solution, *_ = np.linalg.lstsq(matrix, rec.outputs[:n], rcond=None)
+    residual = rec.outputs[:n] - matrix @ solution
+    return float(residual @ residual), matrix.shape[1]
 
 
 def _result(spec, rec, natural, output, jacobian, free_delay, iterations, converged, max_delay):
@@ -240,22 +286,35 @@ def _result(spec, rec, natural, output, jacobian, free_delay, iterations, conver
     rss = float(residual @ residual)
     dof = n - len(fitted)
     variance = rss / dof
+    base, base_count = _baseline(rec, spec.integrating)
+    extra = len(fitted) - base_count
+    statistic = (base - rss) / extra / max(variance, 1e-300 * max(base, 1e-300))
+    if statistic < MIN_F_STATISTIC:
+        raise ValueError(
+            f"y does not respond to u within the record: the fitted plant explains no more of the output than "
+            f"noise does (F = {statistic:.3g} against a level{' and a drift' if spec.integrating else ''}, where "
+            f"{MIN_F_STATISTIC:g} is needed); the record is too short for the delay, or the step too small"
+        )
     jac = jacobian[:n][:, fitted]
     normal = jac.T @ jac
     # Inverted with the columns scaled to unit norm, so that its condition is
-    # that of the parameters' correlation, not of their units; a singular one
-    # (a parameter the data do not determine) through the pseudo-inverse.
+    # that of the parameters' correlation, not of their units. A parameter
+    # the data do not determine (its column nil, or the matrix singular) has
+    # an infinite standard error.
     scale = np.sqrt(np.diag(normal))
-    scale[scale == 0] = 1.0
+    undetermined = scale == 0
+    scale[undetermined] = 1.0
     scaled = normal / np.outer(scale, scale)
     try:
         inverse = np.linalg.inv(scaled)
     except np.linalg.LinAlgError:
-        inverse = np.linalg.pinv(scaled)
+        inverse = np.full_like(scaled, np.inf)
     covariance = variance * inverse / np.outer(scale, scale)
+    covariance[undetermined, :] = covariance[:, undetermined] = np.inf
     errors = dict.fromkeys(names)
     for row, i in enumerate(fitted):
-        errors[names[i]] = float(math.sqrt(max(covariance[row, row], 0.0)))
+        value = covariance[row, row]
+        errors[names[i]] = float(math.sqrt(value)) if value >= 0 else math.inf
     total = float(np.sum((rec.outputs[:n] - rec.outputs[:n].mean()) ** 2))
     parameters = {name: float(value) for name, value in zip(names, natural, strict=True)}
     return Identification(

@@ -10,9 +10,10 @@ sample's output is the last such state carried on to it: ``y(t_j) = C
 (Phi(tau) x_k + Gamma(tau) v_k) + D v_k`` with ``tau = t_j - delay - t_k``
 and ``k`` the last input sample at or before ``t_j - delay``. So the
 response is exact (the matrix exponential to round-off) and smooth in
-every coefficient and in the delay, which enters only through ``tau``
-(where ``t_j - delay`` crosses a sample, the output is continuous and
-its derivative in the delay jumps).
+every coefficient; the delay enters only through ``tau``, and where ``t_j
+- delay`` crosses a sample the output's derivative in the delay jumps (a
+strictly proper plant's output stays continuous; one with a direct term
+jumps there by ``D`` times the input's change).
 """
 
 from __future__ import annotations

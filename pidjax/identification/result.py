@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pidjax.identification.response import model_output
-from pidjax.identification.structures import Structure
+from pidjax.identification.structures import Structure, coefficients
 from pidjax.models.linear import TransferFunction
 from pidjax.models.plants import FOPDT, IPDT, SOPDT
 
@@ -72,14 +72,18 @@ class Identification:
             per second, while the input is off balance).
         standard_errors: their standard errors, from the Jacobian at the
             optimum, ``s^2 (J^T J)^-1`` with ``s^2`` the residual's variance
-            (white noise assumed; a fixed delay has None).
+            (white noise assumed; a fixed delay has None, a parameter the
+            data do not determine ``inf``).
         covariance, covariance_names: the covariance and its order.
         residual_rms: the root mean square of the residual. r_squared:
             ``1 - RSS / sum (y - mean y)^2``. noise: the output noise's
             deviation estimated from the data alone, to compare with it.
         times, inputs, outputs, fitted: the record and the model's output.
         input_at_rest: ``u[0]``, the input's value before the record.
-        iterations, converged: the winning start's search.
+        iterations, converged: the winning start's search: its
+            Levenberg-Marquardt iterations, and whether it ended on a step
+            that lowered the cost by less than a part in 1e10 (not on a
+            stall, where no step lowered it, or on the iteration limit).
         max_delay: the bound on the delay; a delay on it is suspect.
     """
 
@@ -105,8 +109,10 @@ class Identification:
 
     def predict(self, t, u):
         """The fitted model's output for the input ``u`` at the times ``t``
-        (held between samples; the plant at rest at ``u[0]`` before ``t[0]``,
-        on the fitted level)."""
+        (held between samples), the plant at rest at ``u[0]`` before
+        ``t[0]``: a stable plant's output there is the fitted level plus its
+        static gain times ``u[0] - input_at_rest``; an integrating plant's is
+        the level, drifting at the fitted slope (its balance is unknown)."""
         import jax
         import jax.numpy as jnp
 
@@ -117,8 +123,11 @@ class Identification:
             natural = jnp.asarray([self.parameters[k] for k in (*self.spec.names, "delay", "output_at_rest")])
             if self.spec.integrating:
                 natural = jnp.concatenate([natural, jnp.asarray([self.parameters["initial_slope"]])])
-            output = model_output(self.spec, natural, jnp.asarray(t - t[0]), jnp.asarray(u - u[0]))
-            return np.asarray(output)
+            output = np.asarray(model_output(self.spec, natural, jnp.asarray(t - t[0]), jnp.asarray(u - u[0])))
+        if not self.spec.integrating:
+            num, den = coefficients(self.spec, np.asarray(natural[: len(self.spec.names)]))
+            output = output + float(num[-1] / den[-1]) * (u[0] - self.input_at_rest)
+        return output
 
     def to_dict(self) -> dict:
         """The fit as plain JSON values (without the record)."""

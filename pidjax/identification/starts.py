@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from pidjax.identification.data import Record
-from pidjax.identification.structures import Structure, from_coefficients
+from pidjax.identification.structures import Free, Structure, from_coefficients
 
 # Delays tried by the integral equation, evenly from 0 to 80 % of the bound.
 _DELAY_GRID = 48
@@ -74,14 +74,14 @@ def integral_equation(spec: Structure, rec: Record, delays):
     scale = times[-1]
     columns, free, rhs = [], [], np.zeros((count, n))
     for i, entry in enumerate(spec.den):
-        if isinstance(entry, int):
+        if isinstance(entry, Free):
             columns.append(np.broadcast_to(y_integrals[i], (count, n)))
             free.append(("den", i))
         else:
             rhs = rhs - entry * y_integrals[i]
     for j, entry in enumerate(spec.num):
         column = u_integrals[order - num_degree + j]
-        if isinstance(entry, int):
+        if isinstance(entry, Free):
             columns.append(-column)
             free.append(("num", j))
         else:
@@ -102,8 +102,8 @@ def integral_equation(spec: Structure, rec: Record, delays):
     residual = np.einsum("dmi,di->dm", matrix, solution) - rhs
     results = []
     for d in range(count):
-        num = np.array([0.0 if isinstance(e, int) else e for e in spec.num])
-        den = np.array([0.0 if isinstance(e, int) else e for e in spec.den])
+        num = np.array([0.0 if isinstance(e, Free) else e for e in spec.num])
+        den = np.array([0.0 if isinstance(e, Free) else e for e in spec.den])
         for (part, index), value in zip(free, solution[d], strict=False):
             (num if part == "num" else den)[index] = value
         results.append((num, den, float(residual[d] @ residual[d])))

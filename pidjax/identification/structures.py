@@ -48,12 +48,20 @@ class Template(NamedTuple):
     start: tuple = ()
 
 
+class Free(NamedTuple):
+    """A fitted coefficient: the index of its parameter. Not an int, which
+    would equal (and hash as) the fixed coefficient of its value, so that two
+    structures differing only there would share a compiled fit."""
+
+    index: int
+
+
 class Structure(NamedTuple):
     """A model structure as the fit sees it (static, hashable)."""
 
     name: str
     names: tuple  # the plant's parameters, the delay not among them
-    num: tuple  # per coefficient: a fixed float, or the index of a parameter
+    num: tuple  # per coefficient: a fixed float, or the Free parameter
     den: tuple
     logarithmic: tuple  # per parameter: fitted in its logarithm
     fixed_delay: float | None
@@ -66,7 +74,11 @@ class Structure(NamedTuple):
     @property
     def integrating(self) -> bool:
         """One pole at the origin: its output drifts where the input is off balance."""
-        return self.den[-1] == 0.0
+        return _fixed(self.den[-1]) and self.den[-1] == 0.0
+
+
+def _fixed(entry) -> bool:
+    return not isinstance(entry, Free)
 
 
 def _entry(value, names, where):
@@ -76,7 +88,7 @@ def _entry(value, names, where):
         if value in names:
             raise ValueError(f"Template.{where}: the name {value!r} appears twice; each coefficient has its own")
         names.append(value)
-        return len(names) - 1
+        return Free(len(names) - 1)
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ValueError(f"Template.{where} entries must be numbers (fixed) or names (fitted); got {value!r}")
     if not math.isfinite(value):
@@ -95,11 +107,13 @@ def _template(template: Template) -> Structure:
         )
     den = tuple(_entry(v, names, f"den[{i}]") for i, v in enumerate(den))
     num = tuple(_entry(v, names, f"num[{i}]") for i, v in enumerate(num))
-    if not any(isinstance(v, float) and v != 0.0 for v in den):
+    if not any(_fixed(v) and v != 0.0 for v in den):
         raise ValueError("Template.den needs one fixed non-zero coefficient (such as a leading 1): it sets the scale")
-    if not any(isinstance(v, int) for v in num):
+    if _fixed(den[0]) and den[0] == 0.0:
+        raise ValueError("Template.den's leading coefficient must be a name or a non-zero number (it fixes the order)")
+    if not any(not _fixed(v) for v in num):
         raise ValueError("Template.num needs one fitted coefficient at least (the gain)")
-    if isinstance(den[-1], float) and den[-1] == 0.0 and len(den) > 2 and den[-2] == 0.0:
+    if all(_fixed(v) and v == 0.0 for v in den[-2:]):
         raise ValueError("Template.den: one pole at the origin at most (a double integrator has no rest to start from)")
     delay = template.delay
     if delay is not None:
@@ -120,10 +134,18 @@ _FAMILIES = {
     # starting estimates fit (sopdt's as the free a2 s^2 + a1 s + 1, which
     # from_coefficients turns into its time constant and damping; its
     # coefficients() writes the square).
-    "fopdt": Structure("fopdt", ("gain", "time_constant"), (0,), (1, 1.0), (False, True), None, ()),
-    "sopdt": Structure("sopdt", ("gain", "time_constant", "damping"), (0,), (1, 2, 1.0), (False, True, True), None, ()),
-    "ipdt": Structure("ipdt", ("gain",), (0,), (1.0, 0.0), (False,), None, ()),
-    "ifopdt": Structure("ifopdt", ("gain", "time_constant"), (0,), (1, 1.0, 0.0), (False, True), None, ()),
+    "fopdt": Structure("fopdt", ("gain", "time_constant"), (Free(0),), (Free(1), 1.0), (False, True), None, ()),
+    "sopdt": Structure(
+        "sopdt",
+        ("gain", "time_constant", "damping"),
+        (Free(0),),
+        (Free(1), Free(2), 1.0),
+        (False, True, True),
+        None,
+        (),
+    ),
+    "ipdt": Structure("ipdt", ("gain",), (Free(0),), (1.0, 0.0), (False,), None, ()),
+    "ifopdt": Structure("ifopdt", ("gain", "time_constant"), (Free(0),), (Free(1), 1.0, 0.0), (False, True), None, ()),
 }
 
 
@@ -144,7 +166,7 @@ def coefficients(spec: Structure, params):
         return jnp.stack([gain]), jnp.stack([tau * tau, 2.0 * damping * tau, jnp.ones_like(tau)])
 
     def fill(entries):
-        return jnp.stack([params[v] if isinstance(v, int) else jnp.asarray(v, params.dtype) for v in entries])
+        return jnp.stack([params[v.index] if isinstance(v, Free) else jnp.asarray(v, params.dtype) for v in entries])
 
     return fill(spec.num), fill(spec.den)
 
@@ -163,8 +185,8 @@ def from_coefficients(spec: Structure, num, den):
         return np.array([gain, tau, a1 / (2.0 * tau)])
     for entries, given in ((spec.num, num), (spec.den, den)):
         for v, g in zip(entries, given, strict=True):
-            if isinstance(v, int):
-                values[v] = g
+            if isinstance(v, Free):
+                values[v.index] = g
     if any(log and not value > 0 for log, value in zip(spec.logarithmic, values, strict=True)):
         return None
     return values
@@ -183,7 +205,8 @@ def plant(spec: Structure, params, delay):
         gain, tau, damping = p
         if damping >= 1.0:
             root = math.sqrt(damping * damping - 1.0)
-            return SOPDT(gain, tau * (damping + root), tau * (damping - root), delay)
+            # tau / (damping + root), not tau (damping - root): no cancellation at large damping.
+            return SOPDT(gain, tau * (damping + root), tau / (damping + root), delay)
         return underdamped(gain, tau, damping, delay)
     num, den = coefficients(spec, jnp.asarray(p))
     return TransferFunction(np.asarray(num), np.asarray(den), delay)
@@ -198,7 +221,7 @@ def describe(spec: Structure) -> str:
         n = len(entries) - 1
         terms = []
         for i, v in enumerate(entries):
-            coefficient = names[v] if isinstance(v, int) else f"{v:g}"
+            coefficient = names[v.index] if isinstance(v, Free) else f"{v:g}"
             if coefficient == "0":
                 continue
             power = n - i

@@ -262,7 +262,7 @@ def test_the_optimum_is_minimal():
         assert rss(moved) > best, move
 
 
-def test_two_point_start_and_a_single_step():
+def test_a_clean_single_step_is_fitted_exactly():
     """A clean single step (no noise): the fit is the plant to 1e-6."""
     t = np.linspace(0.0, 20.0, N)
     u = np.where(t >= 1.0, 1.0, 0.0)
@@ -357,6 +357,8 @@ def test_bad_data_refused_by_name(change, message):
         ({"model": pidjax.Template(num=["b"], den=[1, "a"], start=(("x", 1),))}, "not among the template's names"),
         ({"model": pidjax.Template(num=["b"], den=[1, 0, 0])}, "one pole at the origin at most"),
         ({"model": pidjax.Template(num=["b"], den=[1, "a"], delay=-1)}, "Template.delay must be None"),
+        ({"model": pidjax.Template(num=["b"], den=[0, "a", 1])}, "leading coefficient must be a name or a non-zero"),
+        ({"model": pidjax.Template(num=["b"], den=[1, "a"], delay=30.0)}, "Template.delay = 30.0 leaves no response"),
         ({"iterations": 0}, "iterations must be an integer >= 1"),
         ({"max_delay": -1.0}, "max_delay must be > 0"),
     ],
@@ -364,3 +366,77 @@ def test_bad_data_refused_by_name(change, message):
 def test_bad_arguments_refused_by_name(kwargs, message):
     with pytest.raises(ValueError, match=message):
         pidjax.identify(*_step_test(), **kwargs)
+
+
+def test_templates_differing_in_a_fixed_coefficient_compile_their_own_fits():
+    """``(k s + 1) / (s^2 + a s + 1)`` and ``(s + k) / (s^2 + a s + 1)``: a
+    coefficient fitted in one where the other fixes it to the same index's
+    value. Each fit's output is its own model's (its ``predict``)."""
+    rng = np.random.default_rng(4)
+    t = np.linspace(0.0, 30.0, N)
+    u = prbs(rng, t, 1.5)
+    y = superposed("underdamped", (0.9, 1.0, 0.5), 0.3, t, u) + 0.01 * rng.standard_normal(N)
+    for template in (pidjax.Template(["k", 1], [1, "a", 1]), pidjax.Template([1, "k"], [1, "a", 1])):
+        fit = pidjax.identify(t, u, y, template)
+        np.testing.assert_allclose(fit.predict(t, u), fit.fitted, rtol=1e-9, atol=1e-12)
+
+
+def test_template_integrator_with_a_free_pole_and_a_free_constant():
+    """``b / (s^2 + a s)`` (an integrator and a free pole) fits the FOPDT
+    with an integrator, ``0.6 / (s (1.5 s + 1))``: ``a = 1 / 1.5``, ``b =
+    0.4``, with a drift; ``k / (s + a0)`` has a free constant term, so no
+    integrator and no drift."""
+    rng = np.random.default_rng(6)
+    t, u, y = record("ifopdt", (0.6, 1.5), 0.83, rng=rng, noise=0.01, drift=0.02)
+    fit = pidjax.identify(t, u, y, pidjax.Template(["b"], [1, "a", 0]))
+    within(fit, {"a": 1 / 1.5, "b": 0.4, "delay": 0.83, "initial_slope": 0.02})
+    t, u, y = record("fopdt", (1.7, 2.3), 0.83, rng=rng, noise=0.01)
+    fit = pidjax.identify(t, u, y, pidjax.Template(["k"], [1, "a0"]))
+    assert "initial_slope" not in fit.parameters
+    within(fit, {"a0": 1 / 2.3, "k": 1.7 / 2.3, "delay": 0.83})
+
+
+def test_integrating_plant_off_balance_and_a_direct_term_with_a_fixed_delay():
+    """An IPDT whose record starts drifting (its input off balance): the
+    drift within 4 standard errors. A plant with a direct term, ``(0.5 s^2 +
+    s + 1) / (s + 1)^2``, as ``(b2 s^2 + b1 s + b0) / (s^2 + a1 s + a0)``
+    with its delay fixed (0 and 0.45 s)."""
+    rng = np.random.default_rng(9)
+    t, u, y = record("ipdt", (0.4,), 0.83, rng=rng, noise=0.01, drift=-0.03)
+    fit = pidjax.identify(t, u, y, "ipdt")
+    within(fit, {"gain": 0.4, "delay": 0.83, "initial_slope": -0.03})
+    template = pidjax.Template(["b2", "b1", "b0"], [1, "a1", "a0"])
+    truth = {"b2": 0.5, "b1": 1.0, "b0": 1.0, "a1": 2.0, "a0": 1.0}
+    for delay in (0.0, 0.45):
+        t = np.linspace(100.0, 130.0, N)
+        u = 2.0 + prbs(rng, t, 1.0)
+        _, _, y = record("direct", (), delay, rng=rng, noise=0.01, u=u, t=t)
+        fit = pidjax.identify(t, u, y, template._replace(delay=delay))
+        within(fit, truth)
+
+
+def test_input_switching_every_sample_and_samples_far_apart():
+    """A PRBS that may switch at every sample on a plant whose time constant
+    is one sample (the differences are then mostly the response's, not
+    noise: the fit still runs); and an underdamped plant on a time axis of
+    1000 s per sample, whose damping (no unit) keeps its own bounds."""
+    rng = np.random.default_rng(12)
+    t = np.arange(N, dtype=float)
+    u = rng.integers(0, 2, N).astype(float)
+    _, _, y = record("fopdt", (1.0, 1.0), 2.5, rng=rng, noise=0.01, u=u, t=t)
+    within(pidjax.identify(t, u, y), {"gain": 1.0, "time_constant": 1.0, "delay": 2.5})
+    t = 1000.0 * np.arange(N, dtype=float)
+    u = 2.0 + np.where(t >= 20000.0, 1.0, 0.0)
+    _, _, y = record("underdamped", (0.9, 6000.0, 0.25), 6100.0, rng=rng, noise=0.005, u=u, t=t)
+    fit = pidjax.identify(t, u, y, "sopdt")
+    within(fit, {"gain": 0.9, "time_constant": 6000.0, "damping": 0.25, "delay": 6100.0})
+
+
+def test_pure_noise_is_refused_however_long():
+    """200 000 samples of noise after a step of the input: no response (the
+    F statistic of the fit against the output's mean is below 10)."""
+    rng = np.random.default_rng(13)
+    t = np.linspace(0.0, 100.0, 200_000)
+    u = np.where(t >= 1.0, 1.0, 0.0)
+    with pytest.raises(ValueError, match="does not respond to u within the record: the fitted plant explains"):
+        pidjax.identify(t, u, 0.01 * rng.standard_normal(t.size))
