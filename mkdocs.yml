@@ -24,6 +24,7 @@ nav:
       - Classical rules: guide/rules.md
       - Any linear plant: guide/plants.md
       - From measured data: guide/identify.md
+      - "Discrete controllers: sample time, code": guide/discrete.md
       - Models and definitions: guide/models.md
   - Discretisation and precision:
       - How the loop is discretised: notes/discretisation.md

@@ -27,8 +27,10 @@ from pidjax.identification.fit import identify
 from pidjax.identification.result import Identification, load_plant, plant_dict
 from pidjax.identification.structures import MODELS as IDENTIFICATION_MODELS
 from pidjax.identification.structures import Template
-from pidjax.models.controller import PIDOptions
+from pidjax.models.controller import DISCRETE_METHODS, PIDOptions
 from pidjax.models.delay import DFR2, Exact, Pade
+from pidjax.models.discrete import DiscretePID, DiscreteState, discretize
+from pidjax.models.export import export
 from pidjax.models.interop import from_control, to_control
 from pidjax.models.linear import Realisation, StateSpace, TransferFunction, stack, underdamped
 from pidjax.models.plants import FOPDT, IPDT, SOPDT
@@ -50,7 +52,10 @@ __all__ = [
     "CONSTRAINT_PENALTY",
     "CONVENTIONS",
     "DFR2",
+    "DISCRETE_METHODS",
     "DIVERGENCE_BOUND",
+    "DiscretePID",
+    "DiscreteState",
     "ENCODINGS",
     "Exact",
     "FOPDT",
@@ -92,9 +97,11 @@ __all__ = [
     "available_cores",
     "benchmarks",
     "disable_compilation_cache",
+    "discretize",
     "enable_compilation_cache",
     "evaluate",
     "evolve",
+    "export",
     "from_control",
     "identify",
     "is_stable",

@@ -246,12 +246,28 @@ def _announce(args, what, search):
 
 def _options(args):
     """The controller's options the arguments name, or None (the ideal PID)."""
-    if args.filter_time is None and args.output_limits is None:
+    sample_time = getattr(args, "sample_time", None)
+    if args.filter_time is None and args.output_limits is None and sample_time is None:
         return None
     from pidjax.models.controller import PIDOptions
 
     limits = None if args.output_limits is None else tuple(args.output_limits)
-    return PIDOptions(filter_time=args.filter_time, output_limits=limits)
+    options = PIDOptions(filter_time=args.filter_time, output_limits=limits, sample_time=sample_time)
+    if sample_time is not None:
+        options = options._replace(integral_method=args.method, derivative_method=args.method)
+    return options
+
+
+def _sampling_flags(p):
+    p.add_argument(
+        "--sample-time", type=float, help="the controller's sample time (s): a discrete PID, the plant continuous"
+    )
+    p.add_argument(
+        "--method",
+        default="tustin",
+        choices=["forward", "backward", "tustin"],
+        help="with --sample-time: the discretisation of the integral and the filtered derivative (default tustin)",
+    )
 
 
 def _ga_settings(args):
@@ -296,6 +312,8 @@ def _tune(args):
     settings = _ga_settings(args)
     _announce(args, f"tuning {args.index} on {described}", settings["search"])
     result = tune(plant, args.index, seed=args.seed, **settings)
+    if args.export:
+        _export(args, result, settings["loop"].options)
     row = result.row()
     if args.json:
         row.update(lower=list(result.lower), upper=list(result.upper), encoding=result.encoding)
@@ -324,6 +342,22 @@ def _tune(args):
         verdict = "met" if check["met"] else "NOT met"
         print(f"constraint {name}: {check['value']:.4g} against {check['bound']:.4g}, {verdict}")
     print(_table([row]))
+
+
+def _export(args, result, options):
+    """``--export FILE``: the tuned controller as C (``.h``, ``.c``) or Python (``.py``) code."""
+    from pidjax.models.export import export
+
+    if args.sample_time is None:
+        raise ValueError("--export needs --sample-time: the code runs the controller at its sample time")
+    if result.gains is None:
+        raise ValueError("no stable candidate: nothing to export")
+    suffix = os.path.splitext(args.export)[1].lower()
+    languages = {".h": "c", ".c": "c", ".py": "python"}
+    if suffix not in languages:
+        raise ValueError(f"--export takes a file ending in .h or .c (C) or .py (Python); got {args.export!r}")
+    export(result.discretize(args.sample_time, options), languages[suffix], args.export)
+    print(f"controller written to {args.export}", file=sys.stderr)
 
 
 def _rules(args):
@@ -475,6 +509,7 @@ def _tuning_flags(p):
     p.add_argument("--tune-setpoint-weight", action="store_true", help="tune the setpoint weight b in [0, 1] jointly")
     p.add_argument("--filter-time", type=float, help="derivative filter time constant (default: ideal)")
     p.add_argument("--output-limits", type=float, nargs=2, metavar=("U_MIN", "U_MAX"), help="actuator limits")
+    _sampling_flags(p)
     p.add_argument("--no-warm-start", action="store_true", help="uniform initial population only")
     p.add_argument("--no-refine", action="store_true", help="skip the gradient refinement")
     p.add_argument("--refine-steps", type=int, default=200)
@@ -643,6 +678,7 @@ def _parser():
     _plant_flags(ev)
     ev.add_argument("--filter-time", type=float, help="derivative filter time constant (default: ideal)")
     ev.add_argument("--output-limits", type=float, nargs=2, metavar=("U_MIN", "U_MAX"), help="actuator limits")
+    _sampling_flags(ev)
     ev.add_argument("--dt", type=float, default=0.01)
     ev.add_argument("--horizon", type=float, default=15.0)
     _loop_flags(ev, "exact", "integral")
@@ -652,6 +688,9 @@ def _parser():
     tn.add_argument("--delay", type=float, help="dead time L (s); required unless --plant")
     tn.add_argument("--index", default="ITAE", type=str.upper, choices=["MSE", "IAE", "ISE", "ITAE", "ITSE"])
     tn.add_argument("--seed", type=int, default=0)
+    tn.add_argument(
+        "--export", metavar="FILE", help="with --sample-time: write the tuned controller as C (.h, .c) or Python (.py)"
+    )
     _tuning_flags(tn)
     _loop_flags(tn, "exact", "integral")
     tn.set_defaults(run=_tune)

@@ -259,9 +259,14 @@ def test_identify_then_tune_the_saved_plant(tmp_path, capsys):
         assert abs(fit["parameters"][name] - truth) <= 4 * fit["standard_errors"][name]
     assert plot.stat().st_size > 0 and json.loads(plant.read_text())["plant"] == fit["plant"]
     argv = ["tune", "--plant", str(plant), "--population", "10", "--generations", "3", "--no-refine", "--json"]
-    assert main([*argv, "--no-progress"]) == 0
+    header = tmp_path / "pid.h"
+    sampled = ["--sample-time", "0.2", "--filter-time", "0.2", "--export", str(header), "--dt", "0.05"]
+    assert main([*argv, *sampled, "--no-progress"]) == 0
     row = json.loads(capsys.readouterr().out)
     assert row["delay"] == pytest.approx(fit["plant"]["delay"]) and row["stable"] is True
+    gains = ", ".join(f"K{k} = {row[f'k{k}']!r}" for k in "pid")
+    assert "static double pid_update(pid_state *s, double r, double y)" in header.read_text()
+    assert gains in header.read_text() and "sample time 0.2 s" in header.read_text()
 
 
 def test_identify_a_template_in_text(tmp_path, capsys):

@@ -1,7 +1,8 @@
 """The notebooks run top to bottom (their code cells, in order, at a small GA
 size): explore.ipynb's tuned controller beats every classical rule on its
 index; robust.ipynb's constrained controller meets its bounds; evaluate.ipynb
-reproduces the paper's Ziegler-Nichols column. Every figure they show is
+reproduces the paper's Ziegler-Nichols column; from_data.ipynb's controller,
+identified from a step test and sampled, runs its process as designed. Every figure they show is
 readable (``figures.assert_readable``)."""
 
 import json
@@ -88,3 +89,20 @@ def test_evaluate_notebook_runs(monkeypatch):
     np.testing.assert_allclose(itae, paper_itae, rtol=0.02)
     stable = namespace["stable"]
     assert stable.shape == (10_000,) and 0 < stable.mean() < 1
+
+
+def test_from_data_notebook_runs(monkeypatch):
+    """A step test of a process pidjax is not told (three lags, a nonlinear
+    sensor, noise): the second-order fit leaves a residual at the noise's
+    level; the sampled controller tuned on it meets its Ms bound, and run on
+    the original process it settles on the setpoint (within the noise) with
+    an IAE within 25 % of its design's."""
+    namespace = _run(
+        "from_data.ipynb", {"POPULATION, GENERATIONS = 60, 40": "POPULATION, GENERATIONS = 20, 8"}, monkeypatch
+    )
+    fit, result = namespace["fit"], namespace["result"]
+    assert fit.model == "sopdt" and fit.residual_rms < 1.2 * 0.01
+    assert result.status == "ok" and result.constraints["ms"]["met"]
+    measured, setpoint = namespace["measured"], namespace["setpoint"]
+    assert abs(np.mean(measured[-25:]) - setpoint[-1]) < 0.01
+    assert namespace["achieved_iae"] == pytest.approx(result.value, rel=0.25)

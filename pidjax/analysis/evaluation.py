@@ -7,6 +7,7 @@ import math
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
+from fractions import Fraction
 from functools import partial
 from typing import NamedTuple
 
@@ -15,15 +16,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from pidjax._checks import check_choice, check_integer, check_plant_fields, check_positive_float, concrete
-from pidjax.analysis.frequency import Margins, first_phase_crossover, nyquist_stable
+from pidjax.analysis.frequency import Margins, first_phase_crossover, nyquist_stable, sampled_margins
 from pidjax.analysis.frequency import margins as _margins_one
 from pidjax.analysis.frequency import ultimate as _ultimate_one
 from pidjax.analysis.measures import Indices, StepMetrics, indices_from_sums, step_metrics_from_response
 from pidjax.analysis.settings import DEFAULT_LOOP, RESPONSES, Loop, check_loop
-from pidjax.models.controller import ANTIWINDUP_MODES, PIDOptions
+from pidjax.models.controller import ANTIWINDUP_MODES, DISCRETE_METHODS, PIDOptions
 from pidjax.models.delay import DelayModel, Exact, approximant, check_delay_model
 from pidjax.models.linear import Realisation, has_direct_term, realise, unpadded
 from pidjax.sim.dead_time import dead_time_block, delay_line_block
+from pidjax.sim.digital import sampled_stable
 from pidjax.sim.kernels import SIMULATORS
 from pidjax.sim.linalg import expm
 from pidjax.sim.loop import (
@@ -151,6 +153,8 @@ def _check_options(options):
     if not isinstance(options, PIDOptions):
         raise ValueError(f"options must be a pidjax.PIDOptions; got {type(options).__name__}")
     check_choice("options.antiwindup", options.antiwindup, ANTIWINDUP_MODES)
+    check_choice("options.integral_method", options.integral_method, DISCRETE_METHODS)
+    check_choice("options.derivative_method", options.derivative_method, DISCRETE_METHODS)
     numeric = {
         "filter_time": options.filter_time,
         "tracking_time": options.tracking_time,
@@ -174,6 +178,7 @@ def _check_options(options):
         c = known[name]
         if c is not None and not np.all(np.isfinite(c)):
             raise ValueError(f"options.{name} must be finite; got {c}")
+    _check_sampling(options, known["filter_time"])
     if options.output_limits is not None:
         try:
             low, high = options.output_limits
@@ -184,6 +189,30 @@ def _check_options(options):
             if np.any(np.isnan(low_c)) or np.any(np.isnan(high_c)) or np.any(low_c >= high_c):
                 raise ValueError(f"options.output_limits must have u_min < u_max; got ({low}, {high})")
     return options
+
+
+def _check_sampling(options, filter_time):
+    """The sample time a static positive number, and a derivative form that
+    the filter allows."""
+    ts = options.sample_time
+    if ts is not None and (
+        isinstance(ts, bool) or not isinstance(ts, (int, float, np.integer, np.floating)) or not 0 < ts < math.inf
+    ):
+        raise ValueError(f"options.sample_time must be None or a number > 0 (s), not traced; got {ts!r}")
+    method = options.derivative_method
+    if method == "backward":
+        return
+    if options.filter_time is None:
+        raise ValueError(
+            f"options.derivative_method {method!r} needs a derivative filter (options.filter_time > 0): "
+            "without one the sampled derivative rings or is not causal; use 'backward'"
+        )
+    step = ts
+    if method == "forward" and step is not None and filter_time is not None and np.any(filter_time <= step / 2):
+        raise ValueError(
+            f"options.derivative_method 'forward' needs filter_time > sample_time / 2 = {step / 2:g} (its pole "
+            f"1 - Ts / filter_time is outside the unit circle otherwise); got filter_time {filter_time}"
+        )
 
 
 def check_direct_term(plant, options: PIDOptions):
@@ -460,7 +489,7 @@ class _Delays(NamedTuple):
 
 def _delays_of(plant, loop, delay_model, options) -> _Delays:
     delays, max_delay = concrete(plant.delay), loop.max_delay
-    if delays is None and max_delay is None and (delay_model == "exact" or options.has_limits):
+    if delays is None and max_delay is None and (delay_model == "exact" or options.has_limits or options.sampled):
         raise ValueError("Loop.max_delay must be given when plant.delay is traced (it sizes the delay buffer)")
     if delays is None:
         return _Delays(None, max_delay, None, np.zeros(0), False, False)
@@ -505,6 +534,30 @@ def _internal_steps(path, plant, loop, options, found: _Delays, integrals) -> in
     return n_sub
 
 
+def _controller_steps(sample_time, dt, n_sub, explicit):
+    """``(substeps, internal steps per controller sample)``: an internal
+    step that divides both the sample grid's ``dt`` and the controller's
+    sample time, at least as fine as ``n_sub`` steps per sample."""
+    ratio = Fraction(sample_time / dt).limit_denominator(MAX_SUBSTEPS)
+    if not math.isclose(float(ratio) * dt, sample_time, rel_tol=1e-9):
+        raise ValueError(
+            f"options.sample_time = {sample_time} and Loop.dt = {dt} must have a common internal step: their ratio "
+            f"a fraction p / q with q <= {MAX_SUBSTEPS}; choose a dt that divides the sample time"
+        )
+    q = ratio.denominator
+    if explicit and n_sub % q:
+        raise ValueError(
+            f"Loop.substeps = {n_sub} must be a multiple of {q} for the sample time {sample_time} on dt = {dt}"
+        )
+    n_sub = -(-n_sub // q) * q
+    if n_sub > MAX_SUBSTEPS:
+        raise ValueError(
+            f"options.sample_time = {sample_time} on Loop.dt = {dt} needs {n_sub} internal steps per sample "
+            f"(at most {MAX_SUBSTEPS}); choose a dt that divides the sample time"
+        )
+    return n_sub, n_sub * ratio.numerator // q
+
+
 def loop_config(plant, loop, options, with_trajectory, load=False, integrals=False):
     """Static configuration of ``loop`` (a :class:`Loop`) with the checked
     ``options``: the paths needed for this batch of delays."""
@@ -512,7 +565,7 @@ def loop_config(plant, loop, options, with_trajectory, load=False, integrals=Fal
     dt, n_samples, substeps = loop.dt, loop.samples, loop.substeps
     found = _delays_of(plant, loop, delay_model, options)
     delays, largest, smallest, positive, any_zero, all_zero = found
-    if options.has_limits:
+    if options.has_limits or options.sampled:
         path = "digital"
     elif delay_model == "exact" and not all_zero:
         path = "dead_time"
@@ -534,6 +587,9 @@ def loop_config(plant, loop, options, with_trajectory, load=False, integrals=Fal
                 phases = rational_phases(delays, plant, options, dt, n_samples, substeps, points)
     else:
         n_sub = _internal_steps(path, plant, loop, options, found, integrals)
+    controller_steps = 1
+    if options.sampled:
+        n_sub, controller_steps = _controller_steps(options.sample_time, dt, n_sub, loop.substeps is not None)
     h = dt / n_sub
     buffer_length, aligned, common_steps, block, slots = _dead_time_layout(path, delays, positive, largest, h, n_sub)
     config = LoopConfig(
@@ -555,6 +611,10 @@ def loop_config(plant, loop, options, with_trajectory, load=False, integrals=Fal
         integrals=integrals,
         phases=phases,
         direct=has_direct_term(plant),
+        controller_steps=controller_steps,
+        sampled=options.sampled,
+        integral_method=options.integral_method,
+        derivative_method=options.derivative_method,
     )
     # A zero delay among positive ones in the exact model takes the rational
     # (delay-free) path for those entries.
@@ -704,6 +764,8 @@ def _rational_stable(gains, plant, opts, cfg):
 
 
 def _stable(gains, plant, opts, cfg, n_points=VERDICT_POINTS):
+    if cfg.sampled:
+        return sampled_stable(gains, plant, opts, cfg)
     if cfg.delay_model == "exact":
         return nyquist_stable(gains, plant, opts, has_filter=cfg.has_filter, n_points=n_points)
     return _rational_stable(gains, plant, opts, cfg)
@@ -940,6 +1002,8 @@ def _step_metrics_flat(gains, plant, opts, cfg, mixed, rise_limits, settling_ban
 def _margins_flat(gains, plant, opts, cfg, peaks):
     def one(g, p, o):
         stable = _stable(g, p, o, cfg, n_points=MARGIN_POINTS)
+        if cfg.sampled:
+            return sampled_margins(g, p, o, cfg, n_points=MARGIN_POINTS, stable=stable, peaks=peaks)
         return _margins_one(
             g,
             p,
@@ -1321,6 +1385,10 @@ def margins_of(gains, plant, loop: Loop, *, peaks: bool) -> Margins:
     """:func:`margins`; without ``peaks`` Mt and Mks are not computed (NaN),
     for callers that read neither: they cost as much again as the rest."""
     options, g, p, o, batch_shape = checked_batch(gains, plant, loop)
+    if options.sampled:
+        # The sampled loop's own margins, on the configuration its simulation runs.
+        cfg, _ = loop_config(p, loop, options, with_trajectory=False)
+        return _reshape(_margins_flat(g, p, o, cfg, peaks), batch_shape)
     delay_model, pade_order = check_delay_model(loop.delay_model)
     cfg = LoopConfig(
         path="rational",

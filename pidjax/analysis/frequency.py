@@ -10,11 +10,14 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jax import lax
 
 from pidjax.models.delay import approximant, delay_phase, delay_response
 from pidjax.models.linear import direct_term
+from pidjax.sim.digital import INTEGRAL_NOW, derivative_form, sampled_plant
+from pidjax.sim.linalg import solve
 
 # Above the top of the grid the loop gain must be below one; the delay's phase
 # then no longer matters to the Nyquist count.
@@ -318,7 +321,20 @@ def margins(gains, plant, opts, *, delay_model, pade_order, has_filter, n_points
     def response(w):
         return loop_response(gains, plant, opts, w, delay_model, pade_order, has_filter)
 
+    def robustness(loop, omega):
+        return _robustness_peaks(gains, opts, loop, omega, response, echo, limit, n_points, has_filter)
+
     omega = frequency_grid(gains, plant, opts, n_points, delay_model, has_filter)
+    echo, limit = loop_limits(gains, plant, opts, delay_model, pade_order, has_filter)
+    return margins_of_response(gains, response, omega, echo, limit, robustness, stable, peaks, n_points)
+
+
+def margins_of_response(gains, response, omega, echo, limit, robustness, stable, peaks, n_points):
+    """:func:`margins` of the loop whose frequency response is ``response``
+    on the grid ``omega``, with its limits ``echo`` and ``limit`` at
+    infinite frequency (see :func:`loop_limits`; None for a grid that ends
+    at the top of the loop's frequencies, a sampled loop's Nyquist
+    frequency) and its Mt and Mks from ``robustness(loop, omega)``."""
     log_omega = jnp.log(omega)
     loop = response(omega)
     inf = jnp.asarray(jnp.inf, omega.dtype)
@@ -333,15 +349,15 @@ def margins(gains, plant, opts, *, delay_model, pade_order, has_filter, n_points
     w_phase = _bisect(lambda w: jnp.imag(response(w)), omega[pick], omega[pick + 1], has_phase_crossover)
     gain_margin = jnp.where(has_phase_crossover, 1.0 / jnp.abs(response(w_phase)), inf)
     phase_crossover = jnp.where(has_phase_crossover, w_phase, 0.0)
-    echo, limit = loop_limits(gains, plant, opts, delay_model, pade_order, has_filter)
     # The echoes behind a true delay (of an ideal derivative, or through a
     # plant's direct term) cross -180 degrees at ever higher frequencies
     # with |L| -> echo.
     # The double where keeps the gradient finite at Kd = 0, where 1 / echo is not.
-    gm_echo = jnp.where(echo > 0, 1.0 / jnp.where(echo > 0, echo, 1.0), inf)
-    use_echo = jnp.abs(jnp.log(gm_echo)) < jnp.abs(jnp.log(gain_margin))
-    gain_margin = jnp.where(use_echo, gm_echo, gain_margin)
-    phase_crossover = jnp.where(use_echo, omega[-1], phase_crossover)
+    if echo is not None:
+        gm_echo = jnp.where(echo > 0, 1.0 / jnp.where(echo > 0, echo, 1.0), inf)
+        use_echo = jnp.abs(jnp.log(gm_echo)) < jnp.abs(jnp.log(gain_margin))
+        gain_margin = jnp.where(use_echo, gm_echo, gain_margin)
+        phase_crossover = jnp.where(use_echo, omega[-1], phase_crossover)
 
     # Gain crossovers: |L| crosses 1.
     magnitude = jnp.log(jnp.abs(loop))
@@ -370,11 +386,12 @@ def margins(gains, plant, opts, *, delay_model, pade_order, has_filter, n_points
     lo = omega[jnp.maximum(top - 1, 0)]
     hi = omega[jnp.minimum(top + 1, n_points - 1)]
     ms = jnp.maximum(sensitivity[top], _golden_max(lambda w: 1.0 / jnp.abs(1.0 + response(w)), lo, hi))
-    ms = jnp.maximum(ms, jnp.where(echo < 1, 1.0 / (1.0 - jnp.minimum(echo, 1.0 - 1e-12)), inf))
-    # The supremum may lie at infinite frequency, where L tends to the real
-    # limit of a rational model (or of a loop without a delay).
-    at_infinity = jnp.abs(1.0 + limit)
-    ms = jnp.maximum(ms, 1.0 / jnp.maximum(at_infinity, 1e-300))
+    if echo is not None:
+        ms = jnp.maximum(ms, jnp.where(echo < 1, 1.0 / (1.0 - jnp.minimum(echo, 1.0 - 1e-12)), inf))
+        # The supremum may lie at infinite frequency, where L tends to the real
+        # limit of a rational model (or of a loop without a delay).
+        at_infinity = jnp.abs(1.0 + limit)
+        ms = jnp.maximum(ms, 1.0 / jnp.maximum(at_infinity, 1e-300))
     ms = jnp.where(jnp.isfinite(ms), ms, MS_CAP)
 
     # An unstable loop has no margin left, and its closed-loop sensitivities
@@ -383,7 +400,7 @@ def margins(gains, plant, opts, *, delay_model, pade_order, has_filter, n_points
     # positive delay margin beside a negative phase margin, a finite Ms).
     mt = mks = jnp.asarray(jnp.nan, omega.dtype)
     if peaks:
-        mt, mks = _robustness_peaks(gains, opts, loop, omega, response, echo, limit, n_points, has_filter)
+        mt, mks = robustness(loop, omega)
         mt, mks = jnp.where(stable, mt, inf), jnp.where(stable, mks, inf)
     gain_margin = jnp.where(stable, gain_margin, 0.0)
     return Margins(
@@ -497,3 +514,58 @@ def first_phase_crossover(plant, *, delay_model, pade_order, n_points):
     w = _bisect(lambda w: jnp.imag(response(w)), omega[pick], omega[pick + 1], found)
     inf = jnp.asarray(jnp.inf, omega.dtype)
     return jnp.where(found, 1.0 / jnp.abs(response(w)), inf), jnp.where(found, 2 * jnp.pi / w, inf)
+
+
+def sampled_controller_response(gains, opts, omega, cfg):
+    """``C(e^{j omega Ts})`` of the sampled PID (its feedback path), with the
+    loop's integral and derivative methods (see :func:`pidjax.discretize`)."""
+    ts = cfg.dt / cfg.substeps * cfg.controller_steps
+    kp, ki, kd = gains[0], gains[1], gains[2]
+    tf = jnp.asarray(opts["filter_time"]) if cfg.has_filter else jnp.zeros((), omega.dtype)
+    decay, slope = derivative_form(cfg.derivative_method, kd, tf, ts)
+    share = INTEGRAL_NOW[cfg.integral_method]
+    back = jnp.exp(-1j * omega * ts)  # z^-1
+    return kp + ki * ts * (share + (1.0 - share) * back) / (1.0 - back) + slope * (1.0 - back) / (1.0 - decay * back)
+
+
+def sampled_loop_response(gains, plant, opts, omega, cfg):
+    """``L(e^{j omega Ts}) = C(z) G(z)`` of the sampled loop: ``G`` the pulse
+    transfer function of the plant behind its dead time from the held
+    controller output to the sampled measurement, ``z^-m (C (zI - Phi)^-1
+    (Gamma_old z^-1 + Gamma_new) + D z^-[f > 0])`` (see
+    ``pidjax.sim.digital.sampled_plant``): exact at the samples, its
+    margins those of the loop as it runs."""
+    sp = sampled_plant(plant, cfg)
+    n = sp.phi.shape[0]
+    eye = jnp.eye(n, dtype=sp.phi.dtype)
+
+    def one(frequency):
+        back = jnp.exp(-1j * frequency * sp.ts)  # z^-1
+        state = solve(eye / back - sp.phi, sp.gamma_old * back + sp.gamma_new)
+        read = jnp.where(sp.fraction > 0, back, 1.0)
+        return jnp.exp(-1j * frequency * sp.ts * sp.whole) * (sp.c @ state + sp.d * read)
+
+    plant_response = jax.vmap(one)(omega)
+    return sampled_controller_response(gains, opts, omega, cfg) * plant_response
+
+
+def sampled_margins(gains, plant, opts, cfg, *, n_points, stable, peaks=True):
+    """:func:`margins` of a loop with a sampled controller, from
+    :func:`sampled_loop_response` on a log grid up to the Nyquist frequency
+    ``pi / Ts``; Mks is that of the sampled controller (finite)."""
+    ts = cfg.dt / cfg.substeps * cfg.controller_steps
+    nyquist = jnp.pi / ts
+    low = jnp.minimum(frequency_grid(gains, plant, opts, 2, cfg.delay_model, cfg.has_filter)[0], 1e-3 * nyquist)
+    omega = jnp.exp(jnp.linspace(jnp.log(low), jnp.log(nyquist), n_points))
+
+    def response(w):
+        return sampled_loop_response(gains, plant, opts, jnp.atleast_1d(w), cfg).reshape(jnp.shape(w))
+
+    def robustness(loop, omega):
+        def noise_gain(v, w):
+            return sampled_controller_response(gains, opts, w, cfg) / (1.0 + v)
+
+        mt, mks = _peaks(loop, omega, (lambda v, w: v / (1.0 + v), noise_gain), response, n_points)
+        return jnp.where(jnp.isfinite(mt), mt, MS_CAP), jnp.where(jnp.isfinite(mks), mks, MS_CAP)
+
+    return margins_of_response(gains, response, omega, None, None, robustness, stable, peaks, n_points)

@@ -14,6 +14,12 @@ from typing import NamedTuple
 from jax.typing import ArrayLike
 
 ANTIWINDUP_MODES = ("clamping", "back-calculation")
+# How a sampled controller's integral and filtered derivative map s to z
+# (MATLAB's IFormula and DFormula; Tustin is the trapezoidal rule).
+DISCRETE_METHODS = ("forward", "backward", "tustin")
+"""How a sampled controller's integral and filtered derivative map ``s``
+to ``z``: forward Euler ``s = (z - 1) / Ts``, backward Euler ``s = (z - 1)
+/ (Ts z)``, Tustin ``s = 2 (z - 1) / (Ts (z + 1))``."""
 
 
 class PIDOptions(NamedTuple):
@@ -31,11 +37,28 @@ class PIDOptions(NamedTuple):
             derivative.
         output_limits: ``None`` or ``(u_min, u_max)`` actuator limits. With
             limits the PID runs as a sampled-data controller at the internal
-            step (zero-order hold), see the documentation's discretisation notes.
+            step (zero-order hold), or at ``sample_time``; see the
+            documentation's discretisation notes.
         antiwindup: ``"clamping"`` (conditional integration) or
             ``"back-calculation"``; only used with ``output_limits``.
         tracking_time: back-calculation time constant ``Tt``; ``None`` takes
             ``sqrt(Ti Td)`` (``Ti`` when there is no derivative).
+        sample_time: ``None`` (a continuous controller) or the controller's
+            sample time ``Ts`` (s, a Python number): the PID then runs as a
+            discrete controller, sampling the output and holding its own
+            output for ``Ts`` (zero-order hold, no computation delay), on
+            the continuous plant with its dead time; see
+            :func:`pidjax.discretize` for its difference equations.
+        integral_method, derivative_method: how the sampled controller's
+            integral and filtered derivative map ``s`` to ``z``:
+            ``"forward"`` (``s = (z - 1) / Ts``), ``"backward"`` (``s = (z -
+            1) / (Ts z)``) or ``"tustin"`` (``s = 2 (z - 1) / (Ts (z +
+            1))``). The derivative's forward and Tustin forms need a filter
+            (``filter_time > Ts / 2`` for the forward one, else the
+            controller itself is unstable). With actuator limits and no
+            sample time they apply at the internal step. The defaults
+            (forward integral, backward derivative) are the sampled-data
+            controller of the actuator limits.
     """
 
     filter_time: ArrayLike | None = None
@@ -44,6 +67,9 @@ class PIDOptions(NamedTuple):
     output_limits: tuple[ArrayLike, ArrayLike] | None = None
     antiwindup: str = "clamping"
     tracking_time: ArrayLike | None = None
+    sample_time: float | None = None
+    integral_method: str = "forward"
+    derivative_method: str = "backward"
 
     @property
     def has_filter(self) -> bool:
@@ -52,3 +78,8 @@ class PIDOptions(NamedTuple):
     @property
     def has_limits(self) -> bool:
         return self.output_limits is not None
+
+    @property
+    def sampled(self) -> bool:
+        """A discrete controller with a sample time of its own."""
+        return self.sample_time is not None

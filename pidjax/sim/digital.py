@@ -1,6 +1,9 @@
-"""The sampled-data kernel: actuator limits. The PID runs as a sampled-data
-controller at the internal step with zero-order hold (backward-difference
-derivative, forward-Euler integral with anti-windup); the plant and the
+"""The sampled-data kernel: actuator limits, a controller's sample time.
+The PID runs as a sampled-data controller with zero-order hold, at the
+internal step or, with a sample time, every ``controller_steps`` internal
+steps, holding its output between (its integral and filtered derivative
+discretised by the options' methods, by default a forward-Euler integral
+and a backward-difference derivative, with anti-windup); the plant and the
 delay, exact or rational, are integrated exactly between steps.
 
 A plant with a direct term ``D`` (``cfg.direct``) passes the held input
@@ -46,6 +49,7 @@ from pidjax.sim.quadrature import (
     absolute_integrals,
     squared_integrals,
 )
+from pidjax.sim.rational import transition_verdict
 
 
 class _DigitalCarry(NamedTuple):
@@ -117,10 +121,27 @@ class _DirectTerm(NamedTuple):
     gamma_first: jnp.ndarray
 
 
+def derivative_form(method, kd, tf, ts):
+    """``(decay, gain)`` of the sampled filtered derivative ``D_k = decay
+    D_(k-1) + gain (e_k - e_(k-1))`` of ``Kd s / (tf s + 1)`` under ``method``."""
+    if method == "backward":
+        return tf / (tf + ts), kd / (tf + ts)
+    if method == "tustin":
+        return (2.0 * tf - ts) / (2.0 * tf + ts), 2.0 * kd / (2.0 * tf + ts)
+    return 1.0 - ts / tf, kd / tf
+
+
+# The share of a sample's integral increment ``Ts Ki e_k`` that its own
+# output already holds: none (forward), all (backward), half (Tustin).
+INTEGRAL_NOW = {"forward": 0.0, "backward": 1.0, "tustin": 0.5}
+
+
 def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
-    """Sampled-data PID with actuator limits, plant and delay exact between steps."""
+    """Sampled-data PID (actuator limits, a sample time), plant and delay exact between steps."""
     batch = gains.shape[0]
     h = cfg.dt / cfg.substeps
+    every = cfg.controller_steps
+    ts = h * every
     level = setpoint_level(cfg)
 
     phi, gamma_old, gamma_new, c_p, whole, rows, direct = _map(partial(_digital_plant, cfg=cfg, h=h), plant)
@@ -128,10 +149,18 @@ def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     kp, ki, kd = gains[:, 0], gains[:, 1], gains[:, 2]
     b, c = _options(opts, dtype)
     tf = jnp.asarray(opts["filter_time"], dtype) if cfg.has_filter else jnp.zeros((), dtype)
-    decay = tf / (tf + h)
-    slope_gain = kd / (tf + h)
-    u_min = jnp.asarray(opts["u_min"], dtype)
-    u_max = jnp.asarray(opts["u_max"], dtype)
+    decay, slope_gain = derivative_form(cfg.derivative_method, kd, tf, ts)
+    now = INTEGRAL_NOW[cfg.integral_method]
+    # The integral's gain on the error just sampled.
+    integral_now = now * ts * ki
+    # A sampled controller without actuator limits is linear.
+    limited = "u_min" in opts
+    u_min = jnp.asarray(opts["u_min"], dtype) if limited else None
+    u_max = jnp.asarray(opts["u_max"], dtype) if limited else None
+
+    def saturated(u):
+        return jnp.clip(u, u_min, u_max) if limited else u
+
     if "tracking_time" in opts:
         tracking = jnp.asarray(opts["tracking_time"], dtype)
     else:
@@ -139,7 +168,7 @@ def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         tracking = jnp.where(
             (kd > 0) & (ki > 0), jnp.sqrt(jnp.abs(kd) / safe_ki), jnp.where(ki > 0, jnp.abs(kp) / safe_ki, 1.0)
         )
-        tracking = jnp.maximum(tracking, h)
+        tracking = jnp.maximum(tracking, ts)
     nb = cfg.buffer_length
     ill_posed = jnp.zeros(batch, bool)
     if cfg.direct:
@@ -147,28 +176,49 @@ def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         # steps earlier; none (the controller's own output): algebraic.
         ahead = whole + (direct.fraction > 0)
         algebraic = ahead == 0
-        loop_gain = jnp.where(algebraic, (kp + slope_gain) * direct.d, 0.0)
+        instant = kp + integral_now + slope_gain if now else kp + slope_gain
+        loop_gain = jnp.where(algebraic, instant * direct.d, 0.0)
         ill_posed = ~(1.0 + loop_gain > 0)
         solve_scale = 1.0 / jnp.where(ill_posed, 1.0, 1.0 + loop_gain)
 
-        def direct_control(carry: _DigitalCarry):
+        def direct_control(carry: _DigitalCarry, held_u):
             """The output read at the step's start and the controller's output,
-            the algebraic loop solved where the plant passes that output on."""
+            the algebraic loop solved where the plant passes that output on
+            (at a sample; between samples it passes the held one, ``held_u``)."""
             held = jnp.where(algebraic, 1.0 - level, _read(carry.buffer, (carry.step - ahead) % nb))
             y_known = dot(c_p, carry.state) + direct.d * held
             drive = kp * b * level + carry.integral + decay * carry.derivative
-            drive = drive + slope_gain * (c * level - carry.previous_error_c) - (kp + slope_gain) * y_known
+            if now:
+                drive = drive + integral_now * level
+            drive = drive + slope_gain * (c * level - carry.previous_error_c) - instant * y_known
             linear = drive * solve_scale
-            u = jnp.clip(linear, u_min, u_max)
+            u = saturated(linear)
+            if held_u is not None:
+                u = jnp.where(carry.step % every == 0, u, held_u)
             y = y_known + jnp.where(algebraic, direct.d * u, 0.0)
             # Unsaturated, the controller's output is the solution itself (so
             # that clamping sees no limit); saturated, the drive the limit leaves.
             return y, u, jnp.where(linear == u, linear, drive - loop_gain * u)
 
+    def integrated(carry, error, u, unsaturated, integral_used):
+        """The integral's state for the next sample, with the anti-windup."""
+        increment = ts * ki * error
+        if cfg.antiwindup == "clamping":
+            pushing = (u != unsaturated) & (jnp.sign(ki * error) == jnp.sign(unsaturated - u))
+            if cfg.integral_method == "forward":
+                return carry.integral + jnp.where(pushing, 0.0, increment)
+            later = integral_used if cfg.integral_method == "backward" else integral_used + 0.5 * increment
+            return jnp.where(pushing, carry.integral, later)
+        if cfg.integral_method == "forward":
+            return carry.integral + ts * (ki * error + (u - unsaturated) / tracking)
+        return integral_used + (1.0 - now) * increment + ts * (u - unsaturated) / tracking
+
     def fine_step(carry: _DigitalCarry):
         k = carry.step
+        # Between samples the controller holds its output (the load aside).
+        held_u = _read(carry.buffer, (k - 1) % nb) - (1.0 - level) if every > 1 else None
         if cfg.direct:
-            y, u, unsaturated = direct_control(carry)
+            y, u, unsaturated = direct_control(carry, held_u)
             y, out_of_bounds = _bounded(y)
         else:
             y, out_of_bounds = _bounded(dot(c_p, carry.state))
@@ -176,20 +226,24 @@ def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
         error = level - y
         error_c = c * level - y
         derivative = decay * carry.derivative + slope_gain * (error_c - carry.previous_error_c)
+        integral_used = carry.integral + integral_now * error if now else carry.integral
         if not cfg.direct:
-            unsaturated = kp * (b * level - y) + carry.integral + derivative
-            u = jnp.clip(unsaturated, u_min, u_max)
+            unsaturated = kp * (b * level - y) + integral_used + derivative
+            u = saturated(unsaturated)
+            if held_u is not None:
+                u = jnp.where(k % every == 0, u, held_u)
+        integral = integrated(carry, error, u, unsaturated, integral_used)
+        if held_u is not None:
+            sample = k % every == 0
+            integral = jnp.where(sample, integral, carry.integral)
+            derivative = jnp.where(sample, derivative, carry.derivative)
+            error_c = jnp.where(sample, error_c, carry.previous_error_c)
         # The load adds to the actuator's output, after its limits.
         buffer = lax.dynamic_update_index_in_dim(carry.buffer, u + (1.0 - level), k % nb, 0)
         v_old = _read(buffer, (k - whole - 1) % nb)
         v_new = _read(buffer, (k - whole) % nb)
         advanced = matvec(phi, carry.state) + _column(gamma_old) * v_old + _column(gamma_new) * v_new
         state = jnp.where(diverged, carry.state, advanced)
-        if cfg.antiwindup == "clamping":
-            pushing = (u != unsaturated) & (jnp.sign(ki * error) == jnp.sign(unsaturated - u))
-            integral = carry.integral + jnp.where(pushing, 0.0, h * ki * error)
-        else:
-            integral = carry.integral + h * (ki * error + (u - unsaturated) / tracking)
         sums = carry.sums
         if cfg.integrals:
             # The last sample's steps run past the horizon: not integrated.
@@ -281,3 +335,95 @@ def _part_sums(rows, d, begin, end, v, c_p, level, start, length):
     iae, itae = absolute_integrals(e0, e1, integral, moment, start, span)
     ise, itse = squared_integrals(e0, e1, integral, moment, start, span)
     return tuple(jnp.where(empty, 0.0, value) for value in (ise, iae, itae, itse))
+
+
+class SampledPlant(NamedTuple):
+    """One member's plant and delay seen from a sampled controller: over a
+    sample time ``ts`` the plant holds ``u_(k-whole-1)`` (through
+    ``gamma_old``) and then ``u_(k-whole)`` (``gamma_new``), the change a
+    ``fraction`` of the sample into it."""
+
+    phi: jnp.ndarray
+    gamma_old: jnp.ndarray
+    gamma_new: jnp.ndarray
+    c: jnp.ndarray
+    d: jnp.ndarray
+    whole: jnp.ndarray
+    fraction: jnp.ndarray
+    ts: float
+
+
+def sampled_plant(plant, cfg: LoopConfig) -> SampledPlant:
+    """:class:`SampledPlant` of one member at the controller's sample time."""
+    h = cfg.dt / cfg.substeps
+    ts = h * cfg.controller_steps
+    a_p, b_p, c_p, d_p = delayed_plant(plant, cfg.delay_model, cfg.pade_order)
+    dtype = a_p.dtype
+    if cfg.delay_model == "exact":
+        ratio = _fractional_delay(plant.delay, ts, dtype)
+    else:
+        ratio = jnp.zeros((), dtype)
+    whole = jnp.floor(ratio)
+    fraction = ratio - whole
+    phi, _ = _zoh(a_p, b_p, ts)
+    _, gamma_first = _zoh(a_p, b_p, fraction * ts)
+    phi_second, gamma_second = _zoh(a_p, b_p, (1.0 - fraction) * ts)
+    return SampledPlant(phi, phi_second @ gamma_first, gamma_second, c_p, d_p, whole, fraction, ts)
+
+
+def sampled_stable(gains, plant, opts, cfg: LoopConfig):
+    """The verdict of one member's linear loop with a sampled controller
+    (actuator limits ignored): whether the modes of its transition over one
+    sample time decay, the state the plant's, the past outputs still on
+    their way through the dead time, and the controller's integral,
+    derivative and last error (see ``pidjax.sim.rational.transition_verdict``).
+
+    With the delay ``(m + f) Ts``, the plant holds ``u_(k-m-1)`` for the
+    first ``f Ts`` of a sample and ``u_(k-m)`` after it; the output it reads
+    at the sample's start holds the first (the second for ``f = 0``, which
+    for ``m = 0`` is the controller's own output: the algebraic loop)."""
+    sp = sampled_plant(plant, cfg)
+    phi, gamma_old, gamma_new, c_p, d_p, whole, fraction, ts = sp
+    dtype = phi.dtype
+    n = phi.shape[0]
+    # Past outputs u_(k-1) ... u_(k-slots): enough for the largest delay.
+    slots = cfg.buffer_length // cfg.controller_steps + 2
+    size = n + slots + 3
+    kp, ki, kd = gains[0], gains[1], gains[2]
+    tf = jnp.asarray(opts["filter_time"], dtype) if cfg.has_filter else jnp.zeros((), dtype)
+    decay, slope = derivative_form(cfg.derivative_method, kd, tf, ts)
+    instant = kp + INTEGRAL_NOW[cfg.integral_method] * ts * ki + slope
+    eye = jnp.eye(size, dtype=dtype)
+    state_row = jnp.zeros(size, dtype).at[:n].set(c_p)
+    integral_at, derivative_at, error_at = n + slots, n + slots + 1, n + slots + 2
+
+    def past(j):
+        """The row of ``u_(k-1-j)``."""
+        return jnp.where(jnp.arange(size) == n + j, 1.0, 0.0).astype(dtype)
+
+    m = whole.astype(jnp.int32)
+    algebraic = (m == 0) & (fraction == 0)
+    known = eye[integral_at] + decay * eye[derivative_at] - slope * eye[error_at]
+    old = past(m)
+    # Read at the sample's start: the older input behind a fraction of a step.
+    read = jnp.where(fraction > 0, old, past(jnp.maximum(m - 1, 0)))
+    direct_u = (known - instant * state_row) / (1.0 + instant * d_p)
+    delayed_u = known - instant * (state_row + d_p * read)
+    u_row = jnp.where(algebraic, direct_u, delayed_u)
+    y_row = jnp.where(algebraic, state_row + d_p * u_row, state_row + d_p * read)
+    new = jnp.where(m == 0, u_row, past(jnp.maximum(m - 1, 0)))
+    plant_rows = jnp.zeros((n, size), dtype).at[:, :n].set(phi)
+    plant_rows = plant_rows + gamma_old[:, None] * old[None] + gamma_new[:, None] * new[None]
+    shifted = jnp.concatenate([u_row[None], eye[n : n + slots - 1]])
+    controller_rows = jnp.stack(
+        [
+            eye[integral_at] - ts * ki * y_row,
+            decay * eye[derivative_at] - slope * eye[error_at] - slope * y_row,
+            -y_row,
+        ]
+    )
+    transition = jnp.concatenate([plant_rows, shifted, controller_rows])
+    well_posed = ~algebraic | (1.0 + instant * d_p > 0)
+    finite = jnp.all(jnp.isfinite(transition))
+    transition = jnp.where(finite, transition, 0.0)
+    return transition_verdict(transition, 0, jnp.stack([y_row, u_row])) & well_posed & finite

@@ -86,6 +86,13 @@ class LoopConfig(NamedTuple):
     # filter): behind a true dead time its output then echoes all of the
     # controller's stored signals, not only an ideal derivative's output.
     direct: bool = False
+    # The digital kernel: internal steps per controller sample (1: the
+    # controller runs at the internal step), and its integral's and
+    # derivative's discretisation (see pidjax.models.controller).
+    controller_steps: int = 1
+    sampled: bool = False  # the controller has a sample time of its own
+    integral_method: str = "forward"
+    derivative_method: str = "backward"
 
     @property
     def horizon(self) -> float:

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pidjax.analysis.measures import INDEX_NAMES
+from pidjax.models.controller import PIDOptions
+from pidjax.models.discrete import discretize
 from pidjax.optim.ga import GATrace
 
 
@@ -84,6 +86,20 @@ class Tuning:
             gains = np.array(self.gains, dtype=np.float64)
             gains.flags.writeable = False
             object.__setattr__(self, "gains", gains)
+
+    def discretize(self, sample_time, options=None, *, method=None, form="positional"):
+        """The tuned controller as a discrete-time PID at ``sample_time``
+        (see :func:`pidjax.discretize`): ``options`` the loop's (its filter,
+        limits, anti-windup, methods), the setpoint weight the tuning's.
+        Tune with ``PIDOptions(sample_time=...)`` for gains that are optimal
+        for the sampled controller itself."""
+        if self.gains is None:
+            raise ValueError(f"this tuning has no gains to discretise (status {self.status!r})")
+        options = PIDOptions() if options is None else options
+        if not isinstance(options, PIDOptions):
+            raise ValueError(f"options must be a pidjax.PIDOptions; got {type(options).__name__}")
+        options = options._replace(setpoint_weight=self.setpoint_weight)
+        return discretize(self.gains, sample_time, options, method=method, form=form)
 
     def row(self) -> dict:
         """The flat record a :class:`SweepTable` holds. Without gains (no

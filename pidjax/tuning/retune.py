@@ -149,6 +149,11 @@ class Retuner:
             raise ValueError(
                 f"loop.options.output_limits must be None for the Retuner (its PID is linear); got {limits}"
             )
+        if loop.options is not None and loop.options.sampled:
+            raise ValueError(
+                "loop.options.sample_time must be None for the Retuner (its searches run the continuous PID); "
+                f"got {loop.options.sample_time}"
+            )
         self._target = _check_target(Goal(), loop.options)
         # The options are the target's: the static loop holds none (as in tune),
         # so options given as arrays do not have to hash.

@@ -436,7 +436,7 @@ def _prepare(plant, names, seeds, study: Study) -> _Prepared:
         if initial is not None:
             initial = np.concatenate([initial, np.ones(initial.shape[:2] + (1,))], axis=2)
     plant_key = None
-    if isinstance(loop.delay_model, Exact) or target.options.has_limits:
+    if isinstance(loop.delay_model, Exact) or target.options.has_limits or target.options.sampled:
         # Their kernels size the delay line from the delays: concrete ones.
         leaves, structure = jax.tree_util.tree_flatten(plant)
         plant_key = (structure, tuple(tuple(np.asarray(v, float).tolist()) for v in leaves))

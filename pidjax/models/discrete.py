@@ -1,0 +1,314 @@
+"""The discrete-time PID: the difference equations that a controller running
+at a sample time executes, in positional and velocity (incremental) form.
+
+With ``e = r - y`` and ``e_c = c r - y``, each sample ``k``::
+
+    D_k = decay D_(k-1) + gain (e_c,k - e_c,(k-1))          filtered derivative
+    I   = I_k + now e_k                                  integral, this sample's share
+    v_k = Kp (b r_k - y_k) + I + D_k                      unsaturated output
+    u_k = clip(v_k, u_min, u_max)
+    I_(k+1) = I + later e_k   (+ the anti-windup)
+
+The integral's shares ``now`` and ``later`` of ``Ts Ki e_k`` are ``(0,
+Ts Ki)`` for the forward (Euler) integral, ``(Ts Ki, 0)`` for the backward
+one and ``(Ts Ki / 2, Ts Ki / 2)`` for Tustin's (trapezoidal); the
+derivative ``Kd s / (Tf s + 1)`` maps ``s`` to ``z`` by the same rule,
+``decay, gain`` = ``Tf / (Tf + Ts), Kd / (Tf + Ts)`` (backward), ``(2 Tf -
+Ts) / (2 Tf + Ts), 2 Kd / (2 Tf + Ts)`` (Tustin), ``1 - Ts / Tf, Kd / Tf``
+(forward). Clamping withholds the sample's integration while the output is
+saturated and the error pushes it further; back-calculation adds ``Ts (u_k
+- v_k) / Tt`` to the integral. This is the controller that
+``pidjax.evaluate`` and ``pidjax.simulate`` run with
+``PIDOptions(sample_time=...)``, to round-off.
+
+The velocity form computes the change ``du_k = Kp (b dr_k - dy_k) + dI_k +
+dD_k`` and outputs ``u_k = clip(u_(k-1) + du_k)``: unsaturated, the same
+sequence; saturated, the output's own limit stops the integration (the
+form's anti-windup), so ``antiwindup`` plays no part in it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import NamedTuple
+
+import numpy as np
+
+from pidjax.models.controller import ANTIWINDUP_MODES, DISCRETE_METHODS, PIDOptions
+
+METHOD_SHARES = {"forward": 0.0, "backward": 1.0, "tustin": 0.5}
+FORMS = ("positional", "velocity")
+
+
+class DiscreteState(NamedTuple):
+    """What a discrete PID keeps from one sample to the next."""
+
+    integral: float = 0.0  # the integral before this sample's share
+    derivative: float = 0.0  # D_(k-1)
+    error_c: float = 0.0  # e_c at the last sample, c r - y
+    error: float = 0.0  # e at the last sample (the velocity form's integral)
+    setpoint: float = 0.0  # r at the last sample (the velocity form)
+    measurement: float = 0.0  # y at the last sample (the velocity form)
+    output: float = 0.0  # u at the last sample
+
+
+def _number(name, value, positive=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number; got {value!r}")
+    value = float(value)
+    if not math.isfinite(value) or (positive and not value > 0):
+        raise ValueError(f"{name} must be {'> 0 and ' if positive else ''}finite; got {value}")
+    return value
+
+
+@dataclass(frozen=True)
+class DiscretePID:
+    """A PID discretised at ``sample_time`` (see the module's equations);
+    made by :func:`pidjax.discretize` or ``Tuning.discretize``.
+
+    Attributes:
+        kp, ki, kd: the continuous gains. sample_time: ``Ts`` (s).
+        filter_time: the derivative filter's ``Tf`` (0: none).
+        setpoint_weight, derivative_setpoint_weight: ``b`` and ``c``.
+        output_limits: ``(u_min, u_max)``; ``(-inf, inf)`` without limits.
+        antiwindup: ``"clamping"`` or ``"back-calculation"`` (the positional form's).
+        tracking_time: back-calculation's ``Tt``.
+        integral_method, derivative_method: ``"forward"``, ``"backward"`` or ``"tustin"``.
+        form: ``"positional"`` or ``"velocity"``: which :meth:`update` runs.
+    """
+
+    kp: float
+    ki: float
+    kd: float
+    sample_time: float
+    filter_time: float = 0.0
+    setpoint_weight: float = 1.0
+    derivative_setpoint_weight: float = 1.0
+    output_limits: tuple = (-math.inf, math.inf)
+    antiwindup: str = "clamping"
+    tracking_time: float = 1.0
+    integral_method: str = "forward"
+    derivative_method: str = "backward"
+    form: str = "positional"
+
+    @property
+    def integral_now(self) -> float:
+        """The integral's gain on the error of the sample itself."""
+        return METHOD_SHARES[self.integral_method] * self.sample_time * self.ki
+
+    @property
+    def integral_later(self) -> float:
+        """... and on it at the next sample (forward: all of ``Ts Ki``)."""
+        return (1.0 - METHOD_SHARES[self.integral_method]) * self.sample_time * self.ki
+
+    @property
+    def derivative_decay(self) -> float:
+        tf, ts = self.filter_time, self.sample_time
+        if self.derivative_method == "backward":
+            return tf / (tf + ts)
+        if self.derivative_method == "tustin":
+            return (2.0 * tf - ts) / (2.0 * tf + ts)
+        return 1.0 - ts / tf
+
+    @property
+    def derivative_gain(self) -> float:
+        tf, ts, kd = self.filter_time, self.sample_time, self.kd
+        if self.derivative_method == "backward":
+            return kd / (tf + ts)
+        if self.derivative_method == "tustin":
+            return 2.0 * kd / (2.0 * tf + ts)
+        return kd / tf
+
+    def coefficients(self) -> dict:
+        """The difference equations' numbers by name (see the module's notes)."""
+        low, high = self.output_limits
+        return {
+            "sample_time": self.sample_time,
+            "kp": self.kp,
+            "setpoint_weight": self.setpoint_weight,
+            "derivative_setpoint_weight": self.derivative_setpoint_weight,
+            "integral_now": self.integral_now,
+            "integral_later": self.integral_later,
+            "derivative_decay": self.derivative_decay,
+            "derivative_gain": self.derivative_gain,
+            "u_min": low,
+            "u_max": high,
+            "antiwindup": self.antiwindup,
+            "tracking_time": self.tracking_time,
+            "form": self.form,
+        }
+
+    def transfer_function(self):
+        """The linear controller (no limits) in ``z^-1``: ``(num_r, num_y,
+        den)``, with ``u = (num_r(z^-1) r - num_y(z^-1) y) / den(z^-1)``,
+        coefficients of ``z^0, z^-1, ...``."""
+        share = METHOD_SHARES[self.integral_method]
+        ts, ki = self.sample_time, self.ki
+        # Ki F_I(z) = (i0 + i1 z^-1) / (1 - z^-1); gain (1 - z^-1) / (1 - decay z^-1).
+        integral = np.array([share * ts * ki, (1.0 - share) * ts * ki])
+        decay, gain = self.derivative_decay, self.derivative_gain
+        difference = np.array([1.0, -1.0])
+        filter_den = np.array([1.0, -decay])
+        den = np.convolve(difference, filter_den)
+
+        def channel(p_weight, d_weight):
+            proportional = p_weight * self.kp * den
+            integrated = np.convolve(integral, filter_den)
+            derivative = d_weight * gain * np.convolve(difference, difference)
+            return proportional + integrated + derivative
+
+        return channel(self.setpoint_weight, self.derivative_setpoint_weight), channel(1.0, 1.0), den
+
+    def initial_state(self, setpoint: float = 0.0, measurement: float = 0.0, output: float = 0.0) -> DiscreteState:
+        """The state of a controller at rest: its last sample saw
+        ``setpoint`` and ``measurement`` and gave ``output``, so that it
+        starts there without a bump."""
+        r, y = float(setpoint), float(measurement)
+        integral = float(output) - self.kp * (self.setpoint_weight * r - y) - self.integral_now * (r - y)
+        return DiscreteState(integral, 0.0, self.derivative_setpoint_weight * r - y, r - y, r, y, float(output))
+
+    def update(self, state: DiscreteState, setpoint: float, measurement: float):
+        """One sample: ``(u, next_state)`` for the setpoint ``r_k`` and the
+        measured output ``y_k``, in the controller's form."""
+        r, y = float(setpoint), float(measurement)
+        low, high = self.output_limits
+        e, e_c = r - y, self.derivative_setpoint_weight * r - y
+        derivative = self.derivative_decay * state.derivative + self.derivative_gain * (e_c - state.error_c)
+        if self.form == "velocity":
+            proportional = self.kp * (self.setpoint_weight * (r - state.setpoint) - (y - state.measurement))
+            integral = self.integral_now * e + self.integral_later * state.error
+            u = min(max(state.output + proportional + integral + derivative - state.derivative, low), high)
+            return u, DiscreteState(state.integral, derivative, e_c, e, r, y, u)
+        integral = state.integral + self.integral_now * e
+        unsaturated = self.kp * (self.setpoint_weight * r - y) + integral + derivative
+        u = min(max(unsaturated, low), high)
+        increment = self.sample_time * self.ki * e
+        if self.antiwindup == "clamping":
+            pushing = u != unsaturated and np.sign(self.ki * e) == np.sign(unsaturated - u)
+            later = integral + self.integral_later * e
+            following = (state.integral if pushing else later) if self.integral_method != "forward" else None
+            if following is None:
+                following = state.integral + (0.0 if pushing else increment)
+        elif self.integral_method == "forward":
+            following = state.integral + self.sample_time * (self.ki * e + (u - unsaturated) / self.tracking_time)
+        else:
+            following = integral + self.integral_later * e + self.sample_time * (u - unsaturated) / self.tracking_time
+        return u, DiscreteState(following, derivative, e_c, e, r, y, u)
+
+    def run(self, setpoints, measurements, state: DiscreteState | None = None):
+        """The outputs ``u_k`` (numpy) for the sequences of setpoints and
+        measurements, from ``state`` (default: at rest at 0)."""
+        state = DiscreteState() if state is None else state
+        r = np.broadcast_to(np.asarray(setpoints, float), np.shape(measurements))
+        outputs = np.empty(len(r))
+        for k, (rk, yk) in enumerate(zip(r, np.asarray(measurements, float), strict=True)):
+            outputs[k], state = self.update(state, rk, yk)
+        return outputs
+
+    def bumpless(self, new: DiscretePID, state: DiscreteState, setpoint: float, measurement: float):
+        """The state for the controller ``new`` (new gains, weights or sample
+        time) taking over at a sample where this one, in ``state``, would see
+        ``setpoint`` and ``measurement``: ``new.update`` then gives the output
+        this controller would have given, and the change makes no bump."""
+        u, _ = replace(self, output_limits=(-math.inf, math.inf)).update(state, setpoint, measurement)
+        r, y = float(setpoint), float(measurement)
+        e, e_c = r - y, new.derivative_setpoint_weight * r - y
+        derivative = new.derivative_decay * state.derivative + new.derivative_gain * (e_c - state.error_c)
+        if new.form == "velocity":
+            # The velocity form carries its last output: the new one follows on from it.
+            return state._replace(
+                output=u
+                - (
+                    new.kp * (new.setpoint_weight * (r - state.setpoint) - (y - state.measurement))
+                    + new.integral_now * e
+                    + new.integral_later * state.error
+                    + derivative
+                    - state.derivative
+                )
+            )
+        integral = u - new.kp * (new.setpoint_weight * r - y) - derivative - new.integral_now * e
+        return state._replace(integral=integral)
+
+
+def discretize(
+    gains,
+    sample_time: float,
+    options: PIDOptions | None = None,
+    *,
+    method: str | None = None,
+    form: str = "positional",
+) -> DiscretePID:
+    """The discrete-time PID of ``gains (Kp, Ki, Kd)`` with the controller
+    ``options`` (filter, weights, limits, anti-windup) at ``sample_time``.
+
+    Args:
+        gains: ``(Kp, Ki, Kd)``.
+        sample_time: ``Ts`` (s), > 0.
+        options: a :class:`pidjax.PIDOptions` (default: an ideal PID without
+            limits); its ``integral_method`` and ``derivative_method``
+            apply unless ``method`` is given.
+        method: ``"forward"``, ``"backward"`` or ``"tustin"`` for both the
+            integral and the derivative.
+        form: ``"positional"`` or ``"velocity"``.
+
+    Returns:
+        a :class:`DiscretePID`; ``PIDOptions(sample_time=Ts, ...)`` in
+        ``evaluate``, ``simulate`` and ``tune`` runs the same controller.
+    """
+    values = np.asarray(gains, float) if not isinstance(gains, str) else None
+    if values is None or values.shape != (3,) or not np.all(np.isfinite(values)):
+        raise ValueError(f"gains must be three finite numbers (Kp, Ki, Kd); got {gains!r}")
+    ts = _number("sample_time", sample_time, positive=True)
+    options = PIDOptions() if options is None else options
+    if not isinstance(options, PIDOptions):
+        raise ValueError(f"options must be a pidjax.PIDOptions; got {type(options).__name__}")
+    if form not in FORMS:
+        raise ValueError(f"form must be one of {FORMS}; got {form!r}")
+    if options.antiwindup not in ANTIWINDUP_MODES:
+        raise ValueError(f"options.antiwindup must be one of {ANTIWINDUP_MODES}; got {options.antiwindup!r}")
+    integral_method, derivative_method = options.integral_method, options.derivative_method
+    if method is not None:
+        integral_method = derivative_method = method
+    for name, value in (("integral_method", integral_method), ("derivative_method", derivative_method)):
+        if value not in DISCRETE_METHODS:
+            raise ValueError(
+                f"{'method' if method is not None else 'options.' + name} must be one of "
+                f"{DISCRETE_METHODS}; got {value!r}"
+            )
+    kp, ki, kd = (float(v) for v in values)
+    tf = 0.0 if options.filter_time is None else _number("options.filter_time", options.filter_time, positive=True)
+    if derivative_method != "backward" and tf == 0.0:
+        raise ValueError(
+            f"the derivative's {derivative_method!r} form needs a derivative filter (options.filter_time > 0): "
+            "without one the sampled derivative rings or is not causal; use 'backward'"
+        )
+    if derivative_method == "forward" and not tf > ts / 2:
+        raise ValueError(f"the derivative's 'forward' form needs filter_time > sample_time / 2 = {ts / 2:g}; got {tf}")
+    limits = (-math.inf, math.inf)
+    if options.output_limits is not None:
+        low, high = (_number(f"options.output_limits[{i}]", v) for i, v in enumerate(options.output_limits))
+        if not low < high:
+            raise ValueError(f"options.output_limits must have u_min < u_max; got ({low}, {high})")
+        limits = (low, high)
+    if options.tracking_time is not None:
+        tracking = _number("options.tracking_time", options.tracking_time, positive=True)
+    elif kd > 0 and ki > 0:
+        tracking = math.sqrt(abs(kd) / ki)
+    else:
+        tracking = abs(kp) / ki if ki > 0 else 1.0
+    return DiscretePID(
+        kp,
+        ki,
+        kd,
+        ts,
+        tf,
+        _number("options.setpoint_weight", options.setpoint_weight),
+        _number("options.derivative_setpoint_weight", options.derivative_setpoint_weight),
+        limits,
+        options.antiwindup,
+        max(tracking, ts) if options.tracking_time is None else tracking,
+        integral_method,
+        derivative_method,
+        form,
+    )
