@@ -10,10 +10,12 @@ for the IAE under ``Ms <= 1.4``. Then, at the sample times ``L / 10``,
 - *retuned*: the PID tuned again for the sampled loop itself (the sampled
   controller in the fitness, the same bound on the sampled loop's Ms).
 
-Every index is the integral of the continuous error; Ms is that of the loop
-as it runs (the sampled loop's from its pulse transfer function). One seed
-per cell, the GA at ``--population`` x ``--generations`` and
-``--refine-steps`` refinement steps.
+Each tuning is the better of two searches: the GA on its automatic box,
+and the GA on a box of a factor ``--focus`` either way around the
+continuous optimum in ``(Kp, Ti, Td)`` (each with the refinement), so that
+the ratios compare optima, not one search's luck. Every index is the
+integral of the continuous error; Ms is that of the loop as it runs (the
+sampled loop's from its pulse transfer function). One seed per search.
 
     python experiments/sampled_loss.py [--delays 0.1 0.5 1.0] [--population 60] [--generations 60]
 """
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import pathlib
 import time
 
 import jax
@@ -36,15 +39,34 @@ FRACTIONS = (10, 4, 2)
 BOUND = 1.4
 
 
+def focused_box(gains, factor, delay):
+    """The log-time box of a factor ``factor`` either way around ``gains``
+    (Td at least ``delay / 1000``, so that a PI's box is not empty)."""
+    kp, ki, kd = (float(g) for g in gains)
+    centre = (kp, kp / ki, max(kd / kp, delay / 1000))
+    return [[c / factor for c in centre], [c * factor for c in centre]]
+
+
+def best_tuning(plant, loop, goal, stages, box):
+    """The better of the automatic box's tuning and the focused one's (the
+    lower constrained value)."""
+    found = [pidjax.tune(plant, "IAE", loop=loop, goal=goal, search=stages(bounds)) for bounds in ("auto", box)]
+    return min(found, key=lambda r: r.value)
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--delays", type=float, nargs="+", default=[0.1, 0.5, 1.0])
     p.add_argument("--population", type=int, default=60)
     p.add_argument("--generations", type=int, default=60)
     p.add_argument("--refine-steps", type=int, default=100)
+    p.add_argument("--focus", type=float, default=2.0)
     p.add_argument("--output", default=str(RESULTS / "sampled_loss.json"))
     args = p.parse_args()
-    search = (pidjax.GA(args.population, args.generations), pidjax.Refine(steps=args.refine_steps))
+
+    def stages(bounds):
+        return (pidjax.GA(args.population, args.generations, bounds=bounds), pidjax.Refine(steps=args.refine_steps))
+
     goal = pidjax.Goal(constraints={"ms": BOUND})
     rows, report = [], []
     start = time.perf_counter()
@@ -55,7 +77,13 @@ def main():
         # One grid for every loop of this delay: dt divides every sample time.
         dt = delay / 20
         continuous_loop = pidjax.Loop(dt=dt, horizon=horizon, options=options)
-        continuous = pidjax.tune(plant, "IAE", loop=continuous_loop, goal=goal, search=search)
+        # The continuous focused box is around the automatic box's optimum.
+        first = pidjax.tune(plant, "IAE", loop=continuous_loop, goal=goal, search=stages("auto"))
+        focused = pidjax.tune(
+            plant, "IAE", loop=continuous_loop, goal=goal, search=stages(focused_box(first.gains, args.focus, delay))
+        )
+        continuous = min((first, focused), key=lambda r: r.value)
+        box = focused_box(continuous.gains, args.focus, delay)
         rows.append([delay, "continuous", "-", f"{continuous.value:.5g}", "1", f"{continuous.margins['ms']:.3f}"])
         entry = {"delay": delay, "continuous": {"iae": continuous.value, "gains": continuous.gains.tolist()}}
         for fraction in FRACTIONS:
@@ -65,7 +93,7 @@ def main():
             gains = continuous.gains[None]
             as_designed = float(pidjax.evaluate(gains, plant, loop=loop).iae[0])
             designed_ms = float(pidjax.margins(gains, plant, loop=loop).ms[0])
-            retuned = pidjax.tune(plant, "IAE", loop=loop, goal=goal, search=search)
+            retuned = best_tuning(plant, loop, goal, stages, box)
             for label, value, ms in (
                 ("as designed", as_designed, designed_ms),
                 ("retuned", retuned.value, retuned.margins["ms"]),
@@ -81,6 +109,7 @@ def main():
     print(table(["L", "controller", "Ts", "IAE", "IAE / continuous", "Ms"], rows))
     elapsed = time.perf_counter() - start
     print(f"\n{elapsed:.0f} s; GA {args.population} x {args.generations}, {args.refine_steps} refinement steps")
+    pathlib.Path(args.output).parent.mkdir(parents=True, exist_ok=True)
     with open(args.output, "w") as handle:
         json.dump({"bound": BOUND, "rows": report, "seconds": elapsed}, handle, indent=2)
 

@@ -254,7 +254,10 @@ def _options(args):
     limits = None if args.output_limits is None else tuple(args.output_limits)
     options = PIDOptions(filter_time=args.filter_time, output_limits=limits, sample_time=sample_time)
     if sample_time is not None:
-        options = options._replace(integral_method=args.method, derivative_method=args.method)
+        # Tustin's derivative needs a filter: without one the default is the
+        # backward derivative; an explicit --method is taken as given.
+        derivative = args.method or ("tustin" if args.filter_time is not None else "backward")
+        options = options._replace(integral_method=args.method or "tustin", derivative_method=derivative)
     return options
 
 
@@ -264,9 +267,9 @@ def _sampling_flags(p):
     )
     p.add_argument(
         "--method",
-        default="tustin",
         choices=["forward", "backward", "tustin"],
-        help="with --sample-time: the discretisation of the integral and the filtered derivative (default tustin)",
+        help="with --sample-time: the discretisation of the integral and the filtered derivative (default "
+        "tustin; the derivative backward without --filter-time)",
     )
 
 
@@ -310,10 +313,11 @@ def _tune(args):
 
     plant, described = _plant(args)
     settings = _ga_settings(args)
+    language = _export_language(args)
     _announce(args, f"tuning {args.index} on {described}", settings["search"])
     result = tune(plant, args.index, seed=args.seed, **settings)
     if args.export:
-        _export(args, result, settings["loop"].options)
+        _export(args, result, language)
     row = result.row()
     if args.json:
         row.update(lower=list(result.lower), upper=list(result.upper), encoding=result.encoding)
@@ -344,19 +348,26 @@ def _tune(args):
     print(_table([row]))
 
 
-def _export(args, result, options):
-    """``--export FILE``: the tuned controller as C (``.h``, ``.c``) or Python (``.py``) code."""
-    from pidjax.models.export import export
-
+def _export_language(args):
+    """``--export FILE``'s language, checked before anything runs."""
+    if not args.export:
+        return None
     if args.sample_time is None:
         raise ValueError("--export needs --sample-time: the code runs the controller at its sample time")
-    if result.gains is None:
-        raise ValueError("no stable candidate: nothing to export")
     suffix = os.path.splitext(args.export)[1].lower()
     languages = {".h": "c", ".c": "c", ".py": "python"}
     if suffix not in languages:
         raise ValueError(f"--export takes a file ending in .h or .c (C) or .py (Python); got {args.export!r}")
-    export(result.discretize(args.sample_time, options), languages[suffix], args.export)
+    return languages[suffix]
+
+
+def _export(args, result, language):
+    """``--export FILE``: the tuned controller, as tuned, as C or Python code."""
+    from pidjax.models.export import export
+
+    if result.gains is None:
+        raise ValueError("no stable candidate: nothing to export")
+    export(result.discretize(), language, args.export)
     print(f"controller written to {args.export}", file=sys.stderr)
 
 

@@ -265,7 +265,10 @@ def test_identify_then_tune_the_saved_plant(tmp_path, capsys):
     row = json.loads(capsys.readouterr().out)
     assert row["delay"] == pytest.approx(fit["plant"]["delay"]) and row["stable"] is True
     gains = ", ".join(f"K{k} = {row[f'k{k}']!r}" for k in "pid")
-    assert "static double pid_update(pid_state *s, double r, double y)" in header.read_text()
+    assert "static inline double pid_update(pid_state *s, double r, double y)" in header.read_text()
+    # Sampled without a filter: Tustin's integral, the backward derivative.
+    assert main(["evaluate", "--plant", str(plant), "--gains", "0.8,0.3,0.1", "--sample-time", "0.2", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["stable"] is True
     assert gains in header.read_text() and "sample time 0.2 s" in header.read_text()
 
 
@@ -286,6 +289,9 @@ def test_identify_a_template_in_text(tmp_path, capsys):
         (["tune", "--plant", "{data}"], "is not JSON"),
         (["tune", "--plant", "{plant}", "--delay", "0.5"], "--plant takes the whole plant"),
         (["tune", "--index", "IAE"], "--delay is required"),
+        # Before the tuning runs.
+        (["tune", "--plant", "{plant}", "--export", "pid.txt", "--sample-time", "0.1"], "--export takes a file ending"),
+        (["tune", "--plant", "{plant}", "--export", "pid.h"], "--export needs --sample-time"),
     ],
 )
 def test_identify_and_plant_file_errors(argv, message, tmp_path, capsys):

@@ -19,6 +19,9 @@ CASES = [
     ("positional", "backward", "forward", (-0.5, 2.2), "back-calculation"),
     ("positional", "forward", "backward", (-0.5, 2.2), "back-calculation"),
     ("velocity", "tustin", "tustin", (-0.5, 2.2), "clamping"),
+    # One side limited: the other is not clipped (and writes no infinity).
+    ("positional", "tustin", "backward", (-np.inf, 2.2), "clamping"),
+    ("velocity", "backward", "tustin", (-0.5, np.inf), "clamping"),
 ]
 MAIN = """
 #include <stdio.h>
@@ -80,32 +83,35 @@ def test_exported_c_and_python_run_the_simulated_controller(form, integral, deri
     exec(pidjax.export(controller, "python"), namespace)
     exported = namespace["pid"]()
     np.testing.assert_allclose([exported.update(a, b) for a, b in zip(r, y, strict=True)], simulated, atol=1e-9)
-    if limits is not None:
+    if limits is not None and np.isfinite(limits[1]):
         assert np.isclose(simulated.max(), limits[1])
 
 
 def test_two_controllers_in_one_program_and_a_start_at_rest(tmp_path):
-    """Two headers of different names compile into one program; each
-    starts at rest where ``init`` puts it, without a bump."""
+    """Headers of different names compile into one program, a third one's
+    functions never called without a warning (-Werror); each controller,
+    positional or velocity, starts at rest where ``init`` puts it: its
+    first output is the one given, without a bump."""
     compiler = _compiler()
     if compiler is None:
         pytest.skip("no C compiler")
     options = pidjax.PIDOptions(filter_time=0.03, output_limits=(-1.0, 5.0))
-    for name in ("inner", "outer"):
-        pidjax.export(pidjax.discretize(GAINS, 0.05, options), "c", tmp_path / f"{name}.h", name=name)
+    for name, form in (("inner", "positional"), ("outer", "velocity"), ("spare", "positional")):
+        controller = pidjax.discretize(GAINS, 0.05, options, form=form)
+        pidjax.export(controller, "c", tmp_path / f"{name}.h", name=name)
+        assert controller.update(controller.initial_state(2.0, 1.5, 0.7), 2.0, 1.5)[0] == pytest.approx(0.7, abs=1e-12)
     (tmp_path / "main.c").write_text(
-        '#include <stdio.h>\n#include "inner.h"\n#include "outer.h"\nint main(void)\n{\n'
+        '#include <stdio.h>\n#include "inner.h"\n#include "outer.h"\n#include "spare.h"\nint main(void)\n{\n'
         "    inner_state a;\n    outer_state b;\n"
-        "    inner_init(&a, 2.0, 1.5, 0.7);\n    outer_init(&b, 0.0, 0.0, 0.0);\n"
-        '    printf("%.17g %.17g\\n", inner_update(&a, 2.0, 1.5), outer_update(&b, 1.0, 0.0));\n    return 0;\n}\n'
+        "    inner_init(&a, 2.0, 1.5, 0.7);\n    outer_init(&b, 2.0, 1.5, 0.7);\n"
+        '    printf("%.17g %.17g\\n", inner_update(&a, 2.0, 1.5), outer_update(&b, 2.0, 1.5));\n    return 0;\n}\n'
     )
     binary = tmp_path / "two"
     subprocess.run(
         [compiler, "-std=c99", "-Wall", "-Wextra", "-Werror", "-o", str(binary), "main.c"], check=True, cwd=tmp_path
     )
     first, second = map(float, subprocess.run([str(binary)], capture_output=True, text=True, check=True).stdout.split())
-    assert first == pytest.approx(0.7, abs=1e-12)
-    assert second == pytest.approx(pidjax.discretize(GAINS, 0.05, options).run(1.0, [0.0])[0], abs=1e-12)
+    assert first == pytest.approx(0.7, abs=1e-12) and second == pytest.approx(0.7, abs=1e-12)
 
 
 def test_export_misuse():
@@ -114,7 +120,11 @@ def test_export_misuse():
         pidjax.export(GAINS)
     with pytest.raises(ValueError, match="language must be one of"):
         pidjax.export(controller, "rust")
-    with pytest.raises(ValueError, match="name must be an identifier"):
+    with pytest.raises(ValueError, match="name must be an ASCII identifier that is not a keyword"):
         pidjax.export(controller, name="my pid")
+    with pytest.raises(ValueError, match="name must be an ASCII identifier that is not a keyword"):
+        pidjax.export(controller, "python", name="class")
+    with pytest.raises(ValueError, match="name must not be one of the module's own names"):
+        pidjax.export(controller, "python", name="KP")
     with pytest.raises(ValueError, match="cannot write"):
         pidjax.export(controller, "c", "/nonexistent-folder/pid.h")

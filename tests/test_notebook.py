@@ -96,7 +96,8 @@ def test_from_data_notebook_runs(monkeypatch):
     sensor, noise): the second-order fit leaves a residual at the noise's
     level; the sampled controller tuned on it meets its Ms bound, and run on
     the original process it settles on the setpoint (within the noise) with
-    an IAE within 25 % of its design's."""
+    an IAE (of the process's noise-free output, between the samples too)
+    within 10 % of its design's (1.2 % at this GA size)."""
     namespace = _run(
         "from_data.ipynb", {"POPULATION, GENERATIONS = 60, 40": "POPULATION, GENERATIONS = 20, 8"}, monkeypatch
     )
@@ -105,4 +106,4 @@ def test_from_data_notebook_runs(monkeypatch):
     assert result.status == "ok" and result.constraints["ms"]["met"]
     measured, setpoint = namespace["measured"], namespace["setpoint"]
     assert abs(np.mean(measured[-25:]) - setpoint[-1]) < 0.01
-    assert namespace["achieved_iae"] == pytest.approx(result.value, rel=0.25)
+    assert namespace["achieved_iae"] == pytest.approx(result.value, rel=0.1)

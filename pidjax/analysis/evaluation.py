@@ -207,11 +207,17 @@ def _check_sampling(options, filter_time):
             f"options.derivative_method {method!r} needs a derivative filter (options.filter_time > 0): "
             "without one the sampled derivative rings or is not causal; use 'backward'"
         )
-    step = ts
-    if method == "forward" and step is not None and filter_time is not None and np.any(filter_time <= step / 2):
+    if method == "forward" and ts is not None:
+        _check_forward_derivative(filter_time, ts, "sample_time")
+
+
+def _check_forward_derivative(filter_time, step, step_name, note=""):
+    """The forward derivative's pole ``1 - step / filter_time`` inside the
+    unit circle: ``filter_time > step / 2``."""
+    if filter_time is not None and np.any(filter_time <= step / 2):
         raise ValueError(
-            f"options.derivative_method 'forward' needs filter_time > sample_time / 2 = {step / 2:g} (its pole "
-            f"1 - Ts / filter_time is outside the unit circle otherwise); got filter_time {filter_time}"
+            f"options.derivative_method 'forward' needs filter_time > {step_name} / 2 = {step / 2:g} (its pole "
+            f"1 - {step_name} / filter_time is outside the unit circle otherwise); got filter_time {filter_time}" + note
         )
 
 
@@ -591,6 +597,10 @@ def loop_config(plant, loop, options, with_trajectory, load=False, integrals=Fal
     if options.sampled:
         n_sub, controller_steps = _controller_steps(options.sample_time, dt, n_sub, loop.substeps is not None)
     h = dt / n_sub
+    if options.has_limits and not options.sampled and options.derivative_method == "forward":
+        # Unsampled, the controller's methods apply at the internal step.
+        note = f"; h = Loop.dt / Loop.substeps = {h:g}, the internal step"
+        _check_forward_derivative(concrete(options.filter_time), h, "h", note)
     buffer_length, aligned, common_steps, block, slots = _dead_time_layout(path, delays, positive, largest, h, n_sub)
     config = LoopConfig(
         path=path,

@@ -14,9 +14,10 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from pidjax.models.controller import INTEGRAL_NOW, derivative_form
 from pidjax.models.delay import approximant, delay_phase, delay_response
 from pidjax.models.linear import direct_term
-from pidjax.sim.digital import INTEGRAL_NOW, derivative_form, sampled_plant
+from pidjax.sim.digital import sampled_plant
 from pidjax.sim.linalg import solve
 
 # Above the top of the grid the loop gain must be below one; the delay's phase
@@ -329,12 +330,13 @@ def margins(gains, plant, opts, *, delay_model, pade_order, has_filter, n_points
     return margins_of_response(gains, response, omega, echo, limit, robustness, stable, peaks, n_points)
 
 
-def margins_of_response(gains, response, omega, echo, limit, robustness, stable, peaks, n_points):
+def margins_of_response(gains, response, omega, echo, limit, robustness, stable, peaks, n_points, nyquist=False):
     """:func:`margins` of the loop whose frequency response is ``response``
     on the grid ``omega``, with its limits ``echo`` and ``limit`` at
     infinite frequency (see :func:`loop_limits`; None for a grid that ends
     at the top of the loop's frequencies, a sampled loop's Nyquist
-    frequency) and its Mt and Mks from ``robustness(loop, omega)``."""
+    frequency, ``nyquist`` True) and its Mt and Mks from
+    ``robustness(loop, omega)``."""
     log_omega = jnp.log(omega)
     loop = response(omega)
     inf = jnp.asarray(jnp.inf, omega.dtype)
@@ -358,6 +360,15 @@ def margins_of_response(gains, response, omega, echo, limit, robustness, stable,
         use_echo = jnp.abs(jnp.log(gm_echo)) < jnp.abs(jnp.log(gain_margin))
         gain_margin = jnp.where(use_echo, gm_echo, gain_margin)
         phase_crossover = jnp.where(use_echo, omega[-1], phase_crossover)
+    if nyquist:
+        # A sampled loop's response is real at its Nyquist frequency, where
+        # the grid ends: a phase crossover there where it is negative, which
+        # the sign of Im L beside it (round-off) does not reveal.
+        edge = jnp.real(loop[-1])
+        gm_edge = jnp.where(edge < 0, -1.0 / jnp.minimum(edge, -1e-300), inf)
+        use_edge = jnp.abs(jnp.log(gm_edge)) < jnp.abs(jnp.log(gain_margin))
+        gain_margin = jnp.where(use_edge, gm_edge, gain_margin)
+        phase_crossover = jnp.where(use_edge, omega[-1], phase_crossover)
 
     # Gain crossovers: |L| crosses 1.
     magnitude = jnp.log(jnp.abs(loop))
@@ -568,4 +579,4 @@ def sampled_margins(gains, plant, opts, cfg, *, n_points, stable, peaks=True):
         mt, mks = _peaks(loop, omega, (lambda v, w: v / (1.0 + v), noise_gain), response, n_points)
         return jnp.where(jnp.isfinite(mt), mt, MS_CAP), jnp.where(jnp.isfinite(mks), mks, MS_CAP)
 
-    return margins_of_response(gains, response, omega, None, None, robustness, stable, peaks, n_points)
+    return margins_of_response(gains, response, omega, None, None, robustness, stable, peaks, n_points, nyquist=True)

@@ -17,6 +17,9 @@ ANTIWINDUP_MODES = ("clamping", "back-calculation")
 # How a sampled controller's integral and filtered derivative map s to z
 # (MATLAB's IFormula and DFormula; Tustin is the trapezoidal rule).
 DISCRETE_METHODS = ("forward", "backward", "tustin")
+# The share of a sample's integral increment ``Ts Ki e_k`` that its own
+# output already holds: none (forward), all (backward), half (Tustin).
+INTEGRAL_NOW = {"forward": 0.0, "backward": 1.0, "tustin": 0.5}
 """How a sampled controller's integral and filtered derivative map ``s``
 to ``z``: forward Euler ``s = (z - 1) / Ts``, backward Euler ``s = (z - 1)
 / (Ts z)``, Tustin ``s = 2 (z - 1) / (Ts (z + 1))``."""
@@ -83,3 +86,14 @@ class PIDOptions(NamedTuple):
     def sampled(self) -> bool:
         """A discrete controller with a sample time of its own."""
         return self.sample_time is not None
+
+
+def derivative_form(method, kd, tf, ts):
+    """``(decay, gain)`` of the sampled filtered derivative ``D_k = decay
+    D_(k-1) + gain (e_k - e_(k-1))`` of ``Kd s / (tf s + 1)`` under ``method``
+    (``"backward"``, ``"tustin"`` or ``"forward"``) at the sample time ``ts``."""
+    if method == "backward":
+        return tf / (tf + ts), kd / (tf + ts)
+    if method == "tustin":
+        return (2.0 * tf - ts) / (2.0 * tf + ts), 2.0 * kd / (2.0 * tf + ts)
+    return 1.0 - ts / tf, kd / tf

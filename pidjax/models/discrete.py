@@ -35,9 +35,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pidjax.models.controller import ANTIWINDUP_MODES, DISCRETE_METHODS, PIDOptions
+from pidjax.models.controller import ANTIWINDUP_MODES, DISCRETE_METHODS, INTEGRAL_NOW, PIDOptions, derivative_form
 
-METHOD_SHARES = {"forward": 0.0, "backward": 1.0, "tustin": 0.5}
 FORMS = ("positional", "velocity")
 
 
@@ -53,13 +52,51 @@ class DiscreteState(NamedTuple):
     output: float = 0.0  # u at the last sample
 
 
-def _number(name, value, positive=False):
+def _number(name, value, positive=False, infinite=False):
+    """``value`` as a float: finite (or infinite where ``infinite``), > 0
+    where ``positive``; else a ValueError naming ``name``."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ValueError(f"{name} must be a number; got {value!r}")
     value = float(value)
-    if not math.isfinite(value) or (positive and not value > 0):
-        raise ValueError(f"{name} must be {'> 0 and ' if positive else ''}finite; got {value}")
+    if math.isnan(value) or not (infinite or math.isfinite(value)) or (positive and not value > 0):
+        allowed = ("> 0 and " if positive else "") + ("not NaN" if infinite else "finite")
+        raise ValueError(f"{name} must be {allowed}; got {value}")
     return value
+
+
+def _check(values: dict, name) -> None:
+    """The fields of a :class:`DiscretePID` (``values``) checked, each
+    misuse a ValueError naming the argument ``name(field)``."""
+    for field in ("kp", "ki", "kd", "setpoint_weight", "derivative_setpoint_weight"):
+        _number(name(field), values[field])
+    ts = _number(name("sample_time"), values["sample_time"], positive=True)
+    tf = values["filter_time"]
+    if tf != 0.0:
+        tf = _number(name("filter_time"), tf, positive=True)
+    _number(name("tracking_time"), values["tracking_time"], positive=True)
+    for field, allowed in (
+        ("integral_method", DISCRETE_METHODS),
+        ("derivative_method", DISCRETE_METHODS),
+        ("antiwindup", ANTIWINDUP_MODES),
+        ("form", FORMS),
+    ):
+        if values[field] not in allowed:
+            raise ValueError(f"{name(field)} must be one of {allowed}; got {values[field]!r}")
+    limits = values["output_limits"]
+    if not isinstance(limits, tuple) or len(limits) != 2:
+        raise ValueError(f"{name('output_limits')} must be (u_min, u_max); got {limits!r}")
+    low, high = (_number(f"{name('output_limits')}[{i}]", v, infinite=True) for i, v in enumerate(limits))
+    if not low < high:
+        raise ValueError(f"{name('output_limits')} must have u_min < u_max; got ({low}, {high})")
+    method = values["derivative_method"]
+    # Without derivative action the derivative's form plays no part.
+    if values["kd"] != 0.0 and method != "backward" and tf == 0.0:
+        raise ValueError(
+            f"the derivative's {method!r} form needs a derivative filter ({name('filter_time')} > 0): "
+            "without one the sampled derivative rings or is not causal; use 'backward'"
+        )
+    if values["kd"] != 0.0 and method == "forward" and not tf > ts / 2:
+        raise ValueError(f"the derivative's 'forward' form needs filter_time > sample_time / 2 = {ts / 2:g}; got {tf}")
 
 
 @dataclass(frozen=True)
@@ -92,33 +129,35 @@ class DiscretePID:
     derivative_method: str = "backward"
     form: str = "positional"
 
+    def __post_init__(self):
+        _check(vars(self), lambda field: f"DiscretePID.{field}")
+
     @property
     def integral_now(self) -> float:
         """The integral's gain on the error of the sample itself."""
-        return METHOD_SHARES[self.integral_method] * self.sample_time * self.ki
+        return INTEGRAL_NOW[self.integral_method] * self.sample_time * self.ki
 
     @property
     def integral_later(self) -> float:
         """... and on it at the next sample (forward: all of ``Ts Ki``)."""
-        return (1.0 - METHOD_SHARES[self.integral_method]) * self.sample_time * self.ki
+        return (1.0 - INTEGRAL_NOW[self.integral_method]) * self.sample_time * self.ki
+
+    def _derivative(self):
+        if self.kd == 0.0:
+            return 0.0, 0.0
+        return derivative_form(self.derivative_method, self.kd, self.filter_time, self.sample_time)
 
     @property
     def derivative_decay(self) -> float:
-        tf, ts = self.filter_time, self.sample_time
-        if self.derivative_method == "backward":
-            return tf / (tf + ts)
-        if self.derivative_method == "tustin":
-            return (2.0 * tf - ts) / (2.0 * tf + ts)
-        return 1.0 - ts / tf
+        """The filtered derivative's pole: ``D_k = decay D_(k-1) + ...``
+        (negative, a derivative that alternates in sign, for Tustin's form
+        with ``filter_time < sample_time / 2``)."""
+        return self._derivative()[0]
 
     @property
     def derivative_gain(self) -> float:
-        tf, ts, kd = self.filter_time, self.sample_time, self.kd
-        if self.derivative_method == "backward":
-            return kd / (tf + ts)
-        if self.derivative_method == "tustin":
-            return 2.0 * kd / (2.0 * tf + ts)
-        return kd / tf
+        """... ``+ gain (e_c,k - e_c,(k-1))``."""
+        return self._derivative()[1]
 
     def coefficients(self) -> dict:
         """The difference equations' numbers by name (see the module's notes)."""
@@ -143,10 +182,8 @@ class DiscretePID:
         """The linear controller (no limits) in ``z^-1``: ``(num_r, num_y,
         den)``, with ``u = (num_r(z^-1) r - num_y(z^-1) y) / den(z^-1)``,
         coefficients of ``z^0, z^-1, ...``."""
-        share = METHOD_SHARES[self.integral_method]
-        ts, ki = self.sample_time, self.ki
         # Ki F_I(z) = (i0 + i1 z^-1) / (1 - z^-1); gain (1 - z^-1) / (1 - decay z^-1).
-        integral = np.array([share * ts * ki, (1.0 - share) * ts * ki])
+        integral = np.array([self.integral_now, self.integral_later])
         decay, gain = self.derivative_decay, self.derivative_gain
         difference = np.array([1.0, -1.0])
         filter_den = np.array([1.0, -decay])
@@ -161,12 +198,14 @@ class DiscretePID:
         return channel(self.setpoint_weight, self.derivative_setpoint_weight), channel(1.0, 1.0), den
 
     def initial_state(self, setpoint: float = 0.0, measurement: float = 0.0, output: float = 0.0) -> DiscreteState:
-        """The state of a controller at rest: its last sample saw
-        ``setpoint`` and ``measurement`` and gave ``output``, so that it
-        starts there without a bump."""
-        r, y = float(setpoint), float(measurement)
-        integral = float(output) - self.kp * (self.setpoint_weight * r - y) - self.integral_now * (r - y)
-        return DiscreteState(integral, 0.0, self.derivative_setpoint_weight * r - y, r - y, r, y, float(output))
+        """The state of a controller at rest, so that it starts without a
+        bump: its next update with ``setpoint`` and ``measurement`` outputs
+        ``output`` (in either form)."""
+        r, y, u = float(setpoint), float(measurement), float(output)
+        integral = u - self.kp * (self.setpoint_weight * r - y) - self.integral_now * (r - y)
+        # The velocity form adds the integral's whole increment to the output it holds.
+        held = u - (self.integral_now + self.integral_later) * (r - y) if self.form == "velocity" else u
+        return DiscreteState(integral, 0.0, self.derivative_setpoint_weight * r - y, r - y, r, y, held)
 
     def update(self, state: DiscreteState, setpoint: float, measurement: float):
         """One sample: ``(u, next_state)`` for the setpoint ``r_k`` and the
@@ -183,17 +222,12 @@ class DiscretePID:
         integral = state.integral + self.integral_now * e
         unsaturated = self.kp * (self.setpoint_weight * r - y) + integral + derivative
         u = min(max(unsaturated, low), high)
-        increment = self.sample_time * self.ki * e
+        later = integral + self.integral_later * e
         if self.antiwindup == "clamping":
             pushing = u != unsaturated and np.sign(self.ki * e) == np.sign(unsaturated - u)
-            later = integral + self.integral_later * e
-            following = (state.integral if pushing else later) if self.integral_method != "forward" else None
-            if following is None:
-                following = state.integral + (0.0 if pushing else increment)
-        elif self.integral_method == "forward":
-            following = state.integral + self.sample_time * (self.ki * e + (u - unsaturated) / self.tracking_time)
+            following = state.integral if pushing else later
         else:
-            following = integral + self.integral_later * e + self.sample_time * (u - unsaturated) / self.tracking_time
+            following = later + self.sample_time * (u - unsaturated) / self.tracking_time
         return u, DiscreteState(following, derivative, e_c, e, r, y, u)
 
     def run(self, setpoints, measurements, state: DiscreteState | None = None):
@@ -259,56 +293,42 @@ def discretize(
     values = np.asarray(gains, float) if not isinstance(gains, str) else None
     if values is None or values.shape != (3,) or not np.all(np.isfinite(values)):
         raise ValueError(f"gains must be three finite numbers (Kp, Ki, Kd); got {gains!r}")
-    ts = _number("sample_time", sample_time, positive=True)
     options = PIDOptions() if options is None else options
     if not isinstance(options, PIDOptions):
         raise ValueError(f"options must be a pidjax.PIDOptions; got {type(options).__name__}")
-    if form not in FORMS:
-        raise ValueError(f"form must be one of {FORMS}; got {form!r}")
-    if options.antiwindup not in ANTIWINDUP_MODES:
-        raise ValueError(f"options.antiwindup must be one of {ANTIWINDUP_MODES}; got {options.antiwindup!r}")
-    integral_method, derivative_method = options.integral_method, options.derivative_method
-    if method is not None:
-        integral_method = derivative_method = method
-    for name, value in (("integral_method", integral_method), ("derivative_method", derivative_method)):
-        if value not in DISCRETE_METHODS:
-            raise ValueError(
-                f"{'method' if method is not None else 'options.' + name} must be one of "
-                f"{DISCRETE_METHODS}; got {value!r}"
-            )
     kp, ki, kd = (float(v) for v in values)
-    tf = 0.0 if options.filter_time is None else _number("options.filter_time", options.filter_time, positive=True)
-    if derivative_method != "backward" and tf == 0.0:
-        raise ValueError(
-            f"the derivative's {derivative_method!r} form needs a derivative filter (options.filter_time > 0): "
-            "without one the sampled derivative rings or is not causal; use 'backward'"
-        )
-    if derivative_method == "forward" and not tf > ts / 2:
-        raise ValueError(f"the derivative's 'forward' form needs filter_time > sample_time / 2 = {ts / 2:g}; got {tf}")
-    limits = (-math.inf, math.inf)
-    if options.output_limits is not None:
-        low, high = (_number(f"options.output_limits[{i}]", v) for i, v in enumerate(options.output_limits))
-        if not low < high:
-            raise ValueError(f"options.output_limits must have u_min < u_max; got ({low}, {high})")
-        limits = (low, high)
+    ts = _number("sample_time", sample_time, positive=True)
+    limits = (-math.inf, math.inf) if options.output_limits is None else tuple(options.output_limits)
     if options.tracking_time is not None:
-        tracking = _number("options.tracking_time", options.tracking_time, positive=True)
-    elif kd > 0 and ki > 0:
-        tracking = math.sqrt(abs(kd) / ki)
+        tracking = options.tracking_time
     else:
-        tracking = abs(kp) / ki if ki > 0 else 1.0
-    return DiscretePID(
-        kp,
-        ki,
-        kd,
-        ts,
-        tf,
-        _number("options.setpoint_weight", options.setpoint_weight),
-        _number("options.derivative_setpoint_weight", options.derivative_setpoint_weight),
-        limits,
-        options.antiwindup,
-        max(tracking, ts) if options.tracking_time is None else tracking,
-        integral_method,
-        derivative_method,
-        form,
-    )
+        # The simulated loop's default (see PIDOptions.tracking_time), at
+        # least one sample.
+        tracking = math.sqrt(abs(kd) / ki) if kd > 0 and ki > 0 else (abs(kp) / ki if ki > 0 else 1.0)
+        tracking = max(tracking, ts)
+    fields = {
+        "kp": kp,
+        "ki": ki,
+        "kd": kd,
+        "sample_time": ts,
+        "filter_time": 0.0 if options.filter_time is None else options.filter_time,
+        "setpoint_weight": options.setpoint_weight,
+        "derivative_setpoint_weight": options.derivative_setpoint_weight,
+        "output_limits": limits,
+        "antiwindup": options.antiwindup,
+        "tracking_time": tracking,
+        "integral_method": options.integral_method if method is None else method,
+        "derivative_method": options.derivative_method if method is None else method,
+        "form": form,
+    }
+    direct = {"sample_time": "sample_time", "form": "form"}
+
+    def name(field):
+        if method is not None and field.endswith("_method"):
+            return "method"
+        return direct.get(field, f"options.{field}")
+
+    _check(fields, name)
+    converted = {k: float(v) if isinstance(v, (int, float, np.integer, np.floating)) else v for k, v in fields.items()}
+    converted["output_limits"] = tuple(float(v) for v in limits)
+    return DiscretePID(**converted)

@@ -10,6 +10,7 @@ it against pidjax's sampled-data simulation to 1e-9).
 
 from __future__ import annotations
 
+import keyword
 import math
 import pathlib
 import re
@@ -21,6 +22,8 @@ LANGUAGES = ("c", "python")
 
 def _literal(value: float) -> str:
     """A double's shortest round-tripping decimal, valid C and Python."""
+    if not math.isfinite(value):
+        raise ValueError(f"a coefficient of the controller is not finite: {value!r}")
     text = repr(float(value))
     return text if any(ch in text for ch in ".en") else text + ".0"
 
@@ -41,6 +44,7 @@ def _summary(controller: DiscretePID) -> list[str]:
 
 
 def _coefficients(controller: DiscretePID) -> dict:
+    """The constants the code names, each written once."""
     values = controller.coefficients()
     numbers = {
         "KP": values["kp"],
@@ -48,7 +52,6 @@ def _coefficients(controller: DiscretePID) -> dict:
         "C": values["derivative_setpoint_weight"],
         "INTEGRAL_NOW": values["integral_now"],
         "INTEGRAL_LATER": values["integral_later"],
-        "INCREMENT": controller.sample_time * controller.ki,
         "KI": controller.ki,
         "DECAY": values["derivative_decay"],
         "GAIN": values["derivative_gain"],
@@ -56,13 +59,36 @@ def _coefficients(controller: DiscretePID) -> dict:
         "TRACKING": controller.tracking_time,
     }
     low, high = controller.output_limits
-    limited = not (math.isinf(low) and math.isinf(high))
-    if limited:
-        numbers["U_MIN"], numbers["U_MAX"] = low, high
-    return numbers, limited
+    # A side without a limit is not clipped.
+    if math.isfinite(low):
+        numbers["U_MIN"] = low
+    if math.isfinite(high):
+        numbers["U_MAX"] = high
+    return numbers
 
 
-def _body(controller: DiscretePID, limited: bool, c: bool, sign: str = "sign") -> list[str]:
+def _used(numbers: dict, lines: list[str]) -> dict:
+    """The constants of ``numbers`` that ``lines`` read."""
+    text = "\n".join(lines)
+    return {key: value for key, value in numbers.items() if re.search(rf"\b{key}\b", text)}
+
+
+def _init(controller: DiscretePID, c: bool) -> list[str]:
+    """The state at rest (see :meth:`DiscretePID.initial_state`), in C or Python syntax."""
+    end, state = (";", "s->") if c else ("", "self.")
+    held = "u - (INTEGRAL_NOW + INTEGRAL_LATER) * (r - y)" if controller.form == "velocity" else "u"
+    return [
+        f"{state}integral = u - KP * (B * r - y) - INTEGRAL_NOW * (r - y){end}",
+        f"{state}derivative = 0.0{end}",
+        f"{state}error_c = C * r - y{end}",
+        f"{state}error = r - y{end}",
+        f"{state}setpoint = r{end}",
+        f"{state}measurement = y{end}",
+        f"{state}output = {held}{end}",
+    ]
+
+
+def _body(controller: DiscretePID, numbers: dict, c: bool, sign: str = "sign") -> list[str]:
     """The update's statements, in C or Python syntax (``c``); names as in
     :meth:`DiscretePID.update`."""
     end = ";" if c else ""
@@ -73,14 +99,18 @@ def _body(controller: DiscretePID, limited: bool, c: bool, sign: str = "sign") -
         f"{decl}e_c = C * r - y{end}",
         f"{decl}derivative = DECAY * {state}derivative + GAIN * (e_c - {state}error_c){end}",
     ]
-    low_clip = "U_MIN" if limited else None
+    limited = "U_MIN" in numbers or "U_MAX" in numbers
 
     def clip(name):
-        if low_clip is None:
-            return []
         if c:
-            return [f"if ({name} < U_MIN) {name} = U_MIN;", f"if ({name} > U_MAX) {name} = U_MAX;"]
-        return [f"{name} = min(max({name}, U_MIN), U_MAX)"]
+            low = [f"if ({name} < U_MIN) {name} = U_MIN;"] if "U_MIN" in numbers else []
+            return low + ([f"if ({name} > U_MAX) {name} = U_MAX;"] if "U_MAX" in numbers else [])
+        clipped = name
+        if "U_MIN" in numbers:
+            clipped = f"max({clipped}, U_MIN)"
+        if "U_MAX" in numbers:
+            clipped = f"min({clipped}, U_MAX)"
+        return [f"{name} = {clipped}"] if limited else []
 
     if controller.form == "velocity":
         lines += [
@@ -95,24 +125,17 @@ def _body(controller: DiscretePID, limited: bool, c: bool, sign: str = "sign") -
             f"{decl}u = unsaturated{end}",
             *clip("u"),
         ]
-        if controller.antiwindup == "clamping":
-            if limited:
-                pushing = f"u != unsaturated {'&&' if c else 'and'} {sign}(KI * e) == {sign}(unsaturated - u)"
-                lines.append(f"{'int' if c else ''} pushing = {pushing}{end}".lstrip())
-            else:
-                lines.append(f"{'int ' if c else ''}pushing = {'0' if c else 'False'}{end}")
-            if controller.integral_method == "forward":
-                then, otherwise = f"{state}integral", f"{state}integral + INCREMENT * e"
-            else:
-                then, otherwise = f"{state}integral", "integral + INTEGRAL_LATER * e"
-            if c:
-                lines.append(f"{state}integral = pushing ? {then} : {otherwise};")
-            else:
-                lines.append(f"{state}integral = {then} if pushing else {otherwise}")
-        elif controller.integral_method == "forward":
-            lines.append(f"{state}integral = {state}integral + TS * (KI * e + (u - unsaturated) / TRACKING){end}")
+        later = "integral + INTEGRAL_LATER * e"
+        if controller.antiwindup == "back-calculation":
+            lines.append(f"{state}integral = {later} + TS * (u - unsaturated) / TRACKING{end}")
+        elif not limited:
+            lines.append(f"{state}integral = {later}{end}")
         else:
-            lines.append(f"{state}integral = integral + INTEGRAL_LATER * e + TS * (u - unsaturated) / TRACKING{end}")
+            pushing = f"u != unsaturated {'&&' if c else 'and'} {sign}(KI * e) == {sign}(unsaturated - u)"
+            if c:
+                lines.append(f"{state}integral = ({pushing}) ? {state}integral : {later};")
+            else:
+                lines.append(f"{state}integral = {state}integral if {pushing} else {later}")
     lines += [
         f"{state}derivative = derivative{end}",
         f"{state}error_c = e_c{end}",
@@ -124,8 +147,17 @@ def _body(controller: DiscretePID, limited: bool, c: bool, sign: str = "sign") -
     return lines
 
 
+def _clamps(controller: DiscretePID, numbers: dict) -> bool:
+    """Whether the update tests the sign of the error (clamping at a limit)."""
+    limited = "U_MIN" in numbers or "U_MAX" in numbers
+    return limited and controller.antiwindup == "clamping" and controller.form != "velocity"
+
+
 def _c_source(controller: DiscretePID, prefix: str) -> str:
-    numbers, limited = _coefficients(controller)
+    numbers = _coefficients(controller)
+    init = _init(controller, c=True)
+    body = _body(controller, numbers, c=True, sign=f"{prefix}_sign")
+    numbers = _used(numbers, init + body)
     # The coefficients as constants of the prefix's own names, so that the
     # header collides with nothing of the code that includes it.
     names = {key: f"{prefix}_{key.lower()}" for key in numbers}
@@ -142,26 +174,24 @@ def _c_source(controller: DiscretePID, prefix: str) -> str:
         "    double integral, derivative, error_c, error, setpoint, measurement, output;",
         f"}} {prefix}_state;",
     ]
-    clamping = limited and controller.antiwindup == "clamping" and controller.form != "velocity"
-    sign = [f"static int {prefix}_sign(double x) {{ return (x > 0) - (x < 0); }}", ""] if clamping else []
+    # static inline: a header's functions that a file does not call raise no warning.
+    sign = (
+        [f"static inline int {prefix}_sign(double x) {{ return (x > 0) - (x < 0); }}", ""]
+        if _clamps(controller, numbers)
+        else []
+    )
     init = [
-        "/* The state of a controller at rest: its last sample saw r and y and gave u. */",
-        f"static void {prefix}_init({prefix}_state *s, double r, double y, double u)",
+        "/* The state of a controller at rest: its next update with r and y outputs u. */",
+        f"static inline void {prefix}_init({prefix}_state *s, double r, double y, double u)",
         "{",
-        "    s->integral = u - KP * (B * r - y) - INTEGRAL_NOW * (r - y);",
-        "    s->derivative = 0.0;",
-        "    s->error_c = C * r - y;",
-        "    s->error = r - y;",
-        "    s->setpoint = r;",
-        "    s->measurement = y;",
-        "    s->output = u;",
+        *[f"    {line}" for line in init],
         "}",
     ]
     update = [
         "/* One sample: the controller's output for the setpoint r and the measured output y. */",
-        f"static double {prefix}_update({prefix}_state *s, double r, double y)",
+        f"static inline double {prefix}_update({prefix}_state *s, double r, double y)",
         "{",
-        *[f"    {line}" for line in _body(controller, limited, c=True, sign=f"{prefix}_sign")],
+        *[f"    {line}" for line in body],
         "    return u;",
         "}",
     ]
@@ -170,42 +200,34 @@ def _c_source(controller: DiscretePID, prefix: str) -> str:
 
 
 def _python_source(controller: DiscretePID, name: str) -> str:
-    numbers, limited = _coefficients(controller)
+    numbers = _coefficients(controller)
+    init, body = _init(controller, c=False), _body(controller, numbers, c=False)
+    numbers = _used(numbers, init + body)
     head = ['"""A discrete-time PID, generated by pidjax.export.', "", *_summary(controller), '"""', ""]
     constants = [f"{key} = {_literal(value)}" for key, value in numbers.items()]
-    sign = (
-        []
-        if not (limited and controller.antiwindup == "clamping" and controller.form != "velocity")
-        else [
-            "",
-            "",
-            "def sign(x):",
-            "    return int(x > 0) - int(x < 0)",
-        ]
-    )
-    body = [
+    sign = ["", "", "def sign(x):", "    return int(x > 0) - int(x < 0)"] if _clamps(controller, numbers) else []
+    lines = [
         "",
         "",
         f"class {name}:",
         '    """The controller\'s state and its update, once per sample time."""',
         "",
         "    def __init__(self, r=0.0, y=0.0, u=0.0):",
-        '        """At rest: the last sample saw r and y and gave u."""',
-        "        self.integral = u - KP * (B * r - y) - INTEGRAL_NOW * (r - y)",
-        "        self.derivative = 0.0",
-        "        self.error_c = C * r - y",
-        "        self.error = r - y",
-        "        self.setpoint = r",
-        "        self.measurement = y",
-        "        self.output = u",
+        '        """At rest: the next update with r and y outputs u."""',
+        *[f"        {line}" for line in init],
         "",
         "    def update(self, r, y):",
         '        """The output for the setpoint r and the measured output y."""',
-        *[f"        {line}" for line in _body(controller, limited, c=False)],
+        *[f"        {line}" for line in body],
         "        return u",
         "",
     ]
-    return "\n".join(head + constants + sign + body)
+    return "\n".join(head + constants + sign + lines)
+
+
+# The Python module's own names, which its class may not take.
+_MODULE_NAMES = {"KP", "B", "C", "INTEGRAL_NOW", "INTEGRAL_LATER", "KI", "DECAY", "GAIN", "TS", "TRACKING"}
+_MODULE_NAMES |= {"U_MIN", "U_MAX", "sign", "min", "max", "int"}
 
 
 def export(controller: DiscretePID, language: str = "c", path=None, *, name: str = "pid") -> str:
@@ -229,8 +251,10 @@ def export(controller: DiscretePID, language: str = "c", path=None, *, name: str
         )
     if language not in LANGUAGES:
         raise ValueError(f"language must be one of {LANGUAGES}; got {language!r}")
-    if not isinstance(name, str) or not name.isidentifier():
-        raise ValueError(f"name must be an identifier, such as 'pid'; got {name!r}")
+    if not isinstance(name, str) or not name.isidentifier() or not name.isascii() or keyword.iskeyword(name):
+        raise ValueError(f"name must be an ASCII identifier that is not a keyword, such as 'pid'; got {name!r}")
+    if language == "python" and name in _MODULE_NAMES:
+        raise ValueError(f"name must not be one of the module's own names {sorted(_MODULE_NAMES)}; got {name!r}")
     source = _c_source(controller, name) if language == "c" else _python_source(controller, name)
     if path is not None:
         try:

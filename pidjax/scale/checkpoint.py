@@ -11,12 +11,16 @@ import tempfile
 
 import numpy as np
 
+from pidjax.models.controller import PIDOptions
 from pidjax.optim.ga import GATrace
 from pidjax.tuning.results import Tuning
 
 MANIFEST = "manifest.json"
-# 2: the GA trace has a median; 3: a general plant's realisation has a direct term.
-FORMAT = 3
+# 2: the GA trace has a median; 3: a general plant's realisation has a direct
+# term; 4: a tuning records its controller's options.
+FORMAT = 4
+# Format 3's chunks read as tunings without their options.
+READABLE = (3, 4)
 
 
 def tuning_record(result) -> dict:
@@ -25,6 +29,8 @@ def tuning_record(result) -> dict:
     for name, value in vars(result).items():
         if name == "trace":
             value = {field: np.asarray(v, float).tolist() for field, v in value._asdict().items()}
+        elif name == "options" and value is not None:
+            value = value._asdict()
         elif isinstance(value, (tuple, np.ndarray)):
             value = [float(v) for v in value]
         record[name] = value
@@ -39,6 +45,10 @@ def tuning_from_record(record: dict):
     for name in ("lower", "upper"):
         if values[name] is not None:
             values[name] = tuple(values[name])
+    options = values.get("options")
+    if options is not None:
+        limits = options["output_limits"]
+        values["options"] = PIDOptions(**{**options, "output_limits": None if limits is None else tuple(limits)})
     return Tuning(**values)
 
 
@@ -80,12 +90,12 @@ class Checkpoint:
         self.manifest = {"format": FORMAT, "fingerprint": digest, "chunks": chunks, "runs": runs}
         path = self.folder / MANIFEST
         found = json.loads(path.read_text()) if path.exists() else self.manifest
-        if found.get("format") != FORMAT:
+        if found.get("format") not in READABLE:
             raise ValueError(
                 f"checkpoint {str(self.folder)!r} was written in checkpoint format {found.get('format')!r}, "
                 f"this pidjax writes format {FORMAT}; give a new folder, or delete this one to start over"
             )
-        if found != self.manifest:
+        if {**found, "format": FORMAT} != self.manifest:
             raise ValueError(
                 f"checkpoint {str(self.folder)!r} holds another sweep (different settings, grid or chunk); "
                 "give a new folder, or delete this one to start over"

@@ -26,6 +26,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import lax
 
+from pidjax.models.controller import INTEGRAL_NOW, derivative_form
 from pidjax.sim.linalg import dense_expm, dot, matvec
 from pidjax.sim.loop import (
     DIVERGENCE_BOUND,
@@ -121,21 +122,6 @@ class _DirectTerm(NamedTuple):
     gamma_first: jnp.ndarray
 
 
-def derivative_form(method, kd, tf, ts):
-    """``(decay, gain)`` of the sampled filtered derivative ``D_k = decay
-    D_(k-1) + gain (e_k - e_(k-1))`` of ``Kd s / (tf s + 1)`` under ``method``."""
-    if method == "backward":
-        return tf / (tf + ts), kd / (tf + ts)
-    if method == "tustin":
-        return (2.0 * tf - ts) / (2.0 * tf + ts), 2.0 * kd / (2.0 * tf + ts)
-    return 1.0 - ts / tf, kd / tf
-
-
-# The share of a sample's integral increment ``Ts Ki e_k`` that its own
-# output already holds: none (forward), all (backward), half (Tustin).
-INTEGRAL_NOW = {"forward": 0.0, "backward": 1.0, "tustin": 0.5}
-
-
 def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     """Sampled-data PID (actuator limits, a sample time), plant and delay exact between steps."""
     batch = gains.shape[0]
@@ -202,16 +188,11 @@ def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
 
     def integrated(carry, error, u, unsaturated, integral_used):
         """The integral's state for the next sample, with the anti-windup."""
-        increment = ts * ki * error
+        later = integral_used + (1.0 - now) * ts * ki * error
         if cfg.antiwindup == "clamping":
             pushing = (u != unsaturated) & (jnp.sign(ki * error) == jnp.sign(unsaturated - u))
-            if cfg.integral_method == "forward":
-                return carry.integral + jnp.where(pushing, 0.0, increment)
-            later = integral_used if cfg.integral_method == "backward" else integral_used + 0.5 * increment
             return jnp.where(pushing, carry.integral, later)
-        if cfg.integral_method == "forward":
-            return carry.integral + ts * (ki * error + (u - unsaturated) / tracking)
-        return integral_used + (1.0 - now) * increment + ts * (u - unsaturated) / tracking
+        return later + ts * (u - unsaturated) / tracking
 
     def fine_step(carry: _DigitalCarry):
         k = carry.step

@@ -43,6 +43,9 @@ class Tuning:
             (``"ok"``, ``"constraints not met"`` or ``"no stable candidate"``).
         plant: the plant's label in a sweep over plants (see
             :func:`pidjax.sweep`), else None.
+        options: the controller's :class:`pidjax.PIDOptions` as tuned (its
+            filter, limits, anti-windup, sample time and methods, the
+            setpoint weight ``setpoint_weight``), or None where not recorded.
         constraints: per constraint of the tuning, its ``bound``, the
             ``value`` the gains reach and whether it is ``met`` (value None,
             not met, without gains); None without constraints. When one is
@@ -78,6 +81,7 @@ class Tuning:
     setpoint_weight: float = 1.0
     load: dict | None = None
     plant: str | None = None
+    options: PIDOptions | None = None
 
     def __post_init__(self):
         # An array for arithmetic (gains * 2, gains @ x), read-only as the
@@ -87,18 +91,37 @@ class Tuning:
             gains.flags.writeable = False
             object.__setattr__(self, "gains", gains)
 
-    def discretize(self, sample_time, options=None, *, method=None, form="positional"):
-        """The tuned controller as a discrete-time PID at ``sample_time``
-        (see :func:`pidjax.discretize`): ``options`` the loop's (its filter,
-        limits, anti-windup, methods), the setpoint weight the tuning's.
+    def discretize(self, sample_time=None, options=None, *, method=None, form="positional", filter_time=None):
+        """The tuned controller as a discrete-time PID (see
+        :func:`pidjax.discretize`).
+
+        Args:
+            sample_time: ``Ts`` (s); default the sample time it was tuned
+                at (``PIDOptions(sample_time=...)``), required otherwise.
+            options: the controller's options; default those it was tuned
+                with (:attr:`options`): its filter, limits, anti-windup and
+                methods. The setpoint weight is always the tuning's.
+            method: ``"forward"``, ``"backward"`` or ``"tustin"`` for both
+                terms, in place of the options' methods.
+            form: ``"positional"`` or ``"velocity"``.
+            filter_time: the derivative filter's time constant (s) in place
+                of the options'.
+
         Tune with ``PIDOptions(sample_time=...)`` for gains that are optimal
         for the sampled controller itself."""
         if self.gains is None:
             raise ValueError(f"this tuning has no gains to discretise (status {self.status!r})")
-        options = PIDOptions() if options is None else options
+        if options is None:
+            options = self.options if self.options is not None else PIDOptions()
         if not isinstance(options, PIDOptions):
             raise ValueError(f"options must be a pidjax.PIDOptions; got {type(options).__name__}")
+        if sample_time is None:
+            if options.sample_time is None:
+                raise ValueError("sample_time is required: this controller was tuned continuous (no sample_time)")
+            sample_time = options.sample_time
         options = options._replace(setpoint_weight=self.setpoint_weight)
+        if filter_time is not None:
+            options = options._replace(filter_time=filter_time)
         return discretize(self.gains, sample_time, options, method=method, form=form)
 
     def row(self) -> dict:

@@ -84,6 +84,7 @@ def _check_target(goal: Goal, options) -> Target:
         derivative_setpoint_weight=scalar("derivative_setpoint_weight", options.derivative_setpoint_weight),
         output_limits=None if limits is None else tuple(scalar("output_limits", v) for v in limits),
         tracking_time=scalar("tracking_time", options.tracking_time),
+        sample_time=scalar("sample_time", options.sample_time),
     )
     if goal.tune_setpoint_weight:
         # The gene replaces the options' weight: one compilation for any.
@@ -578,6 +579,7 @@ def _report(plant, names, seeds, study: Study, prepared: _Prepared, best, ga_val
                 objective=target.objective,
                 setpoint_weight=float(weights[i]),
                 load={k: float(load[k][i]) for k in LOAD_FIELDS} if ok and load is not None else None,
+                options=target.options._replace(setpoint_weight=float(weights[i])),
             )
         )
     return results

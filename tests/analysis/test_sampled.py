@@ -6,6 +6,7 @@ roots and its margins against python-control's discrete margins (the
 plant's pulse transfer function in closed form, the delay a fraction of a
 sample included), and its convergence to the continuous loop."""
 
+import json
 import math
 
 import control
@@ -16,6 +17,7 @@ from conftest import compilations
 from reference import sampled_limited_reference
 
 import pidjax
+from pidjax.scale.checkpoint import tuning_from_record, tuning_record
 
 INDICES = ("ise", "iae", "itae", "itse")
 GAINS = np.array([3.0, 4.0, 0.2])
@@ -166,6 +168,29 @@ def test_verdict_and_margins_against_the_discrete_loop(delay, integral, derivati
     np.testing.assert_allclose(float(margins.ms[0]), ms, rtol=1e-6)
 
 
+# python-control's stability_margins divides by zero on its way (its own affair).
+@pytest.mark.filterwarnings("ignore:divide by zero:RuntimeWarning", "ignore:invalid value:RuntimeWarning")
+@pytest.mark.parametrize("delay", [0.0, 0.5], ids=["none", "one sample"])
+def test_gain_margin_at_the_nyquist_frequency(delay):
+    """A PI on a lag whose sampled loop crosses -180 degrees at the Nyquist
+    frequency pi / Ts (no delay at Ts = 0.5 s; the delay of one sample
+    crosses below it): the gain margin there, not an infinite one. Against
+    python-control's discrete loop: ``-1 / L(-1)`` evaluated by it where
+    the crossover is the Nyquist frequency (its ``stability_margins``
+    returns 4e-15 there), its ``stability_margins`` otherwise (to 1e-8)."""
+    ts, gains = 0.5, np.array([1.5, 1.0, 0.0])
+    loop = pidjax.Loop(dt=0.05, horizon=10.0, options=pidjax.PIDOptions(sample_time=ts))
+    margins = pidjax.margins(gains[None], pidjax.FOPDT(1.0, 1.0, delay), loop=loop)
+    _, num, den = pidjax.discretize(gains, ts).transfer_function()
+    open_loop = control.tf(num, den, ts) * fopdt_pulse(ts, delay)
+    if delay == 0.0:
+        gm, wpc = -1.0 / float(np.real(open_loop(-1.0))), math.pi / ts
+    else:
+        gm, _, _, wpc, _, _ = control.stability_margins(open_loop)
+    np.testing.assert_allclose(float(margins.gain_margin[0]), gm, rtol=1e-8)
+    np.testing.assert_allclose(float(margins.phase_crossover_frequency[0]), wpc, rtol=1e-8)
+
+
 def test_the_sampled_loop_converges_to_the_continuous_one():
     """As the sample time halves from L / 4 to L / 32 (L = 0.2), every index
     of the sampled loop approaches the continuous loop's: the error at
@@ -228,6 +253,18 @@ def test_second_call_compiles_nothing_and_tune_takes_a_sample_time():
     found = pidjax.evaluate(result.gains[None], PLANT, loop=loop)
     assert result.value == pytest.approx(float(found.iae[0]), rel=1e-9)
     assert result.margins["ms"] == pytest.approx(float(pidjax.margins(result.gains[None], PLANT, loop=loop).ms[0]))
+    # The tuning keeps the controller it tuned: discretize() is that one, and
+    # its control sequence the simulated loop's.
+    controller = result.discretize()
+    assert (controller.sample_time, controller.filter_time, controller.integral_method) == (0.05, 0.03, "tustin")
+    trajectory = pidjax.simulate(result.gains[None], PLANT, loop=loop)
+    y, u = np.asarray(trajectory.output)[0], np.asarray(trajectory.control)[0]
+    np.testing.assert_allclose(controller.run(1.0, y), u, rtol=0, atol=1e-12)
+    assert result.discretize(filter_time=0.08).filter_time == 0.08
+    again = tuning_from_record(json.loads(json.dumps(tuning_record(result))))
+    assert again.options == result.options
+    with pytest.raises(ValueError, match="sample_time is required: this controller was tuned continuous"):
+        pidjax.tune(PLANT, "IAE", search=pidjax.GA(4, 1)).discretize()
 
 
 @pytest.mark.parametrize(
@@ -244,6 +281,12 @@ def test_second_call_compiles_nothing_and_tune_takes_a_sample_time():
             "filter_time > sample_time / 2",
         ),
         ({"sample_time": 0.05}, {"dt": 0.02, "substeps": 3}, "Loop.substeps = 3 must be a multiple of 2"),
+        # Limited but not sampled, the methods apply at the internal step h.
+        (
+            {"filter_time": 0.001, "output_limits": (-1.0, 1.0), "derivative_method": "forward"},
+            {"substeps": 1},
+            r"needs filter_time > h / 2 = 0.005 .* h = Loop.dt / Loop.substeps = 0.01",
+        ),
     ],
 )
 def test_misuse_is_refused_by_name(options, loop, message):

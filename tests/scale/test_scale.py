@@ -1,6 +1,7 @@
 """Large sweeps: chunks of runs, checkpoints that survive a killed process."""
 
 import dataclasses
+import json
 import os
 import signal
 import socket
@@ -8,9 +9,11 @@ import subprocess
 import sys
 import textwrap
 
+import numpy as np
 import pytest
 
 import pidjax
+from pidjax.scale.checkpoint import FORMAT
 
 SMALL = {"loop": pidjax.Loop(delay_model=pidjax.DFR2()), "search": pidjax.GA(population=8, generations=4)}
 GRID = ([0.1, 0.2, 0.3], ["IAE", "ITAE"], 2)
@@ -74,8 +77,17 @@ def test_checkpoint_of_another_sweep_and_bad_chunks(tmp_path):
     with pytest.raises(ValueError, match="holds another sweep"):
         pidjax.sweep([0.1], ["IAE"], 1, chunk=1, checkpoint=folder, **_search(generations=5))
     manifest = folder / "manifest.json"
+    # Format 3, before a tuning recorded its options: its chunks still read.
+    first = pidjax.sweep([0.1], ["IAE"], 1, chunk=1, checkpoint=folder, **SMALL)
+    for path in folder.glob("chunk_*.json"):
+        records = json.loads(path.read_text())
+        path.write_text(json.dumps([{k: v for k, v in r.items() if k != "options"} for r in records]))
+    manifest.write_text(manifest.read_text().replace(f'"format": {FORMAT}', '"format": 3'))
+    resumed = pidjax.sweep([0.1], ["IAE"], 1, chunk=1, checkpoint=folder, **SMALL)
+    assert resumed.results[0].options is None and first.results[0].options is not None
+    assert np.array_equal(resumed.results[0].gains, first.results[0].gains)
     manifest.write_text(manifest.read_text().replace('"format": 3', '"format": 1'))
-    with pytest.raises(ValueError, match="written in checkpoint format 1, this pidjax writes format 3"):
+    with pytest.raises(ValueError, match=f"written in checkpoint format 1, this pidjax writes format {FORMAT}"):
         pidjax.sweep([0.1], ["IAE"], 1, chunk=1, checkpoint=folder, **SMALL)
     (tmp_path / "file").write_text("")
     with pytest.raises(ValueError, match="checkpoint must be a folder"):
