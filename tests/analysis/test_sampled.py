@@ -267,6 +267,20 @@ def test_second_call_compiles_nothing_and_tune_takes_a_sample_time():
         pidjax.tune(PLANT, "IAE", search=pidjax.GA(4, 1)).discretize()
 
 
+def test_sweep_tunes_the_sampled_loop():
+    """A sweep over delays with a sampled controller (a whole number of
+    samples and a fraction of one): each tuned value is the evaluator's on
+    the sampled loop, and each tuning discretises to the controller it tuned."""
+    options = pidjax.PIDOptions(filter_time=0.03, sample_time=0.05, derivative_method="tustin")
+    loop = pidjax.Loop(dt=0.05, horizon=6.0, options=options)
+    table = pidjax.sweep([0.1, 0.137], ["IAE"], 1, loop=loop, search=pidjax.GA(8, 3))
+    for result, delay in zip(table.results, (0.1, 0.137), strict=True):
+        found = pidjax.evaluate(result.gains[None], pidjax.FOPDT(1.0, 1.0, delay), loop=loop)
+        assert result.value == pytest.approx(float(found.iae[0]), rel=1e-9)
+        controller = result.discretize()
+        assert (controller.sample_time, controller.derivative_method) == (0.05, "tustin")
+
+
 @pytest.mark.parametrize(
     "options,loop,message",
     [
