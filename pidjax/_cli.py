@@ -328,6 +328,14 @@ def _tune(args):
         f"{result.index} on {described}, delay model "
         f"{args.delay_model!r}, {args.convention!r} indices; seed {args.seed}"
     )
+    options = result.options
+    if options is not None and options.sampled:
+        # The table below is the sampled loop's: say which controller it is.
+        filtered = "no derivative filter" if options.filter_time is None else f"filter {options.filter_time:g} s"
+        print(
+            f"controller sampled at {options.sample_time:g} s: integral {options.integral_method}, "
+            f"derivative {options.derivative_method}, {filtered}"
+        )
     if result.gains is None:
         print("no stable candidate: every controller the GA met was unstable; widen or move the bounds")
         return

@@ -266,6 +266,9 @@ def test_identify_then_tune_the_saved_plant(tmp_path, capsys):
     assert row["delay"] == pytest.approx(fit["plant"]["delay"]) and row["stable"] is True
     gains = ", ".join(f"K{k} = {row[f'k{k}']!r}" for k in "pid")
     assert "static inline double pid_update(pid_state *s, double r, double y)" in header.read_text()
+    # Without --json the output says which sampled controller it tuned.
+    assert main([*argv[:-1], *sampled[:4], "--no-progress"]) == 0
+    assert "controller sampled at 0.2 s: integral tustin, derivative tustin, filter 0.2 s" in capsys.readouterr().out
     # Sampled without a filter: Tustin's integral, the backward derivative.
     assert main(["evaluate", "--plant", str(plant), "--gains", "0.8,0.3,0.1", "--sample-time", "0.2", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["stable"] is True
