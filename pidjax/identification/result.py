@@ -158,6 +158,14 @@ class Identification:
             error = self.standard_errors.get(name)
             spread = "(fixed)" if error is None else f"+- {error:.3g}"
             lines.append(f"  {name:>16} = {value:.6g} {spread}")
+        # The plant as tune takes it (an SOPDT's two lags, not its time
+        # constant and damping), as plant.json holds it.
+        fields = plant_dict(self.plant)
+        kind = fields.pop("type")
+        text = ", ".join(
+            f"{k} {[float(f'{c:.4g}') for c in v] if isinstance(v, list) else f'{v:.4g}'}" for k, v in fields.items()
+        )
+        lines.append(f"  plant: {kind}({text})")
         lines.append(
             f"  R^2 = {self.r_squared:.6f}, residual rms {self.residual_rms:.3g} "
             f"(noise estimate {self.noise:.3g}), {self.times.size} samples"

@@ -298,7 +298,7 @@ def test_result_writes_reads_plots_and_predicts(tmp_path):
     figure = fit.plot()
     assert len(figure.axes) == 3
     np.testing.assert_array_equal(figure.axes[0].lines[1].get_ydata(), fit.fitted)
-    assert "ifopdt" in str(fit) and "delay" in str(fit)
+    assert "ifopdt" in str(fit) and "delay" in str(fit) and "  plant: TransferFunction(num [" in str(fit)
 
 
 def _step_test():
