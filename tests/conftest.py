@@ -75,3 +75,21 @@ def compilations():
 def pytest_unconfigure(config):
     if _OWN_CACHE:
         shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
+
+
+def sampled_options(integral, derivative, limits, antiwindup):
+    """The sampled controller that the simulation and the discrete and
+    exported controllers are compared on: Ts = 0.05 s, a filter of 0.03 s,
+    both setpoint weights, the methods, limits and anti-windup given."""
+    import pidjax
+
+    return pidjax.PIDOptions(
+        filter_time=0.03,
+        sample_time=0.05,
+        integral_method=integral,
+        derivative_method=derivative,
+        output_limits=limits,
+        antiwindup=antiwindup,
+        setpoint_weight=0.7,
+        derivative_setpoint_weight=0.2,
+    )

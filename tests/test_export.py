@@ -8,6 +8,7 @@ import subprocess
 
 import numpy as np
 import pytest
+from conftest import sampled_options
 
 import pidjax
 
@@ -55,16 +56,7 @@ def test_exported_c_and_python_run_the_simulated_controller(form, integral, deri
     compiler = _compiler()
     if compiler is None:
         pytest.skip("no C compiler")
-    options = pidjax.PIDOptions(
-        filter_time=0.03,
-        sample_time=0.05,
-        integral_method=integral,
-        derivative_method=derivative,
-        output_limits=limits,
-        antiwindup=antiwindup,
-        setpoint_weight=0.7,
-        derivative_setpoint_weight=0.2,
-    )
+    options = sampled_options(integral, derivative, limits, antiwindup)
     r, y, simulated = _recorded(options)
     if form == "velocity":
         # The velocity form's own anti-windup differs from the simulated

@@ -530,7 +530,7 @@ def first_phase_crossover(plant, *, delay_model, pade_order, n_points):
 def sampled_controller_response(gains, opts, omega, cfg):
     """``C(e^{j omega Ts})`` of the sampled PID (its feedback path), with the
     loop's integral and derivative methods (see :func:`pidjax.discretize`)."""
-    ts = cfg.dt / cfg.substeps * cfg.controller_steps
+    ts = cfg.controller_period
     kp, ki, kd = gains[0], gains[1], gains[2]
     tf = jnp.asarray(opts["filter_time"]) if cfg.has_filter else jnp.zeros((), omega.dtype)
     decay, slope = derivative_form(cfg.derivative_method, kd, tf, ts)
@@ -564,7 +564,7 @@ def sampled_margins(gains, plant, opts, cfg, *, n_points, stable, peaks=True):
     """:func:`margins` of a loop with a sampled controller, from
     :func:`sampled_loop_response` on a log grid up to the Nyquist frequency
     ``pi / Ts``; Mks is that of the sampled controller (finite)."""
-    ts = cfg.dt / cfg.substeps * cfg.controller_steps
+    ts = cfg.controller_period
     nyquist = jnp.pi / ts
     low = jnp.minimum(frequency_grid(gains, plant, opts, 2, cfg.delay_model, cfg.has_filter)[0], 1e-3 * nyquist)
     omega = jnp.exp(jnp.linspace(jnp.log(low), jnp.log(nyquist), n_points))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax.numpy as jnp
 from jax.typing import ArrayLike
 
 ANTIWINDUP_MODES = ("clamping", "back-calculation")
@@ -97,3 +98,14 @@ def derivative_form(method, kd, tf, ts):
     if method == "tustin":
         return (2.0 * tf - ts) / (2.0 * tf + ts), 2.0 * kd / (2.0 * tf + ts)
     return 1.0 - ts / tf, kd / tf
+
+
+def default_tracking_time(kp, ki, kd, ts):
+    """Back-calculation's ``Tt`` where the options give none: ``sqrt(Kd /
+    Ki)`` with derivative action, ``Kp / Ki`` without, 1 without integral
+    action; at least the controller's step ``ts``. Numbers or arrays."""
+    safe_ki = jnp.where(ki > 0, ki, 1.0)
+    tracking = jnp.where(
+        (kd > 0) & (ki > 0), jnp.sqrt(jnp.abs(kd) / safe_ki), jnp.where(ki > 0, jnp.abs(kp) / safe_ki, 1.0)
+    )
+    return jnp.maximum(tracking, ts)

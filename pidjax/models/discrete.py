@@ -33,9 +33,17 @@ import math
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
+import jax
 import numpy as np
 
-from pidjax.models.controller import ANTIWINDUP_MODES, DISCRETE_METHODS, INTEGRAL_NOW, PIDOptions, derivative_form
+from pidjax.models.controller import (
+    ANTIWINDUP_MODES,
+    DISCRETE_METHODS,
+    INTEGRAL_NOW,
+    PIDOptions,
+    default_tracking_time,
+    derivative_form,
+)
 
 FORMS = ("positional", "velocity")
 
@@ -302,10 +310,9 @@ def discretize(
     if options.tracking_time is not None:
         tracking = options.tracking_time
     else:
-        # The simulated loop's default (see PIDOptions.tracking_time), at
-        # least one sample.
-        tracking = math.sqrt(abs(kd) / ki) if kd > 0 and ki > 0 else (abs(kp) / ki if ki > 0 else 1.0)
-        tracking = max(tracking, ts)
+        # The simulated loop's default, in float64 whatever JAX's default.
+        with jax.enable_x64(True):
+            tracking = float(default_tracking_time(kp, ki, kd, ts))
     fields = {
         "kp": kp,
         "ki": ki,

@@ -26,7 +26,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import lax
 
-from pidjax.models.controller import INTEGRAL_NOW, derivative_form
+from pidjax.models.controller import INTEGRAL_NOW, default_tracking_time, derivative_form
 from pidjax.sim.linalg import dense_expm, dot, matvec
 from pidjax.sim.loop import (
     DIVERGENCE_BOUND,
@@ -127,7 +127,7 @@ def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     batch = gains.shape[0]
     h = cfg.dt / cfg.substeps
     every = cfg.controller_steps
-    ts = h * every
+    ts = cfg.controller_period
     level = setpoint_level(cfg)
 
     phi, gamma_old, gamma_new, c_p, whole, rows, direct = _map(partial(_digital_plant, cfg=cfg, h=h), plant)
@@ -150,11 +150,7 @@ def simulate_digital(gains, plant, opts, cfg: LoopConfig) -> LoopResult:
     if "tracking_time" in opts:
         tracking = jnp.asarray(opts["tracking_time"], dtype)
     else:
-        safe_ki = jnp.where(ki > 0, ki, 1.0)
-        tracking = jnp.where(
-            (kd > 0) & (ki > 0), jnp.sqrt(jnp.abs(kd) / safe_ki), jnp.where(ki > 0, jnp.abs(kp) / safe_ki, 1.0)
-        )
-        tracking = jnp.maximum(tracking, ts)
+        tracking = default_tracking_time(kp, ki, kd, ts)
     nb = cfg.buffer_length
     ill_posed = jnp.zeros(batch, bool)
     if cfg.direct:
@@ -336,8 +332,7 @@ class SampledPlant(NamedTuple):
 
 def sampled_plant(plant, cfg: LoopConfig) -> SampledPlant:
     """:class:`SampledPlant` of one member at the controller's sample time."""
-    h = cfg.dt / cfg.substeps
-    ts = h * cfg.controller_steps
+    ts = cfg.controller_period
     a_p, b_p, c_p, d_p = delayed_plant(plant, cfg.delay_model, cfg.pade_order)
     dtype = a_p.dtype
     if cfg.delay_model == "exact":

@@ -95,6 +95,11 @@ class LoopConfig(NamedTuple):
     derivative_method: str = "backward"
 
     @property
+    def controller_period(self) -> float:
+        """The controller's step (s): its sample time, or the internal step."""
+        return self.dt / self.substeps * self.controller_steps
+
+    @property
     def horizon(self) -> float:
         """The time the indices integrate over."""
         if self.grid:

@@ -13,7 +13,7 @@ import control
 import numpy as np
 import pytest
 import scipy.signal
-from conftest import compilations
+from conftest import compilations, sampled_options
 from reference import sampled_limited_reference
 
 import pidjax
@@ -74,16 +74,7 @@ def test_simulation_runs_the_discrete_controller(integral, derivative, limits, a
     the :class:`pidjax.DiscretePID` computes from the loop's own measured
     samples (to 1e-12): its methods, limits, anti-windup and weights; the
     delay 0.137 s is 2.74 samples, the plant integrated on 8 steps per sample."""
-    options = pidjax.PIDOptions(
-        filter_time=0.03,
-        sample_time=0.05,
-        integral_method=integral,
-        derivative_method=derivative,
-        output_limits=limits,
-        antiwindup=antiwindup,
-        setpoint_weight=0.7,
-        derivative_setpoint_weight=0.2,
-    )
+    options = sampled_options(integral, derivative, limits, antiwindup)
     loop = pidjax.Loop(dt=0.05, horizon=6.0, substeps=8, options=options)
     trajectory = pidjax.simulate(GAINS[None], PLANT, loop=loop)
     y, u = np.asarray(trajectory.output)[0], np.asarray(trajectory.control)[0]
@@ -115,6 +106,19 @@ def test_indices_against_the_step_by_step_reference(limits, plant):
     np.testing.assert_allclose(np.asarray(trajectory.output)[0, :-1], y, rtol=0, atol=1e-12)
     for name in INDICES:
         np.testing.assert_allclose(float(np.asarray(getattr(found, name))[0]), expected[name], rtol=1e-7)
+
+
+def test_tuned_sampled_optimum_against_the_step_by_step_reference():
+    """Where the optimiser stops, on the limited sampled loop: the tuned IAE
+    against the step-by-step reference at its gains (to 1e-7), not only
+    against the evaluator that tuned it."""
+    options = pidjax.PIDOptions(filter_time=0.03, sample_time=0.05, output_limits=(-0.5, 2.2))
+    loop = pidjax.Loop(dt=0.05, horizon=6.0, substeps=4, options=options)
+    result = pidjax.tune(PLANT, "IAE", loop=loop, search=(pidjax.GA(8, 3), pidjax.Refine(steps=20)))
+    _, expected = sampled_limited_reference(
+        result.gains, ([[-1.0]], [[1.0]], [[1.0]], [[0.0]]), 0.137, 0.05, 120, (-0.5, 2.2), 0.03
+    )
+    np.testing.assert_allclose(result.value, expected["iae"], rtol=1e-7)
 
 
 def fopdt_pulse(ts, delay, time_constant=1.0, gain=1.0):
